@@ -1,0 +1,1 @@
+"""One module per CLI command; each decorates its function with ``@cli.command()``."""

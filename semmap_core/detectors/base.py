@@ -1,0 +1,68 @@
+"""The detector interface and the set that runs several detectors on one frame concurrently."""
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from concurrent.futures import ThreadPoolExecutor
+
+from ..frame import Detection, Frame
+
+
+class Detector(ABC):
+    """A box detector on the colour image (or, for some, the depth).
+
+    ``detect`` returns a list for every frame, empty when nothing is seen: the map needs the
+    frame's time even without detections to count misses.
+    """
+
+    name: str = "detector"
+
+    @abstractmethod
+    def detect(self, frame: Frame) -> list[Detection]:
+        ...
+
+    def close(self) -> None:
+        """Release sessions or threads."""
+
+
+class DetectorSet:
+    """Runs detectors on the same frame in parallel threads.
+
+    onnxruntime and OpenCV release the GIL, so a CNN and the motion detector overlap.
+    """
+
+    def __init__(self, detectors: list[Detector]):
+        names = [d.name for d in detectors]
+        if len(set(names)) != len(names):
+            raise ValueError(f"detector names must be unique, got {names}")
+        self.detectors = list(detectors)
+        self._pool = ThreadPoolExecutor(max_workers=max(1, len(detectors)), thread_name_prefix="detector")
+
+    def detect(self, frame: Frame) -> tuple[dict[str, list[Detection]], dict[str, float]]:
+        """Detections and wall-clock ms per detector name."""
+        def run(det: Detector) -> tuple[list[Detection], float]:
+            t0 = time.perf_counter()
+            out = det.detect(frame)
+            return out, (time.perf_counter() - t0) * 1e3
+
+        if len(self.detectors) == 1:
+            results = [run(self.detectors[0])]
+        else:
+            results = list(self._pool.map(run, self.detectors))
+        dets = {d.name: r[0] for d, r in zip(self.detectors, results)}
+        ms = {d.name: r[1] for d, r in zip(self.detectors, results)}
+        return dets, ms
+
+    def replace(self, name: str, detector: Detector) -> None:
+        """Swap one detector (after a config change that needs a rebuild)."""
+        for i, d in enumerate(self.detectors):
+            if d.name == name:
+                d.close()
+                self.detectors[i] = detector
+                return
+        raise KeyError(name)
+
+    def close(self) -> None:
+        for d in self.detectors:
+            d.close()
+        self._pool.shutdown(wait=False)

@@ -1,0 +1,117 @@
+"""Geometry shared by every stage: back-projection, rigid transforms, projection, box overlaps."""
+from __future__ import annotations
+
+import numpy as np
+
+from .frame import Intrinsics
+
+
+def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = None,
+                max_range: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points of the valid depth pixels, optionally only inside an xyxy ``box``.
+
+    Returns ``(points (N, 3) float32, pixel_index (N,) flat indices into the full image)``.
+    A pixel is inside ``[x0, x1) x [y0, y1)`` after rounding the box outwards to whole pixels.
+    """
+    h, w = depth.shape
+    if box is None:
+        x0, y0, x1, y1 = 0, 0, w, h
+    else:
+        x0 = int(np.clip(np.floor(box[0]), 0, w))
+        y0 = int(np.clip(np.floor(box[1]), 0, h))
+        x1 = int(np.clip(np.ceil(box[2]), 0, w))
+        y1 = int(np.clip(np.ceil(box[3]), 0, h))
+    sub = depth[y0:y1, x0:x1]
+    valid = sub > 0
+    if max_range is not None:
+        valid &= sub <= max_range
+    vs, us = np.nonzero(valid)
+    z = sub[vs, us].astype(np.float32)
+    us = us + x0
+    vs = vs + y0
+    x = (us - intr.cx) / intr.fx * z
+    y = (vs - intr.cy) / intr.fy * z
+    pts = np.stack([x, y, z], axis=1).astype(np.float32)
+    return pts, vs * w + us
+
+
+def transform_points(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 rigid transform to (N, 3) points."""
+    pts = np.asarray(pts)
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform."""
+    R = T[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
+def project(points_cam: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (N, 2) of camera-frame points and their depth z (N,)."""
+    z = points_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = points_cam[:, 0] / z * intr.fx + intr.cx
+        v = points_cam[:, 1] / z * intr.fy + intr.cy
+    return np.stack([u, v], axis=1), z
+
+
+def is_rigid(T: np.ndarray, tol: float = 1e-4) -> bool:
+    """True if T is a finite 4x4 rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)."""
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return (np.allclose(R @ R.T, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1.0) < tol
+            and np.allclose(T[3], [0, 0, 0, 1], atol=tol))
+
+
+def quaternion_to_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
+    """3x3 rotation of a unit quaternion (x, y, z, w order as in TUM and ROS)."""
+    q = np.array([qw, qx, qy, qz], dtype=float)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError("quaternion has zero or non-finite norm")
+    w, x, y, z = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU (N, M) of xyxy boxes, with no +1 in widths."""
+    a = np.asarray(a, dtype=float).reshape(-1, 4)
+    b = np.asarray(b, dtype=float).reshape(-1, 4)
+    ix0 = np.maximum(a[:, None, 0], b[None, :, 0])
+    iy0 = np.maximum(a[:, None, 1], b[None, :, 1])
+    ix1 = np.minimum(a[:, None, 2], b[None, :, 2])
+    iy1 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(ix1 - ix0, 0, None) * np.clip(iy1 - iy0, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def iou_of_sizes(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
+    """3D IoU of axis-aligned boxes placed at the same centre (the main paper's "detection box
+    shifted to the object's position"): only the extents matter. Broadcasts over leading axes."""
+    a = np.asarray(size_a, dtype=float)
+    b = np.asarray(size_b, dtype=float)
+    inter = np.prod(np.minimum(a, b), axis=-1)
+    union = np.prod(a, axis=-1) + np.prod(b, axis=-1) - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def iou_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
+    """3D IoU of two axis-aligned boxes given by their corners."""
+    inter = np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None))
+    union = np.prod(max_a - min_a) + np.prod(max_b - min_b) - inter
+    return float(inter / union) if union > 0 else 0.0

@@ -1,0 +1,37 @@
+"""Shared test settings.
+
+``../shared`` (data, models, oracles) is found through one setting, the SEMMAP_SHARED
+environment variable, defaulting to the folder beside the project. Tests that need it use the
+``shared`` fixture and skip with a reason when it is absent, except under CI=true, where a
+missing shared folder fails the run instead of silently skipping half the suite.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("SEMMAP_SHARED", ROOT.parent / "shared"))
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if IN_CI and not SHARED.is_dir():
+        raise pytest.UsageError(f"CI=true but the shared data folder {SHARED} is missing (set SEMMAP_SHARED)")
+
+
+@pytest.fixture(scope="session")
+def shared() -> Path:
+    if not SHARED.is_dir():
+        pytest.skip(f"shared data folder {SHARED} not found (set SEMMAP_SHARED)")
+    return SHARED
+
+
+@pytest.fixture(autouse=True)
+def _rerun_strict(monkeypatch):
+    """Tests never spawn a viewer, and Rerun raises on bad data instead of warning."""
+    monkeypatch.setenv("RERUN_STRICT", "1")
+    monkeypatch.setenv("SEMMAP_NO_VIEWER", "1")
+    yield
