@@ -1,0 +1,52 @@
+"""Benchmarks printed by ``semmap bench``. One module per area; each defines
+
+    def run(quick: bool) -> list[Figure]
+
+Figures are measured in one run, side by side where a ratio is quoted; medians and p95 of
+per-frame (or per-call) wall-clock times. Benchmarks are never asserted in unit tests (these
+machines are noisy); a test runs each benchmark with ``quick=True`` only so it cannot rot.
+"""
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Figure:
+    area: str
+    name: str
+    value: float
+    unit: str
+    note: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def timings_ms(fn: Callable[[], object], repeat: int) -> np.ndarray:
+    """Wall-clock ms of ``repeat`` calls of fn."""
+    out = np.empty(repeat)
+    for i in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out[i] = (time.perf_counter() - t0) * 1e3
+    return out
+
+
+def median_p95(area: str, name: str, ms: np.ndarray | list[float], note: str = "") -> list[Figure]:
+    ms = np.asarray(ms, dtype=float)
+    return [Figure(area, f"{name} median", float(np.median(ms)), "ms", note),
+            Figure(area, f"{name} p95", float(np.percentile(ms, 95)), "ms", note)]
+
+
+def areas() -> list[str]:
+    return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+
+
+def run_area(area: str, quick: bool) -> list[Figure]:
+    mod = importlib.import_module(f"{__name__}.{area}")
+    return mod.run(quick)
