@@ -20,6 +20,13 @@ cli = typer.Typer(
 )
 err_console = Console(stderr=True)
 
+
+@cli.callback()
+def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages")) -> None:
+    """semmap: object-oriented semantic mapping of dynamic RGB-D scenes."""
+    if verbose:
+        logging.getLogger("semmap").setLevel(logging.DEBUG)
+
 # Command modules register their commands on `cli` when imported.
 COMMAND_MODULES = ("info", "run", "eval", "detect", "models", "bench")
 for _name in COMMAND_MODULES:
