@@ -131,6 +131,33 @@ class PersistenceConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
 
 
+class SemanticsConfig(Section):
+    """Nakajima & Saito's class probabilities per object (eq. 4) and over-segmentation merge (eqs. 5-8)."""
+
+    sigma_low: float = param(0.24, "sigma_low (eq. 2): detections whose top score is at most this do not "
+                                   "update an object's class probabilities (paper 0.24)", ge=0.0, le=1.0, step=0.01)
+    sigma_high: float = param(0.6, "sigma_high (eq. 5): only detections scoring above this vote for merging "
+                                   "two map objects (paper 0.6)", ge=0.0, le=1.0, step=0.01)
+    sigma_same: float = param(0.9, "sigma_same (eq. 6): fraction of an object's rendered pixels that must lie "
+                                   "inside the box for it to count as part of the boxed object (paper 0.9)",
+                              ge=0.0, le=1.0, step=0.01)
+    sigma_merge: int = param(10, "sigma_merge: frames in which a pair must share a box before it is merged "
+                                 "(merge when the count exceeds this; paper 10)", ge=0, le=10000, unit="frames",
+                             step=1)
+    merge_distance: float = param(
+        2.0, "sigma_dist (eq. 8) in voxels of segmentation.voxel_size: the pair's closest stored points must be "
+             "nearer than this many voxels (paper 2 cm between surfels ~ 2 surfel spacings; 2 voxels = 10 cm at 5 cm)",
+        ge=0.0, le=20.0, unit="voxels", step=0.1)
+    min_similarity: float = param(
+        0.25, "association.class_rule = 'semantic': smallest cosine similarity of the object's and the detection's "
+              "class distributions for them to be associated", ge=0.0, le=1.0, step=0.01)
+    merge_enabled: bool = Field(True, description="Merge map objects that keep appearing inside one detection box "
+                                                  "(over-segmentation merge, eqs. 5-8)")
+    merge_class_check: bool = Field(
+        True, description="Merge only objects whose class distributions are both similar (min_similarity) to the "
+                          "box's: keeps a cup on a table from merging with the table (not in the paper)")
+
+
 class PipelineConfig(BaseModel):
     """The whole pipeline's parameters, one section per stage."""
 
@@ -142,6 +169,7 @@ class PipelineConfig(BaseModel):
     segmentation: SegmentationConfig = Field(default_factory=SegmentationConfig)
     association: AssociationConfig = Field(default_factory=AssociationConfig)
     persistence: PersistenceConfig = Field(default_factory=PersistenceConfig)
+    semantics: SemanticsConfig = Field(default_factory=SemanticsConfig)
 
     # ---- files -------------------------------------------------------------------------------
     @classmethod
