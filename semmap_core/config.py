@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .errors import ConfigError
 
@@ -48,26 +48,182 @@ class YoloxConfig(Section):
     threads: int = param(1, "onnxruntime intra-op threads", ge=1, le=16, step=1, rebuild=True)
     model: str = Field("", description="Path of the ONNX model; empty = the user cache (semmap models fetch)",
                        json_schema_extra={"rebuild": True})
+    classes: str = Field("", description="Class list of a custom YOLOX-layout model: a text file with one "
+                                         "name per line, in output order; empty = the 80 COCO classes",
+                         json_schema_extra={"rebuild": True})
 
 
 class MotionConfig(Section):
-    min_area: float = param(1000.0, "Smallest motion box passed on (paper 1000 px)", ge=0, le=1e6,
-                            unit="px", step=50)
+    """Moving-object detector (Yi et al. 2013); defaults are the reference fastMCD code's."""
+
+    min_area: float = param(1000.0, "Smallest motion box passed on, as box area w*h (paper 1000 px)",
+                            ge=0, le=1e6, unit="px", step=50)
+    median_ksize: int = param(5, "Median blur aperture before tracking and modelling (odd; 1 = off)",
+                              ge=1, le=15, unit="px", step=2)
+    exposure_compensation: bool = Field(
+        True, description="Scale each image by its global brightness gain against the background model "
+                          "(auto-exposure cameras); off = the reference")
+    exposure_deadband: float = param(0.02, "Brightness gains closer to 1 than this are not compensated",
+                                     ge=0.0, le=0.5, step=0.005)
+    open_px: int = param(2, "Radius of the morphological opening of the foreground mask before connected "
+                            "components (removes thin lines and speckles; 0 = off, the reference)",
+                         ge=0, le=30, unit="px", step=1)
+    close_px: int = param(0, "Radius of the morphological closing of the foreground mask before "
+                             "connected components (0 = off, the reference)", ge=0, le=30, unit="px", step=1)
+    grid_step_x: int = param(32, "Horizontal spacing of the KLT point grid", ge=4, le=256, unit="px", step=4,
+                             rebuild=True)
+    grid_step_y: int = param(24, "Vertical spacing of the KLT point grid", ge=4, le=256, unit="px", step=4,
+                             rebuild=True)
+    klt_window: int = param(10, "KLT search window size", ge=3, le=64, unit="px", step=1)
+    klt_levels: int = param(3, "KLT pyramid levels", ge=0, le=6, step=1)
+    min_points: int = param(10, "Fewest tracked points to fit a homography (else: no camera motion)",
+                            ge=4, le=1000, unit="points", step=1)
+    ransac_threshold: float = param(1.0, "RANSAC reprojection threshold of the homography", ge=0.1, le=20.0,
+                                    unit="px", step=0.1)
+    homography_method: Literal["usac", "ransac"] = Field(
+        "usac", description="Robust homography fit: OpenCV's USAC (LO-RANSAC: more inliers, faster) or the "
+                            "reference's plain RANSAC")
+    block_size: int = param(4, "Side of the square pixel blocks of the background model", ge=1, le=32,
+                            unit="px", step=1, rebuild=True)
+    match_threshold: float = param(2.0, "A block matches a model when (mean - mu)^2 < this x sigma^2",
+                                   ge=0.1, le=100.0, unit="sigma^2", step=0.1)
+    fg_threshold: float = param(4.0, "A pixel is foreground when (I - mu)^2 > this x sigma^2 (paper 4)",
+                                ge=0.1, le=100.0, unit="sigma^2", step=0.1)
+    max_age: float = param(30.0, "Cap of a model's age: its learning rate never drops below 1/(max_age+1)",
+                           ge=1.0, le=1000.0, unit="frames", step=1.0)
+    min_var: float = param(25.0, "Variance floor of a block model (5^2)", ge=0.0, le=10000.0,
+                           unit="intensity^2", step=1.0)
+    init_var: float = param(400.0, "Variance of a new block model (20^2)", ge=1.0, le=10000.0,
+                            unit="intensity^2", step=1.0)
+    var_interpolate: float = param(1.0, "Weight of the spread of mixed means added to the warped variance",
+                                   ge=0.0, le=10.0, step=0.1)
+    age_decay: float = param(0.001, "Age decay rate per unit of warped variance above var_noise", ge=0.0,
+                             le=1.0, unit="1/intensity^2", step=0.0005)
+    var_noise: float = param(2500.0, "Warped variance above which the model's age decays (50^2)", ge=0.0,
+                             le=65025.0, unit="intensity^2", step=50.0)
+
+    @field_validator("median_ksize")
+    @classmethod
+    def _odd_aperture(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError(f"median_ksize must be odd, got {v}")
+        return v
 
 
 class SimDetectorConfig(Section):
     miss_rate: float = param(0.2, "Probability that a visible object is not detected", ge=0, le=1, step=0.01)
-    false_positives: float = param(0.3, "Mean false boxes per frame (Poisson)", ge=0, le=20, step=0.05)
+    false_positives: float = param(0.3, "Mean false boxes per frame (stratified in time: over N frames exactly "
+                                        "N x this, at random frames)", ge=0, le=20, step=0.05)
     confusion: float = param(0.05, "Probability of reporting a confusable class (chair<->bench, tv<->laptop)",
                              ge=0, le=1, step=0.01)
     jitter: float = param(0.05, "Box corner noise as a fraction of the box size", ge=0, le=1, step=0.01)
     seed: int = param(0, "Seed of the simulated detectors' randomness", ge=0, le=2**31 - 1, step=1, rebuild=True)
+    min_area: float = param(0.0015, "Smallest visible area (fraction of the image) of an object that can be "
+                                    "detected (0.0015 = 460 px at 640x480)", ge=0, le=1, step=0.0005)
+    max_range: float = param(8.0, "Objects whose centre is farther than this are not detected", ge=0.1, le=100,
+                             unit="m", step=0.1)
+    score_low: float = param(0.5, "Scores of true detections are drawn in [score_low, 1], skewed high", ge=0,
+                             le=1, step=0.01)
+
+
+class SimMotionConfig(Section):
+    miss_rate: float = param(0.1, "Probability that a moving object in view gets no motion box", ge=0, le=1,
+                             step=0.01)
+    min_speed: float = param(0.15, "Objects moving slower than this are not seen as moving", ge=0, le=10,
+                             unit="m/s", step=0.05)
+    jitter: float = param(0.08, "Box corner noise as a fraction of the box size", ge=0, le=1, step=0.01)
+    turn_threshold: float = param(0.6, "Camera turn rate above which false motion boxes appear", ge=0, le=20,
+                                  unit="rad/s", step=0.05)
+    false_alarms: float = param(1.0, "Mean false motion boxes per frame per rad/s of turn above the threshold "
+                                     "(Poisson)", ge=0, le=50, step=0.1)
+    min_area: float = param(0.003, "Smallest visible area (fraction of the image) of a moving object that "
+                                   "gives a motion box", ge=0, le=1, step=0.0005)
+    seed: int = param(0, "Seed of the simulated motion detector's randomness", ge=0, le=2**31 - 1, step=1,
+                      rebuild=True)
+
+
+def _default_warehouse_classes() -> dict[str, list[list[float]]]:
+    # Typical (visible width, height) in metres per class. Several entries per class cover the
+    # views an AGV gets (a pallet seen along its 1.2 m or its 0.8 m side). Edit freely.
+    return {
+        "pallet": [[1.2, 0.144], [0.8, 0.144], [1.2, 0.8], [0.8, 0.8]],
+        "rack": [[2.7, 3.0], [1.8, 3.0], [2.7, 2.0], [1.1, 3.0], [1.1, 2.5]],  # front and end views
+        "gate": [[3.5, 3.5], [4.0, 4.0], [3.0, 3.0]],
+        "forklift": [[1.2, 2.1], [2.5, 2.1], [1.8, 2.1]],
+        "person": [[0.5, 1.75], [0.4, 1.6], [0.6, 1.85]],
+        "cardboard box": [[0.4, 0.3], [0.6, 0.4], [0.5, 0.5]],
+    }
+
+
+class WarehouseConfig(Section):
+    """Geometric contour detector (logistics paper, sections "Ground plane" to "Object retrieval").
+
+    Paper values: theta_hfov 1.012 rad (here taken from the intrinsics), rho_max 5 m, w 4,
+    lambda_ds 0.09 m, mu_r 0 m, mu_h 3.36 px, mu_w,min 3.36 px; the rest of their parameter list
+    is cut off in the text, so sigma_*, gamma_* and the retrieval threshold are our own choices.
+    """
+
+    max_range: float = param(5.0, "rho_max: points farther than this are ignored (paper 5 m)", ge=0.1, le=50.0,
+                             unit="m", step=0.1)
+    offset: int = param(4, "w in eq. 4: offset of the shifted range difference (paper 4)", ge=1, le=64,
+                        unit="cones", step=1)
+    lambda_ds: float = param(0.09, "lambda_ds in eqs. 5-6: range jump that marks an object boundary (paper 0.09 m)",
+                             ge=0.0, le=5.0, unit="m", step=0.01)
+    min_step: float = param(0.045, "A peak run makes a boundary only if s jumps by this between two adjacent "
+                                   "cones in it (ours: keeps slanted faces whole)", ge=0.0, le=5.0, unit="m",
+                            step=0.005)
+    teach_in_frames: int = param(5, "Frames of the ground-plane teach-in (RANSAC on each, best kept)", ge=1,
+                                 le=1000, unit="frames", step=1, rebuild=True)
+    ground_distance: float = param(0.04, "RANSAC inlier distance; points nearer the plane are ground", ge=0.001,
+                                   le=1.0, unit="m", step=0.005)
+    ground_min_fraction: float = param(0.05, "Validity check: smallest fraction of valid pixels on the ground "
+                                             "plane for the plane to count as valid in a frame", ge=0.0, le=1.0,
+                                       step=0.01)
+    ground_max_tilt: float = param(35.0, "Largest angle between a plane's normal and the camera's up (-y) for "
+                                         "it to be taken as the ground", ge=0.0, le=90.0, unit="deg", step=1.0)
+    reteach_after: int = param(30, "Consecutive invalid frames after which the teach-in is repeated (0 = never)",
+                               ge=0, le=100000, unit="frames", step=1)
+    min_height: float = param(0.05, "Points lower than this over the ground are left out of the scans",
+                              ge=0.0, le=2.0, unit="m", step=0.01)
+    row_stride: int = param(4, "Use every n-th image row (all columns are kept, so every cone keeps points)",
+                            ge=1, le=32, unit="rows", step=1)
+    height_band: float = param(0.3, "Points of a cone within this range behind its contour point give its height",
+                               ge=0.0, le=5.0, unit="m", step=0.05)
+    min_cones: int = param(4, "Segments spanning fewer cones are dropped", ge=1, le=10000, unit="cones", step=1)
+    min_width: float = param(0.1, "Segments narrower than this are dropped", ge=0.0, le=10.0, unit="m", step=0.01)
+    sigma_r: float = param(5.0, "sigma_r of eq. 13 (range uncertainty scale)", ge=0.1, le=100.0, unit="m", step=0.1)
+    mu_r: float = param(0.0, "mu_r of eq. 13 (paper 0 m)", ge=0.0, le=50.0, unit="m", step=0.1)
+    gamma_x: float = param(24.0, "gamma_x,min (and width - gamma_x,max) of eq. 11: border zone of the width weight",
+                           ge=0.0, le=1000.0, unit="px", step=1.0)
+    mu_w: float = param(3.36, "mu_w,min (and width - mu_w,max) of eq. 11 (paper 3.36 px)", ge=0.0, le=1000.0,
+                        unit="px", step=0.01)
+    sigma_w: float = param(12.0, "sigma_w of eq. 11", ge=0.1, le=1000.0, unit="px", step=1.0)
+    gamma_y: float = param(24.0, "gamma_y,min of eq. 12: top border zone of the height weight", ge=0.0,
+                           le=1000.0, unit="px", step=1.0)
+    mu_h: float = param(3.36, "mu_h of eq. 12 (paper 3.36 px)", ge=0.0, le=1000.0, unit="px", step=0.01)
+    sigma_h: float = param(12.0, "sigma_h of eq. 12", ge=0.1, le=1000.0, unit="px", step=1.0)
+    max_distance: float = param(2.0, "Proposals whose Mahalanobis distance (eq. 14) to the nearest class entry "
+                                     "exceeds this are 'unknown'", ge=0.0, le=100.0, step=0.1)
+    censor_borders: bool = Field(True, description="A width/height cut by the image border is a lower bound: "
+                                                   "larger class entries match it (ours; the paper only widens "
+                                                   "the covariance there)")
+    border_px: float = param(2.0, "A segment whose ROI comes this close to the image border is cut by it",
+                             ge=0.0, le=100.0, unit="px", step=1.0)
+    emit_unknown: bool = Field(False, description="Also output 'unknown' proposals as detections")
+    appearance_iou: float = param(0.5, "A YOLOX box overlapping a geometric ROI by this IoU lends it its class",
+                                  ge=0.0, le=1.0, step=0.01)
+    classes: dict[str, list[list[float]]] = Field(
+        default_factory=_default_warehouse_classes,
+        description="Class dimension table: class name -> list of [width m, height m] entries",
+        json_schema_extra={"rebuild": True})
 
 
 class DetectorsConfig(Section):
     yolox: YoloxConfig = Field(default_factory=YoloxConfig)
     motion: MotionConfig = Field(default_factory=MotionConfig)
     sim: SimDetectorConfig = Field(default_factory=SimDetectorConfig)
+    sim_motion: SimMotionConfig = Field(default_factory=SimMotionConfig)
+    warehouse: WarehouseConfig = Field(default_factory=WarehouseConfig)
 
 
 class FusionConfig(Section):
@@ -75,9 +231,21 @@ class FusionConfig(Section):
                                  ge=0.0, le=1.0, step=0.01)
     conf_type: Literal["avg", "max", "box_and_model_avg", "absent_model_aware_avg"] = Field(
         "avg", description="WBF rule for the fused score")
+    cnn_weight: float = param(1.0, "WBF weight of the semantic (CNN) detector's boxes", ge=0.0, le=10.0, step=0.1)
+    motion_weight: float = param(1.0, "WBF weight of the motion detector's boxes", ge=0.0, le=10.0, step=0.1)
     dynamic_classes: list[str] = Field(
         default_factory=lambda: ["person", "dog", "cat", "horse", "bicycle", "car", "motorcycle"],
         description="Classes that are dynamic by nature: treated as possibly dynamic even without motion")
+
+    @field_validator("dynamic_classes")
+    @classmethod
+    def _known_classes(cls, v: list[str]) -> list[str]:
+        from .classes import CLASS_NAMES
+
+        bad = [n for n in v if n not in CLASS_NAMES]
+        if bad:
+            raise ValueError(f"unknown class names {bad}")
+        return v
 
 
 class TrackingConfig(Section):
@@ -114,6 +282,13 @@ class AssociationConfig(Section):
                                     step=0.05)
     class_rule: Literal["equal", "semantic"] = Field(
         "equal", description="Class compatibility: 'equal' (paper) or 'semantic' (class-distribution similarity)")
+    min_visible_fraction: float = param(0.5, "An object is not expected when less than this fraction of its "
+                                             "projected 3D box lies inside the image (not in the paper)",
+                                        ge=0.0, le=1.0, step=0.05)
+    distance_weight: float = param(0.0, "Association score = IoU of sizes - weight * distance / max_distance "
+                                        "(paper 0: IoU only)", ge=0.0, le=10.0, step=0.05)
+    max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
+                            ge=0, le=100000, unit="points", step=100)
 
 
 class PersistenceConfig(Section):
@@ -129,6 +304,12 @@ class PersistenceConfig(Section):
                           step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
+    log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
+                                    ge=1.01, le=1e6, step=1.0)
+    confirm_updates: int = param(3, "Associations before a new object is reported in the map (paper 1)",
+                                 ge=1, le=100, step=1)
+    tentative_misses: int = param(2, "An object not yet confirmed is dropped after this many expected misses "
+                                     "in a row (not in the paper)", ge=1, le=1000, unit="frames", step=1)
 
 
 class SemanticsConfig(Section):
@@ -158,6 +339,87 @@ class SemanticsConfig(Section):
                           "box's: keeps a cup on a table from merging with the table (not in the paper)")
 
 
+class ObstaclesConfig(Section):
+    """Dense obstacle layer: TSDF of every frame's depth in an Open3D VoxelBlockGrid."""
+
+    enabled: bool = Field(False, description="Integrate depth into the dense obstacle (TSDF) layer")
+    voxel_size: float = param(0.04, "TSDF voxel edge", ge=0.005, le=1.0, unit="m", step=0.005, rebuild=True)
+    truncation: float = param(0.16, "TSDF truncation distance (a multiple of the voxel is used)", ge=0.01,
+                              le=5.0, unit="m", step=0.01)
+    max_depth: float = param(5.0, "Depth beyond this is not integrated", ge=0.1, le=50.0, unit="m", step=0.1)
+    stride: int = param(2, "Integrate every n-th pixel in each direction (1 = full resolution)", ge=1, le=8,
+                        unit="px", step=1)
+    exclude_dynamic: bool = Field(True, description="Leave out the pixels of dynamic detections so moving "
+                                                    "people do not smear into the obstacle map")
+    block_count: int = param(4000, "Voxel blocks (8^3 voxels each) reserved at start; the hash map grows "
+                                   "when full", ge=100, le=10**7, step=500, rebuild=True)
+    log_every: int = param(30, "Extract and hand out the obstacle points every n-th frame (0 = never)", ge=0,
+                           le=100000, unit="frames", step=1)
+
+
+class GridConfig(Section):
+    """Semantic grid map (logistics paper, eqs. 22-26)."""
+
+    enabled: bool = Field(False, description="Build the 2D semantic grid map")
+    resolution: float = param(0.1, "Cell edge tau of eq. 22", ge=0.01, le=5.0, unit="m", step=0.01, rebuild=True)
+    up_axis: Literal["z", "-z", "y", "-y"] = Field(
+        "z", description="Map-frame axis that points up (the grid is the plane across it)",
+        json_schema_extra={"rebuild": True})
+    entropy_low: float = param(0.25, "Cells whose normalised entropy H/log K is below this keep their arg-max",
+                               ge=0.0, le=1.0, step=0.01)
+    entropy_high: float = param(0.6, "Cells above this normalised entropy are 'unknown'; between the two the "
+                                     "same-surface neighbourhood decides", ge=0.0, le=1.0, step=0.01)
+    prior_weight: float = param(1.0, "Weight (in observations) of the uniform initial distribution of a cell",
+                                ge=0.0, le=1000.0, step=0.1)
+    neighbourhood: int = param(1, "Radius of adjacent cells considered for uncertain cells", ge=1, le=10,
+                               unit="cells", step=1)
+    height_tolerance: float = param(0.25, "Adjacent cells are the same surface when their top and bottom heights "
+                                          "differ by less than this", ge=0.0, le=10.0, unit="m", step=0.05)
+    include_dynamic: bool = Field(False, description="Also map the points of dynamic objects")
+    use_range_scan: bool = Field(True, description="Also map the labelled range-scan cones of the warehouse detector")
+    log_every: int = param(10, "Infer labels and hand out the grid image every n-th frame (0 = never)", ge=0,
+                           le=100000, unit="frames", step=1)
+
+
+class LayersConfig(Section):
+    obstacles: ObstaclesConfig = Field(default_factory=ObstaclesConfig)
+    grid: GridConfig = Field(default_factory=GridConfig)
+
+    @property
+    def enabled(self) -> bool:
+        """True when any layer is on (the pipeline then calls MapLayers.update)."""
+        return self.obstacles.enabled or self.grid.enabled
+
+
+class OdometryConfig(Section):
+    """Frame-to-frame RGB-D odometry for recordings without poses (``semmap_core.odometry``).
+
+    Open3D's tensor multi-scale odometry with the hybrid (photometric + geometric) term on
+    images reduced by ``downsample``; defaults measured on 7-Scenes (README "Recordings").
+    """
+
+    downsample: int = param(2, "Divide the image size by this before odometry (2: 640x480 -> 320x240)",
+                            ge=1, le=8, step=1, rebuild=True)
+    iterations_fine: int = param(10, "Gauss-Newton iterations at the finest pyramid level", ge=0, le=100,
+                                 step=1, rebuild=True)
+    iterations_mid: int = param(5, "Gauss-Newton iterations at the middle pyramid level", ge=0, le=100,
+                                step=1, rebuild=True)
+    iterations_coarse: int = param(3, "Gauss-Newton iterations at the coarsest pyramid level", ge=0, le=100,
+                                   step=1, rebuild=True)
+    method: Literal["hybrid", "intensity", "point_to_plane"] = Field(
+        "hybrid", description="Residual: hybrid photometric + geometric (default), photometric only, or ICP",
+        json_schema_extra={"rebuild": True})
+    depth_max: float = param(4.0, "Depth beyond this is ignored by odometry", ge=0.1, le=20.0, unit="m",
+                             step=0.1, rebuild=True)
+    depth_diff: float = param(0.07, "Largest depth difference of a correspondence", ge=0.001, le=1.0, unit="m",
+                              step=0.005, rebuild=True)
+    min_fitness: float = param(0.05, "Below this inlier fraction a step counts as failed and the camera is "
+                                     "assumed not to have moved", ge=0.0, le=1.0, step=0.01, rebuild=True)
+    keyframe_interval: int = param(5, "Frames are registered to a keyframe renewed every this many frames "
+                                      "(1 = to the previous frame); fewer chained steps, less drift",
+                                   ge=1, le=100, unit="frames", step=1, rebuild=True)
+
+
 class PipelineConfig(BaseModel):
     """The whole pipeline's parameters, one section per stage."""
 
@@ -169,7 +431,9 @@ class PipelineConfig(BaseModel):
     segmentation: SegmentationConfig = Field(default_factory=SegmentationConfig)
     association: AssociationConfig = Field(default_factory=AssociationConfig)
     persistence: PersistenceConfig = Field(default_factory=PersistenceConfig)
+    layers: LayersConfig = Field(default_factory=LayersConfig)
     semantics: SemanticsConfig = Field(default_factory=SemanticsConfig)
+    odometry: OdometryConfig = Field(default_factory=OdometryConfig)
 
     # ---- files -------------------------------------------------------------------------------
     @classmethod

@@ -93,16 +93,28 @@ def readers() -> list[tuple[str, str]]:
     return [(e.name, e.help) for e in _REGISTRY]
 
 
-def open_source(uri: str | Path, **options) -> Source:
-    """Open a recording by path or URI (``sim://office?seed=3``, ``realsense://``, a folder, a file)."""
+def open_source(uri: str | Path, poses: str = "auto", odometry=None, **options) -> Source:
+    """Open a recording by path or URI (``sim://office?seed=3``, ``realsense://``, a folder, a file).
+
+    ``poses``: "auto" (default) = the recording's poses, or RGB-D odometry when it has none
+    (``odometry`` is an ``OdometryConfig``); "recording" = only what the recording holds (maybe
+    none); "odometry" = odometry even when the recording has poses (to compare against them).
+    """
     from . import _load_builtin_readers
 
+    if poses not in ("auto", "recording", "odometry"):
+        raise ValueError(f"poses must be 'auto', 'recording' or 'odometry', got {poses!r}")
     _load_builtin_readers()
     text = str(uri)
     if "://" not in text and not Path(text).exists():
         raise RecordingError(text, "no such file or folder")
     for entry in _REGISTRY:
         if entry.matches(text):
-            return entry.open(text, **options)
+            src = entry.open(text, **options)
+            if poses == "odometry" or (poses == "auto" and not src.has_poses):
+                from ..odometry import OdometrySource
+
+                src = OdometrySource(src, odometry)
+            return src
     raise RecordingError(text, "not a recording semmap can read; readers: "
                          + ", ".join(f"{e.name} ({e.help})" for e in _REGISTRY))

@@ -1,0 +1,258 @@
+"""Core stages: SORT ms per frame over every MOT15 sequence (anchor: the reference SORT, 0.50 ms per
+frame) and segmentation ms per detection box on 7-Scenes frames, side by side with Open3D's
+``voxel_down_sample`` + ``cluster_dbscan`` on the same points in the same run (anchor: Open3D median
+0.53 ms per YOLOX box).
+
+Boxes come from ``semmap_core.detectors.yolox`` when that module exists, else from the shared
+YOLOX-Nano ONNX model run here (minimal decode, benchmark only). The data is found through
+``SEMMAP_SHARED`` (default: ``../shared`` beside the project).
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from semmap_app.benchmarks import Figure, median_p95
+
+AREA = "core_stages"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _shared() -> Path | None:
+    p = Path(os.environ.get("SEMMAP_SHARED", ROOT.parent / "shared"))
+    return p if p.is_dir() else None
+
+
+# ---- SORT -----------------------------------------------------------------------------------------
+def _mot_frames(shared: Path) -> list[list[np.ndarray]]:
+    seqs = []
+    for det in sorted((shared / "oracles" / "mot15-detections").glob("*/det.txt")):
+        d = np.loadtxt(det, delimiter=",", ndmin=2)
+        fr = d[:, 0].astype(int)
+        order = np.argsort(fr, kind="stable")
+        d, fr = d[order], fr[order]
+        b = np.searchsorted(fr, np.arange(1, fr.max() + 2))
+        frames = []
+        for i in range(fr.max()):
+            x = d[b[i]:b[i + 1], 2:7].copy()
+            x[:, 2:4] += x[:, :2]
+            frames.append(x)
+        seqs.append(frames)
+    return seqs
+
+
+def _bench_sort(shared: Path, quick: bool) -> list[Figure]:
+    from semmap_core.config import TrackingConfig
+    from semmap_core.frame import Detection
+    from semmap_core.tracking import Sort
+
+    seqs = _mot_frames(shared)
+    if quick:
+        seqs = [s[:60] for s in seqs[:2]]
+    arr_ms, det_ms = [], []
+    cpu = 0.0
+    for frames in seqs:
+        dets = [[Detection(box=r[:4], score=float(r[4]), class_id=0, source="mot") for r in f] for f in frames]
+        t = Sort(TrackingConfig())
+        c0 = time.process_time()
+        for f in frames:
+            t0 = time.perf_counter()
+            t.update_arrays(f)
+            arr_ms.append((time.perf_counter() - t0) * 1e3)
+        cpu += time.process_time() - c0
+        t = Sort(TrackingConfig())
+        for f in dets:
+            t0 = time.perf_counter()
+            t.update(f)
+            det_ms.append((time.perf_counter() - t0) * 1e3)
+    n = len(arr_ms)
+    mean = float(np.sum(arr_ms) / n)
+    note = f"{n} MOT15 frames, {len(seqs)} sequences"
+    figs = median_p95(AREA, "sort update_arrays per frame", arr_ms, note)
+    cpu_ms = cpu * 1e3 / n
+    figs.append(Figure(AREA, "sort update_arrays mean per frame (wall)", mean, "ms", note + " (total / frames)"))
+    figs.append(Figure(AREA, "sort update_arrays mean per frame (CPU time)", cpu_ms, "ms",
+                       "process CPU time / frames: robust to other processes sharing the cores"))
+    figs.append(Figure(AREA, "sort speed-up vs reference 0.50 ms/frame (wall mean)", 0.50 / mean, "x",
+                       "anchor measured by the lead as total / frames"))
+    figs.append(Figure(AREA, "sort speed-up vs reference 0.50 ms/frame (median)", 0.50 / float(np.median(arr_ms)), "x", ""))
+    figs += median_p95(AREA, "sort update(Detection) per frame", det_ms, "pipeline entry point, same frames")
+    return figs
+
+
+# ---- segmentation ---------------------------------------------------------------------------------
+def _load_7scenes(shared: Path, indices: list[int]):
+    import cv2
+
+    from semmap_core.frame import Frame, Intrinsics
+
+    root = shared / "data" / "7scenes-redkitchen" / "frames"
+    intr = Intrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
+    frames = []
+    for i in indices:
+        bgr = cv2.imread(str(root / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
+        raw = cv2.imread(str(root / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        if bgr is None or raw is None:
+            continue
+        depth = raw.astype(np.float32) / 1000.0
+        depth[raw == 65535] = 0.0  # 7-Scenes marks invalid depth with 65535
+        frames.append(Frame(index=i, timestamp=i / 30.0, rgb=bgr[:, :, ::-1].copy(), depth=depth, intrinsics=intr))
+    return frames
+
+
+class _OnnxYolox:
+    """Minimal YOLOX-Nano run (preprocessing and decode as in shared/README.md), benchmark only."""
+
+    def __init__(self, model: Path, conf: float, nms: float):
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        self.sess = ort.InferenceSession(str(model), so, providers=["CPUExecutionProvider"])
+        self.conf, self.nms = conf, nms
+        grids, strides = [], []
+        for s in (8, 16, 32):
+            n = 416 // s
+            yy, xx = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+            grids.append(np.stack([xx.ravel(), yy.ravel()], 1))
+            strides.append(np.full(n * n, s))
+        self.grid = np.concatenate(grids).astype(np.float32)
+        self.stride = np.concatenate(strides).astype(np.float32)[:, None]
+
+    def boxes(self, frame) -> list[np.ndarray]:
+        import cv2
+
+        bgr = frame.rgb[:, :, ::-1]
+        h, w = bgr.shape[:2]
+        r = min(416 / h, 416 / w)
+        canvas = np.full((416, 416, 3), 114, dtype=np.uint8)
+        canvas[:int(h * r), :int(w * r)] = cv2.resize(bgr, (int(w * r), int(h * r)))
+        x = canvas.transpose(2, 0, 1)[None].astype(np.float32)
+        out = self.sess.run(None, {self.sess.get_inputs()[0].name: x})[0][0]
+        xy = (out[:, :2] + self.grid) * self.stride
+        wh = np.exp(out[:, 2:4]) * self.stride
+        cls = out[:, 5:].argmax(1)
+        score = out[:, 4] * out[np.arange(len(out)), 5 + cls]
+        keep = score >= self.conf
+        xy, wh, cls, score = xy[keep], wh[keep], cls[keep], score[keep]
+        xyxy = np.concatenate([xy - wh / 2, xy + wh / 2], 1) / r
+        result = []
+        for c in np.unique(cls):
+            m = np.flatnonzero(cls == c)
+            idx = cv2.dnn.NMSBoxes(np.c_[xyxy[m, :2], xyxy[m, 2:] - xyxy[m, :2]].tolist(),
+                                   score[m].tolist(), self.conf, self.nms)
+            result += [xyxy[m[i]] for i in np.asarray(idx).ravel()]
+        return result
+
+
+def _detection_boxes(shared: Path, frames) -> tuple[list[list[np.ndarray]], str]:
+    from semmap_core.config import PipelineConfig
+
+    cfg = PipelineConfig()
+    try:
+        mod = importlib.import_module("semmap_core.detectors.yolox")
+    except ModuleNotFoundError:
+        mod = None
+    if mod is not None:
+        cfg2 = cfg.model_copy(deep=True)
+        model = shared / "models" / "yolox-nano" / "yolox_nano.onnx"
+        if not cfg2.detectors.yolox.model and model.is_file():
+            cfg2.detectors.yolox.model = str(model)
+        try:
+            det = mod.create(cfg2)
+            out = [[np.asarray(d.box, float) for d in det.detect(f)] for f in frames]
+            det.close()
+            return out, "YOLOX boxes from semmap_core.detectors.yolox"
+        except Exception as exc:  # noqa: BLE001 - fall back to the local run, say so in the note
+            note = f"detectors.yolox failed ({type(exc).__name__}); "
+    else:
+        note = ""
+    y = _OnnxYolox(shared / "models" / "yolox-nano" / "yolox_nano.onnx", cfg.detectors.yolox.confidence,
+                   cfg.detectors.yolox.nms_iou)
+    return [y.boxes(f) for f in frames], note + "YOLOX-Nano boxes from the shared ONNX model (benchmark's own decode)"
+
+
+def _o3d_seg(pts: np.ndarray, leaf: float, tol: float) -> float:
+    """Open3D voxel_down_sample + cluster_dbscan(min_points=1) (= single linkage, as a partition);
+    returns the seconds spent in those two calls alone, without the numpy -> Open3D copy."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    t0 = time.perf_counter()
+    down = pc.voxel_down_sample(leaf)
+    down.cluster_dbscan(eps=tol, min_points=1)
+    return time.perf_counter() - t0
+
+
+def _ours_seg(pts: np.ndarray, leaf: float, tol: float):
+    from semmap_core.segmentation import _cluster_labels, _voxelize
+
+    cent = _voxelize(pts, leaf)[0]
+    return _cluster_labels(cent, tol)
+
+
+def _bench_segmentation(shared: Path, quick: bool) -> list[Figure]:
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors.base import Detection
+    from semmap_core.geometry import backproject
+    from semmap_core.segmentation import Segmenter
+
+    indices = list(range(0, 400, 40 if quick else 8))
+    frames = _load_7scenes(shared, indices)
+    boxes, source = _detection_boxes(shared, frames)
+    cfg = PipelineConfig().segmentation
+    seg = Segmenter(cfg)
+    leaf, tol = cfg.voxel_size, cfg.cluster_tolerance
+    reps = 1 if quick else 3
+    ours, o3d_ms, o3d_core, full, npts, ratios = [], [], [], [], [], []
+    for f, bs in zip(frames, boxes):
+        for b in bs:
+            pts, _ = backproject(f.depth, f.intrinsics, b)
+            if len(pts) == 0:
+                continue
+            npts.append(len(pts))
+            a, o, oc, s = [], [], [], []
+            for _ in range(reps):  # interleaved, so both see the same machine load
+                t0 = time.perf_counter()
+                _ours_seg(pts, leaf, tol)
+                t1 = time.perf_counter()
+                oc.append(_o3d_seg(pts, leaf, tol))
+                t2 = time.perf_counter()
+                seg.segment_one(f, Detection(box=b, score=1.0, class_id=0, source="bench"))
+                t3 = time.perf_counter()
+                a.append(t1 - t0)
+                o.append(t2 - t1)
+                s.append(t3 - t2)
+            ours.append(np.median(a) * 1e3)
+            o3d_ms.append(np.median(o) * 1e3)
+            o3d_core.append(np.median(oc) * 1e3)
+            full.append(np.median(s) * 1e3)
+            ratios.append(o3d_ms[-1] / ours[-1])
+    if not ours:
+        return [Figure(AREA, "segmentation", float("nan"), "ms", "no boxes with depth")]
+    note = f"{len(ours)} boxes on {len(frames)} 7-Scenes frames, median {int(np.median(npts))} points/box; {source}"
+    figs = median_p95(AREA, "segmentation voxel+cluster per box (ours, PCL semantics)", ours, note)
+    figs += median_p95(AREA, "segmentation voxel+cluster per box (Open3D, same points)", o3d_ms,
+                       "voxel_down_sample + cluster_dbscan(min_points=1), incl. numpy->Open3D copy")
+    figs += median_p95(AREA, "segmentation voxel+cluster per box (Open3D without the copy)", o3d_core,
+                       "the two Open3D calls alone (lower bound for Open3D)")
+    figs.append(Figure(AREA, "segmentation speed-up vs Open3D without the copy (ratio of medians)",
+                       float(np.median(o3d_core) / np.median(ours)), "x", ""))
+    figs.append(Figure(AREA, "segmentation speed-up vs Open3D (ratio of medians)",
+                       float(np.median(o3d_ms) / np.median(ours)), "x", "measured side by side in this run"))
+    figs.append(Figure(AREA, "segmentation speed-up vs Open3D (median of per-box ratios)",
+                       float(np.median(ratios)), "x", ""))
+    figs += median_p95(AREA, "segmentation full segment_one per box", full,
+                       "back-projection + voxel + clusters + eq. 1 + box")
+    return figs
+
+
+def run(quick: bool) -> list[Figure]:
+    shared = _shared()
+    if shared is None:
+        return [Figure(AREA, "skipped", float("nan"), "", "shared data folder not found (set SEMMAP_SHARED)")]
+    return _bench_sort(shared, quick) + _bench_segmentation(shared, quick)

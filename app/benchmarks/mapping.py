@@ -1,0 +1,135 @@
+"""Mapping core speed: tracking + segmentation + map update per frame on ``sim://office`` (sim
+detectors, detector and fusion time excluded), and the map update at 5,000 vs 100 objects on
+``sim://stress``.
+
+The size comparison replays the same frames and the same segments into two maps that differ only
+in how many objects they already hold: the ~100 objects nearest the camera path (everything the
+camera can see on these frames) or every object of the stress scene (5,000+). With the spatial
+index the extra objects, all out of view, should not cost anything; the target is a ratio <= 2.
+"""
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+
+from semmap_app.benchmarks import Figure, median_p95
+
+AREA = "mapping"
+
+
+def _frames(uri: str, n: int):
+    from semmap_core.sources import open_source
+
+    src = open_source(uri)
+    out = []
+    for f in src:
+        out.append(f)
+        if len(out) >= n:
+            break
+    src.close()
+    return out
+
+
+def _detect_all(frames, cfg):
+    from semmap_core.detectors import build_detectors
+    from semmap_core.fusion import fuse
+
+    dets = build_detectors("sim,sim-motion", cfg)
+    out = []
+    for f in frames:
+        out.append(fuse({d.name: d.detect(f) for d in dets}, cfg.fusion))
+    for d in dets:
+        d.close()
+    return out
+
+
+def _core_stages(quick: bool) -> list[Figure]:
+    from semmap_core.config import PipelineConfig
+    from semmap_core.object_map import ObjectMap
+    from semmap_core.segmentation import Segmenter
+    from semmap_core.tracking import Sort
+
+    n = 60 if quick else 450
+    cfg = PipelineConfig()
+    frames = _frames(f"sim://office?seed=11&frames={n}", n)
+    fused = _detect_all(frames, cfg)
+    sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
+    tr, sg, mp, tot, ndet = [], [], [], [], []
+    for f, dets in zip(frames, fused):
+        t0 = time.perf_counter()
+        tracked = sort.update(dets)
+        t1 = time.perf_counter()
+        segs = seg.segment(f, tracked)
+        t2 = time.perf_counter()
+        omap.update(segs, f)
+        t3 = time.perf_counter()
+        tr.append((t1 - t0) * 1e3)
+        sg.append((t2 - t1) * 1e3)
+        mp.append((t3 - t2) * 1e3)
+        tot.append((t3 - t0) * 1e3)
+        ndet.append(len(dets))
+    note = (f"sim://office seed 11, {len(frames)} frames {frames[0].intrinsics.width}x{frames[0].intrinsics.height}, "
+            f"median {np.median(ndet):.0f} (max {max(ndet)}) detections/frame")
+    figs = median_p95(AREA, "tracking", tr, note) + median_p95(AREA, "segmentation", sg, note)
+    figs += median_p95(AREA, "map update", mp, note)
+    figs += median_p95(AREA, "tracking+segmentation+map", tot, note + "; target median <= 5 ms")
+    return figs
+
+
+def _map_size(quick: bool) -> list[Figure]:
+    from semmap_core.config import PipelineConfig
+    from semmap_core.object_map import ObjectMap, _Det
+    from semmap_core.segmentation import Segmenter
+    from semmap_core.tracking import Sort
+
+    n = 40 if quick else 150
+    cfg = PipelineConfig()
+    frames = _frames(f"sim://stress?seed=2&frames={n}", n)
+    fused = _detect_all(frames, cfg)
+    sort, seg = Sort(cfg.tracking), Segmenter(cfg.segmentation)
+    segments = [seg.segment(f, sort.update(d)) for f, d in zip(frames, fused)]
+
+    truth = frames[0].truth
+    keep = ~truth.dynamic
+    centers, sizes, classes = truth.centers[keep], truth.sizes[keep], truth.class_ids[keep]
+    cams = np.array([f.world_from_camera[:3, 3] for f in frames])
+    # distance of each object to the camera path: the 100 nearest are the ones these frames see
+    d = np.min(np.linalg.norm(centers[:, None, :2] - cams[None, :, :2], axis=2), axis=1)
+    near = np.argsort(d)[:100]
+
+    def build(idx) -> ObjectMap:
+        from semmap_core.frame import Detection
+
+        m = ObjectMap(cfg)
+        for k in idx:
+            det = Detection(np.zeros(4), 0.9, int(classes[k]), "truth")
+            o = m._create(_Det(det, centers[k].astype(float), sizes[k].astype(float),
+                               np.empty((0, 3), np.float32)), 0.0)
+            o.updates = cfg.persistence.confirm_updates  # reported like any confirmed object
+            m._touch_view(o)
+        return m
+
+    maps = {100: build(near), len(centers): build(np.arange(len(centers)))}
+    med = {}
+    figs = []
+    # Interleave the two so that machine load affects both alike.
+    runs = {k: copy.deepcopy(m) for k, m in maps.items()}
+    times = {k: [] for k in maps}
+    for f, s in zip(frames, segments):
+        for k, m in runs.items():
+            t0 = time.perf_counter()
+            m.update(s, f)
+            times[k].append((time.perf_counter() - t0) * 1e3)
+    for k, ms in times.items():
+        med[k] = float(np.median(ms))
+        figs += median_p95(AREA, f"map update, {k} objects", ms, f"sim://stress seed 2, {len(frames)} frames")
+    big = max(med)
+    figs.append(Figure(AREA, f"map update {big} / 100 objects", med[big] / med[100], "x",
+                       "same frames and segments; target <= 2"))
+    return figs
+
+
+def run(quick: bool) -> list[Figure]:
+    return _core_stages(quick) + _map_size(quick)

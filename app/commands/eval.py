@@ -1,0 +1,117 @@
+"""``semmap eval RECORDING``: run the mapper on a simulated recording and score it against the
+truth (or, with ``--map``, score a saved map file)."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from semmap_app.cli import cli
+from semmap_core.config import PipelineConfig
+from semmap_core.errors import SemmapError
+
+KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts", "ghosts_ever",
+        "static_lost", "id_switches", "dynamic_coverage", "trajectory_error_m", "duplicates",
+        "parts_merged", "matched", "map_objects", "true_objects", "frames")
+
+
+def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_frames: int | None = None,
+                       export_map: Path | None = None, progress=None) -> dict:
+    """Mapper + evaluator over a ``sim://`` recording; returns the summary (+ per-frame scores)."""
+    from semmap_core.detectors import build_detectors
+    from semmap_core.evaluation import Evaluator
+    from semmap_core.pipeline import Pipeline
+    from semmap_core.sources import open_source
+
+    src = open_source(uri)
+    n = len(src) if max_frames is None else min(len(src), max_frames)
+    pipe = Pipeline(config, build_detectors(detectors, config))
+    ev = Evaluator()
+    render_ms, total_ms = [], []
+    try:
+        it = iter(src)
+        for i in range(n):
+            t0 = time.perf_counter()
+            frame = next(it)
+            t1 = time.perf_counter()
+            result = pipe.process(frame)
+            ev.add(result)
+            render_ms.append((t1 - t0) * 1e3)
+            total_ms.append(result.timings_ms.get("total", 0.0))
+            if progress is not None:
+                progress(i + 1, n)
+        if export_map is not None:
+            pipe.export_map(export_map, {"recording": uri})
+    finally:
+        pipe.close()
+        src.close()
+    out = ev.summary()
+    out["per_frame"] = ev.per_frame
+    out["render_ms_median"] = float(sorted(render_ms)[len(render_ms) // 2]) if render_ms else None
+    out["pipeline_ms_median"] = float(sorted(total_ms)[len(total_ms) // 2]) if total_ms else None
+    return out
+
+
+def score_saved_map(uri: str, map_path: Path) -> dict:
+    """Score a map file against the truth of the recording it was made from."""
+    from semmap_core.evaluation import score_map
+    from semmap_core.map_io import read_map
+    from semmap_core.sim import Simulator
+    from semmap_core.sources.simulated import parse_sim_uri
+
+    doc = read_map(map_path)
+    kw = parse_sim_uri(uri)
+    # The observation history only needs the instance image: render it small (the evaluation's
+    # thresholds are fractions of the image, so they do not depend on the size).
+    kw.update(width=160, height=120, noise=False)
+    sim = Simulator(**kw)
+    frames = int(doc.get("frames") or len(sim)) or len(sim)
+    truths = [sim.render(i).truth for i in range(min(frames, len(sim)))]
+    return score_map(doc, truths, observed_all=False)
+
+
+@cli.command("eval", rich_help_panel="Measure")
+def eval_cmd(
+    recording: str = typer.Argument("sim://office", help="A simulated recording, e.g. sim://office?seed=3&frames=900"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics (and per-frame scores) here"),
+    map_file: Optional[Path] = typer.Option(None, "--map", help="Score this saved map (JSON) instead of running the mapper"),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="Pipeline config (.toml/.yaml/.json)"),
+    detectors: str = typer.Option("sim,sim-motion", "--detectors", help="Detectors the mapper runs"),
+    frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Evaluate only the first N frames"),
+    export_map: Optional[Path] = typer.Option(None, "--export-map", help="Also save the final map (JSON)"),
+) -> None:
+    """Score the object map against the simulator's ground truth and print the metrics."""
+    if not recording.startswith("sim://"):
+        raise SemmapError(f"{recording}: evaluation needs ground truth, i.e. a simulated recording (sim://...)")
+    console = Console()
+    if map_file is not None:
+        summary = score_saved_map(recording, map_file)
+    else:
+        try:
+            import semmap_core.pipeline  # noqa: F401
+        except ImportError:
+            raise SemmapError("the mapper (semmap_core.pipeline) is not available; score a saved map with --map") from None
+        cfg = PipelineConfig.load(config_file) if config_file else PipelineConfig()
+        with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      console=console, transient=True) as prog:
+            task = prog.add_task("eval", total=None)
+            summary = evaluate_recording(recording, cfg, detectors, frames, export_map,
+                                         lambda i, n: prog.update(task, completed=i, total=n))
+    table = Table(title=f"semmap eval {recording}" + (f" --map {map_file}" if map_file else ""))
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for k in KEYS:
+        v = summary.get(k)
+        table.add_row(k, "n/a" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v)))
+    console.print(table)
+    if json_out is not None:
+        from semmap_core.io_utils import atomic_write_text
+
+        atomic_write_text(json_out, json.dumps({"recording": recording, **summary}, indent=1, default=float))
+        console.print(f"metrics written to {json_out}")

@@ -1,0 +1,254 @@
+"""``semmap run RECORDING`` and ``semmap demo``: the whole pipeline on a recording, every stage
+streamed to Rerun, with a progress bar, a summary, and the map exported at the end."""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from semmap_app.cli import cli
+from semmap_core.config import PipelineConfig
+from semmap_core.errors import SemmapError
+
+log = logging.getLogger("semmap.run")
+DEMO_RECORDING = "sim://office"
+
+
+def default_detectors(uri: str) -> str:
+    """Simulated recordings come with simulated detectors; everything else gets the paper's pair."""
+    return "sim,sim-motion" if str(uri).startswith("sim://") else "yolox,motion"
+
+
+@dataclass
+class RunOptions:
+    recording: str
+    detectors: str | None = None
+    model: Path | None = None
+    config: Path | None = None
+    frames: str | None = None
+    save: Path | None = None
+    serve: bool = False
+    spawn: bool = False
+    connect: str | None = None
+    export_map: Path | None = None
+    realtime: bool = False
+    images: bool = True
+    web_port: int = 0
+    grpc_port: int = 0
+    quiet: bool = False
+    wait: bool = True  # with --serve: keep serving after the run until Ctrl-C
+
+
+@dataclass
+class RunOutcome:
+    stats: Any
+    runner: Any
+    viewer: Any
+    summary: dict
+
+
+def load_config(opts: RunOptions) -> PipelineConfig:
+    cfg = PipelineConfig.load(opts.config) if opts.config else PipelineConfig()
+    if opts.model is not None:
+        if not Path(opts.model).is_file():
+            raise SemmapError(f"--model {opts.model}: no such file")
+        cfg = cfg.with_value("detectors.yolox.model", str(opts.model))
+    return cfg
+
+
+def execute(opts: RunOptions, *, console: Console | None = None, store: Any = None, playback: Any = None,
+            hold_at_end: bool = False, on_start: Callable[[Any], None] | None = None,
+            runner_options: dict | None = None) -> RunOutcome:
+    """Run the pipeline on ``opts.recording`` with the chosen sinks. ``store`` / ``playback``
+    (a ParamStore and PlaybackControl) let the tuning panel drive the run; ``on_start(runner)``
+    is called once the runner exists (before the first frame)."""
+    from semmap_core.detectors import build_detectors
+    from semmap_core.pipeline import Pipeline
+    from semmap_core.sources import open_source
+
+    from semmap_app.param_store import ParamStore
+    from semmap_app.rerun_logger import RerunLogger, Viewer
+    from semmap_app.runner import FrameRange, Runner
+
+    console = console or Console()
+    rng = FrameRange.parse(opts.frames)
+    cfg = store.config if store is not None else load_config(opts)
+    store = store if store is not None else ParamStore(cfg)
+    names = opts.detectors or default_detectors(opts.recording)
+    source = open_source(opts.recording)
+    pipeline = None
+    viewer = None
+    try:
+        pipeline = Pipeline(cfg, build_detectors(names, cfg))
+        viewer = Viewer(save=str(opts.save) if opts.save else None, serve=opts.serve, spawn=opts.spawn,
+                        connect=opts.connect, web_port=opts.web_port, grpc_port=opts.grpc_port)
+        logger = RerunLogger(viewer.rec, images=opts.images) if viewer.enabled else None
+        if viewer.url:
+            console.print(f"[bold]web viewer:[/] {viewer.url}", highlight=False, soft_wrap=True)
+        elif not viewer.enabled and not opts.quiet:
+            console.print("no viewer sink: pass --save OUT.rrd, --serve, --spawn or --connect to see the stages",
+                          style="dim")
+        sinks = [logger.log] if logger else []
+
+        def text(message: str, level: str, frame: int, t: float) -> None:
+            if level in ("WARN", "ERROR"):
+                log.warning(message)
+            if logger:
+                logger.text(message, level=level, frame=frame, time_s=t)
+
+        runner = Runner(source, pipeline, reopen=lambda: open_source(opts.recording), frames=rng, sinks=sinks,
+                        text_sink=text, store=store, playback=playback, realtime=opts.realtime,
+                        hold_at_end=hold_at_end, **(runner_options or {}))
+        if on_start:
+            on_start(runner)
+        n = len(source)
+        total = None
+        if n:
+            end = n if rng.end is None else min(rng.end, n)
+            total = max(0, end - rng.start)
+        try:
+            if opts.quiet:
+                runner.run()
+            else:
+                with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                              TextColumn("{task.fields[fps]:5.1f} frames/s"), TextColumn("{task.fields[info]}"),
+                              TimeElapsedColumn(), console=console, transient=False) as bar:
+                    task = bar.add_task(Path(opts.recording).name or opts.recording, total=total, fps=0.0, info="")
+
+                    def progress(r: Runner) -> None:
+                        s = r.stats
+                        info = f"{s.objects} objects ({s.dynamic} dynamic)"
+                        if s.dropped:
+                            info += f", {s.dropped} dropped"
+                        if s.skipped:
+                            info += f", {len(s.skipped)} skipped"
+                        bar.update(task, completed=s.frames + len(s.skipped) + s.dropped, fps=s.recent_fps or s.fps, info=info)
+
+                    runner.run(progress)
+        finally:
+            # Also after Ctrl-C or a failure: the map of the frames processed so far is written.
+            if opts.export_map is not None and pipeline is not None:
+                pipeline.export_map(opts.export_map, extra={
+                    "recording": str(opts.recording), "detectors": names,
+                    "skipped_frames": [vars(s) for s in runner.stats.skipped],
+                    "dropped_frames": runner.stats.dropped, "interrupted": runner.stats.interrupted})
+        summary = make_summary(runner)
+        if not opts.quiet:
+            print_summary(console, summary, opts)
+        if viewer.url and opts.wait and not runner.stats.interrupted:
+            console.print(f"serving the web viewer at {viewer.url} — Ctrl-C to stop", highlight=False)
+            try:
+                while True:
+                    time.sleep(0.5)
+            except KeyboardInterrupt:
+                pass
+        return RunOutcome(runner.stats, runner, viewer, summary)
+    finally:
+        if viewer is not None:
+            viewer.close()  # writes the .rrd footer: the file is valid after Ctrl-C too
+        if pipeline is not None:
+            pipeline.close()
+        source.close()
+
+
+def make_summary(runner: Any) -> dict:
+    s = runner.stats
+    res = runner.last_result
+    objs = res.objects if res is not None else []
+    dyn = sum(1 for o in objs if o.dynamic)
+    return {"frames": s.frames, "seconds": s.elapsed, "fps": s.fps, "objects": len(objs),
+            "static": len(objs) - dyn, "dynamic": dyn, "deleted": s.deleted,
+            "skipped": len(s.skipped), "dropped": s.dropped, "interrupted": s.interrupted,
+            "stage_ms": s.stage_ms()}
+
+
+def print_summary(console: Console, summary: dict, opts: RunOptions) -> None:
+    head = (f"{summary['frames']} frames in {summary['seconds']:.1f} s ({summary['fps']:.1f} frames/s); "
+            f"{summary['objects']} objects ({summary['static']} static, {summary['dynamic']} dynamic), "
+            f"{summary['deleted']} deleted; {summary['skipped']} frames skipped, {summary['dropped']} dropped")
+    if summary["interrupted"]:
+        head = "interrupted: " + head
+    console.print(head, highlight=False)
+    table = Table(title="per-stage time (ms)")
+    for col in ("stage", "mean", "median", "p95"):
+        table.add_column(col, justify="left" if col == "stage" else "right")
+    for stage, v in summary["stage_ms"].items():
+        table.add_row(stage, f"{v['mean']:.1f}", f"{v['median']:.1f}", f"{v['p95']:.1f}")
+    console.print(table)
+    for label, path in (("recording", opts.save), ("map", opts.export_map)):
+        if path:
+            console.print(f"{label} written to {path}", highlight=False)
+
+
+def _sink_default(opts: RunOptions, console: Console, *, demo: bool) -> None:
+    """No sink chosen: the native viewer where there is a display; for the demo on a headless
+    machine the web viewer; tests (SEMMAP_NO_VIEWER) never open one."""
+    from semmap_app.rerun_logger import has_display
+
+    if opts.save or opts.serve or opts.spawn or opts.connect or os.environ.get("SEMMAP_NO_VIEWER"):
+        return
+    if has_display():
+        opts.spawn = True
+    elif demo:
+        opts.serve = True
+        console.print("no display: serving the web viewer instead (or pass --save OUT.rrd)", style="dim")
+
+
+def _finish(outcome: RunOutcome) -> None:
+    if outcome.stats.interrupted:
+        raise typer.Exit(130)
+
+
+_SINKS = "Viewer sinks"
+
+
+@cli.command(rich_help_panel="Map")
+def run(
+    recording: str = typer.Argument(..., help="A .bag/.db3, a TUM / 7-Scenes / manifest folder, sim://..., or realsense:// (live)"),
+    detectors: Optional[str] = typer.Option(None, "--detectors", "-d",
+                                            help="Comma-separated detectors (default: sim,sim-motion for sim://, else yolox,motion)"),
+    model: Optional[Path] = typer.Option(None, "--model", help="YOLOX ONNX model file (default: the model cache)"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="Pipeline config (.toml, .yaml, .json)"),
+    frames: Optional[str] = typer.Option(None, "--frames", help="Frame indices START:END (END exclusive), e.g. 0:100"),
+    save: Optional[Path] = typer.Option(None, "--save", help="Write the Rerun recording to this .rrd", rich_help_panel=_SINKS),
+    serve: bool = typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 (URL printed)", rich_help_panel=_SINKS),
+    spawn: bool = typer.Option(False, "--spawn", help="Open the native Rerun viewer", rich_help_panel=_SINKS),
+    connect: Optional[str] = typer.Option(None, "--connect", help="Stream to a running viewer: PORT, HOST:PORT or rerun+http://.../proxy",
+                                          rich_help_panel=_SINKS),
+    web_port: int = typer.Option(0, "--web-port", help="Port of the web viewer with --serve (0: a free one)", rich_help_panel=_SINKS),
+    export_map: Optional[Path] = typer.Option(None, "--export-map", help="Write the final map (and deleted objects) as JSON"),
+    realtime: bool = typer.Option(False, "--realtime", help="Play at recording speed; drop frames (keeping the newest) when behind"),
+    images: bool = typer.Option(True, "--images/--no-images", help="Log colour and depth images to Rerun"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
+) -> None:
+    """Run detectors, fusion, tracking, segmentation and the object map on a recording, streaming every stage to Rerun."""
+    console = Console()
+    opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
+                      realtime, images, web_port, quiet=quiet)
+    _sink_default(opts, console, demo=False)
+    _finish(execute(opts, console=console))
+
+
+@cli.command(rich_help_panel="Map")
+def demo(
+    save: Optional[Path] = typer.Option(None, "--save", help="Write the Rerun recording to this .rrd instead of opening a viewer"),
+    frames: Optional[str] = typer.Option(None, "--frames", help="Frame indices START:END of the simulated recording"),
+    serve: bool = typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 (URL printed)"),
+    spawn: bool = typer.Option(False, "--spawn", help="Open the native Rerun viewer"),
+    connect: Optional[str] = typer.Option(None, "--connect", help="Stream to a running viewer"),
+    export_map: Optional[Path] = typer.Option(None, "--export-map", help="Write the final map as JSON"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
+) -> None:
+    """The main job on the built-in simulated office (no download, no model): simulated detectors, full map, Rerun viewer."""
+    console = Console()
+    opts = RunOptions(DEMO_RECORDING, None, None, None, frames, save, serve, spawn, connect, export_map, quiet=quiet)
+    _sink_default(opts, console, demo=True)
+    _finish(execute(opts, console=console))

@@ -1,0 +1,415 @@
+"""Streams one ``FrameResult`` per frame to Rerun: every stage of the pipeline, on the ``frame``
+timeline and the recording's own ``time``.
+
+The logger reads only the FrameResult (semmap_core.results), never the stages. It is given an
+explicit ``rr.RecordingStream`` (no global Rerun state) and is used from one thread only (the
+runner's logger thread): Rerun's current time is per thread.
+
+Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these paths):
+
+- ``world/camera``                       Transform3D, world_from_camera
+- ``world/camera/image``                 Pinhole (RDF = OpenCV optical frame)
+- ``world/camera/image/rgb``             colour (JPEG-encoded: keeps .rrd files and memory small)
+- ``world/camera/image/depth``           depth (PNG uint16 mm, EncodedDepthImage)
+- ``world/camera/image/detections/<d>``  Boxes2D, raw boxes of detector <d>
+- ``world/camera/image/fused``           Boxes2D after fusion
+- ``world/camera/image/tracked``         Boxes2D labelled with SORT track ids
+- ``world/camera/segments/chosen``       Points3D, the chosen cluster of each detection
+- ``world/camera/segments/rejected``     Points3D, the other clusters (dimmer, smaller)
+- ``world/camera/segments/boxes``        Boxes3D around each chosen cluster (camera frame)
+- ``world/map/objects``                  Boxes3D, the object map (static: class colour, dynamic: red)
+- ``world/map/trajectories``             LineStrips3D of the dynamic objects in the map
+- ``world/map/departed/<id>``            LineStrips3D of a deleted dynamic object's path (logged once)
+- ``world/camera_path/<k>``              LineStrips3D of the camera, in pieces of CAMERA_PATH_PIECE
+- ``timings/<stage>``                    Scalars, ms per stage
+- ``counts/<what>``                      Scalars, object and detection counts
+- ``log/warnings``, ``log/events``       TextLog
+
+Objects are logged as one batch per frame, so an object the map deleted is gone from the next
+frame's batch: that is how "cleared when deleted" shows (and the deletion is a text event).
+"""
+from __future__ import annotations
+
+import colorsys
+import cv2
+import numpy as np
+import rerun as rr
+
+from semmap_core.classes import CLASS_NAMES, class_color
+from semmap_core.frame import NO_TRACK, Detection, Intrinsics
+from semmap_core.results import FrameResult, ObjectView
+
+CAMERA = "world/camera"
+IMAGE = "world/camera/image"
+RGB = f"{IMAGE}/rgb"
+DEPTH = f"{IMAGE}/depth"
+DETECTIONS = f"{IMAGE}/detections"
+FUSED = f"{IMAGE}/fused"
+TRACKED = f"{IMAGE}/tracked"
+SEGMENTS = f"{CAMERA}/segments"
+CHOSEN = f"{SEGMENTS}/chosen"
+REJECTED = f"{SEGMENTS}/rejected"
+SEGMENT_BOXES = f"{SEGMENTS}/boxes"
+OBJECTS = "world/map/objects"
+TRAJECTORIES = "world/map/trajectories"
+DEPARTED = "world/map/departed"
+CAMERA_PATH = "world/camera_path"
+TIMINGS = "timings"
+COUNTS = "counts"
+WARNINGS = "log/warnings"
+EVENTS = "log/events"
+
+DYNAMIC_COLOR = (230, 30, 30)
+UNCONFIRMED_COLOR = (150, 150, 150)
+CAMERA_PATH_COLOR = (40, 120, 255)
+CAMERA_PATH_PIECE = 100  # points per camera-path entity: bounded re-logging, linear total size
+TRAJECTORY_MAX_POINTS = 300  # newest trajectory points logged per dynamic object per frame
+MAX_CLUSTER_POINTS = 30000  # per frame, over all clusters (subsampled beyond)
+
+
+def _palette(n: int) -> np.ndarray:
+    """n well-separated RGB colours (golden-angle hues), for "one colour per detection"."""
+    out = np.empty((n, 3), dtype=np.uint8)
+    for i in range(n):
+        r, g, b = colorsys.hsv_to_rgb((0.11 + i * 0.618033988749895) % 1.0, 0.8, 1.0)
+        out[i] = (int(r * 255), int(g * 255), int(b * 255))
+    return out
+
+
+_TRACK_PALETTE = _palette(64)
+
+
+def _entity_part(name: str) -> str:
+    return rr.escape_entity_path_part(name)
+
+
+def annotation_context() -> rr.AnnotationContext:
+    """The class registry (COCO + semmap's own classes) with the classes' colours."""
+    return rr.AnnotationContext([rr.AnnotationInfo(id=i, label=n, color=class_color(i))
+                                 for i, n in enumerate(CLASS_NAMES)])
+
+
+def _boxes2d(dets: list[Detection], labels: list[str], colors: np.ndarray | None = None) -> rr.Boxes2D:
+    boxes = np.array([d.box for d in dets], dtype=np.float32).reshape(-1, 4)
+    return rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, labels=labels,
+                      class_ids=np.array([d.class_id for d in dets], dtype=np.uint16),
+                      colors=colors)
+
+
+def _det_label(d: Detection) -> str:
+    return f"{'dynamic ' if d.dynamic else ''}{d.class_name} {d.score:.2f}"
+
+
+def object_label(o: ObjectView) -> str:
+    return f"{'dynamic ' if o.dynamic else ''}{o.class_name} #{o.id} p={o.persistence:.2f}"
+
+
+class RerunLogger:
+    """Logs FrameResults to the injected recording stream.
+
+    ``images``: log colour and depth (off for light-weight recordings). ``jpeg_quality`` of the
+    colour image. Depth is logged as a 16-bit PNG in millimetres, lossless at the sensors'
+    resolution and about 5x smaller than raw float32.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, *, images: bool = True, jpeg_quality: int = 80,
+                 depth: bool = True):
+        self.rec = rec
+        self.images = images
+        self.depth = depth
+        self.jpeg_quality = int(jpeg_quality)
+        self._intrinsics: Intrinsics | None = None
+        self._cam_piece: list[np.ndarray] = []
+        self._cam_piece_index = 0
+        self._last_cam: np.ndarray | None = None
+        self._skipped_total = 0
+        self._static_done = False
+
+    # ---- static ----------------------------------------------------------------------------
+    def log_static(self) -> None:
+        """The class annotation context and series styles: once, as static data."""
+        rec = self.rec
+        rec.log("world", annotation_context(), static=True)
+        rec.log(CAMERA_PATH, rr.LineStrips3D([], colors=[CAMERA_PATH_COLOR]), static=True)
+        self._static_done = True
+
+    # ---- time ------------------------------------------------------------------------------
+    def set_time(self, frame: int, time_s: float) -> None:
+        self.rec.set_time("frame", sequence=int(frame))
+        # Recording time: seconds since the start for files and the simulator; an absolute Unix
+        # time (RealSense devices stamp frames so) shows as a date instead of 56 years.
+        if time_s > 1e8:
+            self.rec.set_time("time", timestamp=float(time_s))
+        else:
+            self.rec.set_time("time", duration=float(time_s))
+
+    def text(self, message: str, *, level: str = "INFO", frame: int | None = None,
+             time_s: float | None = None, entity: str | None = None) -> None:
+        """A text-log line (warnings, dropped frames, config changes) at the given frame."""
+        if frame is not None:
+            self.set_time(frame, time_s if time_s is not None else 0.0)
+        self.rec.log(entity or (WARNINGS if level in ("WARN", "ERROR") else EVENTS),
+                     rr.TextLog(message, level=level))
+
+    # ---- one frame -------------------------------------------------------------------------
+    def log(self, result: FrameResult, *, extra_counts: dict[str, float] | None = None) -> None:
+        if not self._static_done:
+            self.log_static()
+        f = result.frame
+        self.set_time(f.index, f.timestamp)
+        self._log_camera(result)
+        if self.images:
+            self._log_images(result)
+        self._log_detections(result)
+        self._log_segments(result)
+        self._log_map(result)
+        self._log_series(result, extra_counts or {})
+        self._log_warnings(result)
+
+    def _log_camera(self, result: FrameResult) -> None:
+        f = result.frame
+        if f.world_from_camera is not None:
+            pose = np.asarray(f.world_from_camera, dtype=np.float64)
+            self.rec.log(CAMERA, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+            self._extend_camera_path(pose[:3, 3])
+        if f.intrinsics != self._intrinsics:  # the pinhole only when it changes
+            k = f.intrinsics
+            self.rec.log(IMAGE, rr.Pinhole(image_from_camera=k.matrix, resolution=[k.width, k.height],
+                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5))
+            self._intrinsics = k
+
+    def _extend_camera_path(self, position: np.ndarray) -> None:
+        if self._last_cam is not None and np.linalg.norm(position - self._last_cam) < 0.005:
+            return  # a camera standing still adds nothing to its path
+        self._last_cam = position.copy()
+        self._cam_piece.append(position.astype(np.float32))
+        self.rec.log(f"{CAMERA_PATH}/{self._cam_piece_index:05d}",
+                     rr.LineStrips3D([np.array(self._cam_piece)], colors=[CAMERA_PATH_COLOR], radii=[0.005]))
+        if len(self._cam_piece) >= CAMERA_PATH_PIECE:
+            # Start the next piece at this point so the drawn path stays continuous. Older pieces
+            # are never logged again (latest-at keeps them), so the data grows linearly.
+            self._cam_piece = [self._cam_piece[-1]]
+            self._cam_piece_index += 1
+
+    def _log_images(self, result: FrameResult) -> None:
+        f = result.frame
+        ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(f.rgb[:, :, ::-1]),
+                               [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if ok:
+            self.rec.log(RGB, rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
+        if self.depth:
+            mm = np.clip(np.rint(np.nan_to_num(f.depth) * 1000.0), 0, 65535).astype(np.uint16)
+            ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            if ok:
+                self.rec.log(DEPTH, rr.EncodedDepthImage(blob=png.tobytes(), media_type="image/png",
+                                                         meter=1000.0))
+
+    def _log_detections(self, result: FrameResult) -> None:
+        rec = self.rec
+        # Every list is logged every frame, also when empty: latest-at would otherwise keep
+        # showing the previous frame's boxes.
+        for name, dets in result.detections.items():
+            rec.log(f"{DETECTIONS}/{_entity_part(name)}", _boxes2d(dets, [_det_label(d) for d in dets]))
+        rec.log(FUSED, _boxes2d(result.fused, [_det_label(d) for d in result.fused]))
+        tracked = result.tracked
+        labels, colors = [], np.zeros((len(tracked), 3), dtype=np.uint8)
+        for i, d in enumerate(tracked):
+            if d.track_id == NO_TRACK:
+                labels.append(f"? {d.class_name}")  # seen, not (yet) a confirmed track
+                colors[i] = UNCONFIRMED_COLOR
+            else:
+                labels.append(f"#{d.track_id} {'dynamic ' if d.dynamic else ''}{d.class_name}")
+                colors[i] = _TRACK_PALETTE[d.track_id % len(_TRACK_PALETTE)]
+        rec.log(TRACKED, _boxes2d(tracked, labels, colors))
+
+    def _log_segments(self, result: FrameResult) -> None:
+        segs = result.segments
+        pal = _palette(max(1, len(segs)))
+        chosen_pts, chosen_col, rej_pts, rej_col = [], [], [], []
+        bmin, bmax, blabels, bcol = [], [], [], []
+        for i, s in enumerate(segs):
+            col = pal[i]
+            dim = (0.45 * col + 0.55 * 110).astype(np.uint8)  # same hue, washed out
+            clusters = s.clusters if s.clusters else [s.points]
+            for j, c in enumerate(clusters):
+                c = np.asarray(c, dtype=np.float32).reshape(-1, 3)
+                if len(c) == 0:
+                    continue
+                if j == s.chosen or not s.clusters:
+                    chosen_pts.append(c)
+                    chosen_col.append(np.broadcast_to(col, (len(c), 3)))
+                else:
+                    rej_pts.append(c)
+                    rej_col.append(np.broadcast_to(dim, (len(c), 3)))
+            bmin.append(s.box_min)
+            bmax.append(s.box_max)
+            score = s.scores[s.chosen] if s.scores and 0 <= s.chosen < len(s.scores) else float("nan")
+            track = f"#{s.detection.track_id} " if s.detection.track_id != NO_TRACK else ""
+            blabels.append(f"{track}{s.detection.class_name} ({len(clusters)} clusters, score {score:.2f})")
+            bcol.append(col)
+        self.rec.log(CHOSEN, self._points(chosen_pts, chosen_col, 0.012))
+        self.rec.log(REJECTED, self._points(rej_pts, rej_col, 0.006))
+        bmin_a = np.array(bmin, dtype=np.float32).reshape(-1, 3)
+        bmax_a = np.array(bmax, dtype=np.float32).reshape(-1, 3)
+        self.rec.log(SEGMENT_BOXES, rr.Boxes3D(centers=(bmin_a + bmax_a) / 2, sizes=bmax_a - bmin_a,
+                                               labels=blabels,
+                                               colors=np.array(bcol, dtype=np.uint8).reshape(-1, 3)))
+
+    @staticmethod
+    def _points(pts: list[np.ndarray], cols: list[np.ndarray], radius: float) -> rr.Points3D:
+        if not pts:
+            return rr.Points3D(np.zeros((0, 3), np.float32), colors=np.zeros((0, 3), np.uint8))
+        p = np.concatenate(pts)
+        c = np.concatenate(cols)
+        if len(p) > MAX_CLUSTER_POINTS:  # bounded per frame; an even stride keeps every cluster
+            idx = np.linspace(0, len(p) - 1, MAX_CLUSTER_POINTS).astype(np.int64)
+            p, c = p[idx], c[idx]
+        return rr.Points3D(p, colors=c, radii=radius)
+
+    def _log_map(self, result: FrameResult) -> None:
+        objs = result.objects
+        centers = np.array([o.position for o in objs], dtype=np.float32).reshape(-1, 3)
+        sizes = np.array([o.size for o in objs], dtype=np.float32).reshape(-1, 3)
+        colors = np.array([DYNAMIC_COLOR if o.dynamic else class_color(o.class_id) for o in objs],
+                          dtype=np.uint8).reshape(-1, 3)
+        self.rec.log(OBJECTS, rr.Boxes3D(centers=centers, sizes=sizes, colors=colors,
+                                         labels=[object_label(o) for o in objs],
+                                         class_ids=np.array([o.class_id for o in objs], dtype=np.uint16)))
+        strips, labels = [], []
+        for o in objs:
+            if o.dynamic and o.trajectory is not None and len(o.trajectory) >= 2:
+                strips.append(np.asarray(o.trajectory, dtype=np.float32)[-TRAJECTORY_MAX_POINTS:, 1:4])
+                labels.append(f"#{o.id}")
+        self.rec.log(TRAJECTORIES, rr.LineStrips3D(strips, labels=labels, colors=[DYNAMIC_COLOR],
+                                                   radii=[0.01]))
+        for d in result.deleted:
+            o = d.object
+            self.rec.log(EVENTS, rr.TextLog(
+                f"deleted {object_label(o)} (seen {o.first_seen:.2f}-{o.last_seen:.2f} s, {o.updates} updates)",
+                level="INFO"))
+            if o.dynamic and o.trajectory is not None and len(o.trajectory) >= 2:
+                # The path of someone who left stays visible (dimmed) from here on; logged once.
+                self.rec.log(f"{DEPARTED}/{o.id}", rr.LineStrips3D(
+                    [np.asarray(o.trajectory, dtype=np.float32)[:, 1:4]], labels=[f"#{o.id} (left)"],
+                    colors=[(160, 90, 90)], radii=[0.005]))
+
+    def _log_series(self, result: FrameResult, extra: dict[str, float]) -> None:
+        rec = self.rec
+        for key, ms in result.timings_ms.items():
+            rec.log(f"{TIMINGS}/{_entity_part(key)}", rr.Scalars(float(ms)))
+        dynamic = sum(1 for o in result.objects if o.dynamic)
+        self._skipped_total += len(result.skipped)
+        counts: dict[str, float] = {
+            "objects": len(result.objects), "static": len(result.objects) - dynamic, "dynamic": dynamic,
+            "deleted": len(result.deleted), "fused": len(result.fused),
+            "tracked": sum(1 for d in result.tracked if d.track_id != NO_TRACK),
+            "segments": len(result.segments), "skipped": self._skipped_total,
+        }
+        for name, dets in result.detections.items():
+            counts[f"detections.{name}"] = len(dets)
+        counts.update(extra)
+        for key, v in counts.items():
+            rec.log(f"{COUNTS}/{_entity_part(key)}", rr.Scalars(float(v)))
+
+    def _log_warnings(self, result: FrameResult) -> None:
+        for s in result.skipped:
+            self.rec.log(WARNINGS, rr.TextLog(f"skipped frame {s.frame} ({s.path}): {s.reason}", level="WARN"))
+
+
+# ---- sinks -----------------------------------------------------------------------------------
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _connect_url(addr: str) -> str:
+    """``9876``, ``host:port`` or a full ``rerun+http://host:port/proxy`` URL."""
+    addr = addr.strip()
+    if "://" in addr:
+        return addr
+    if addr.isdigit():
+        return f"rerun+http://127.0.0.1:{addr}/proxy"
+    return f"rerun+http://{addr}/proxy"
+
+
+def has_display() -> bool:
+    import os
+    import sys
+
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+
+
+class Viewer:
+    """The recording stream and its sinks: a file (``save``), a web viewer served on 127.0.0.1
+    (``serve``), the native viewer (``spawn``) and/or a running viewer (``connect``).
+
+    ``close()`` flushes and disconnects, which writes the .rrd footer: call it also after an
+    interruption so the file stays valid. ``url`` is the web viewer's address when serving.
+    """
+
+    def __init__(self, *, save: str | None = None, serve: bool = False, spawn: bool = False,
+                 connect: str | None = None, web_port: int = 0, grpc_port: int = 0,
+                 server_memory_limit: str = "1GiB", recording_id: str | None = None,
+                 application_id: str = "semmap"):
+        import os
+        import uuid
+
+        from semmap_core.errors import SemmapError
+
+        from .blueprint import default_blueprint
+
+        if spawn and os.environ.get("SEMMAP_NO_VIEWER"):
+            raise SemmapError("--spawn: starting a viewer is disabled here (SEMMAP_NO_VIEWER is set)")
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
+        self.url: str | None = None
+        self.grpc_url: str | None = None
+        self._web = None
+        sinks: list = []
+        if save:
+            sinks.append(rr.FileSink(str(save)))
+        if serve:
+            # The SDK's own serve_web_viewer binds 0.0.0.0; the gRPC server is hosted here on the
+            # loopback address and the web viewer assets by the rerun CLI with --bind 127.0.0.1.
+            gport = grpc_port or _free_port()
+            sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=gport,
+                                           server_memory_limit=server_memory_limit))
+            self.grpc_url = f"rerun+http://127.0.0.1:{gport}/proxy"
+            self._start_web_viewer(web_port or _free_port())
+        if spawn:
+            port = _free_port()
+            self.rec.spawn(port=port, connect=False)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+        if connect:
+            sinks.append(rr.GrpcSink(_connect_url(connect)))
+        self.enabled = bool(sinks)
+        if sinks:
+            self.rec.set_sinks(*sinks, default_blueprint=default_blueprint())
+
+    def _start_web_viewer(self, port: int) -> None:
+        import subprocess
+        import sys
+        import urllib.parse
+
+        self._web = subprocess.Popen(
+            [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
+             "--web-viewer-port", str(port), self.grpc_url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+            start_new_session=True)  # Ctrl-C reaches semmap only; semmap stops the viewer itself
+        self.url = f"http://127.0.0.1:{port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
+
+    def close(self) -> None:
+        """Flush everything and finalise the sinks (the .rrd footer); stop the web viewer."""
+        try:
+            self.rec.flush(timeout_sec=60.0)
+        finally:
+            self.rec.disconnect()
+            if self._web is not None:
+                self._web.terminate()
+                try:
+                    self._web.wait(timeout=5)
+                except Exception:
+                    self._web.kill()
+                self._web = None

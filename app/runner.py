@@ -1,0 +1,630 @@
+"""Moves frames source -> pipeline -> sinks, in three threads with bounded queues.
+
+    reader thread ──frames──▶ pipeline thread ──results──▶ sink thread (Rerun logger, callbacks)
+
+- The reader decodes (or renders, or receives) the next frames while the pipeline works on the
+  current one; the sink thread encodes and logs the previous result meanwhile. Inside the
+  pipeline, the detectors run in parallel threads (``DetectorSet``). Every queue is bounded, so
+  memory stays flat however long the recording is, and a slow sink slows the pipeline down
+  instead of piling up results.
+- Live cameras and ``realtime`` playback do not queue frames: the reader keeps only the newest
+  frame in a one-slot mailbox and counts the ones the pipeline was too slow to take (dropped).
+- The pipeline thread reads ONE config snapshot per frame from a thread-safe store
+  (``semmap_app.param_store.ParamStore``) and hands a changed config to ``Pipeline.set_config``
+  between frames, never during one. Changes are logged with the frame they took effect on.
+- An optional playback controller (``semmap_app.playback.PlaybackControl``: pause, step, loop a
+  range, replay from frame N) is asked before every frame. Replay restores the nearest
+  ``Pipeline.snapshot()`` at or before N (kept every ``snapshot_every`` frames) and re-reads
+  frames from there, from a cache of recent frames or by reopening the recording.
+- Ctrl-C (SIGINT) asks the threads to stop after the current frame; the results already made
+  are still logged, so the caller can write the map and close a valid .rrd. A second Ctrl-C
+  interrupts hard.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+import time
+import traceback
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from semmap_core.errors import SemmapError
+from semmap_core.frame import Frame, SkipRecord
+from semmap_core.results import FrameResult
+
+log = logging.getLogger("semmap.runner")
+
+_END = object()  # end of the recording, in the frame queue
+MAX_CONSECUTIVE_FAILURES = 10  # a stage failing this many frames in a row stops the run
+
+
+class PipelineLike(Protocol):
+    def process(self, frame: Frame) -> FrameResult: ...
+    def set_config(self, cfg: Any) -> None: ...
+    def snapshot(self) -> object: ...
+    def restore(self, snap: object) -> None: ...
+
+
+@dataclass
+class FrameRange:
+    """Frame indices ``start <= index < end`` (``end`` None: to the end of the recording)."""
+
+    start: int = 0
+    end: int | None = None
+
+    @classmethod
+    def parse(cls, text: str | None) -> "FrameRange":
+        """``"100:200"``, ``"100:"``, ``":50"`` or ``"7"`` (just frame 7)."""
+        if not text:
+            return cls()
+        try:
+            if ":" not in text:
+                i = int(text)
+                return cls(i, i + 1)
+            a, b = text.split(":", 1)
+            r = cls(int(a) if a.strip() else 0, int(b) if b.strip() else None)
+        except ValueError:
+            raise SemmapError(f"--frames {text!r}: expected START:END (frame indices, END exclusive)") from None
+        if r.start < 0 or (r.end is not None and r.end <= r.start):
+            raise SemmapError(f"--frames {text!r}: need 0 <= START < END")
+        return r
+
+    def __contains__(self, index: int) -> bool:
+        return index >= self.start and (self.end is None or index < self.end)
+
+
+@dataclass
+class RunStats:
+    """What the progress bar and the summary show. Written by the runner's threads only."""
+
+    frames: int = 0  # results produced
+    skipped: list[SkipRecord] = field(default_factory=list)  # bad frames (reader) and failed frames
+    dropped: int = 0  # frames not processed because the pipeline was behind (live / realtime)
+    deleted: int = 0  # objects the map deleted during the run
+    objects: int = 0
+    dynamic: int = 0
+    last_frame: int = -1
+    started: float = field(default_factory=time.perf_counter)
+    finished: float | None = None
+    interrupted: bool = False
+    timings: dict[str, deque] = field(default_factory=dict)
+    _recent: deque = field(default_factory=lambda: deque(maxlen=30))  # wall times of recent results
+
+    @property
+    def elapsed(self) -> float:
+        return (self.finished or time.perf_counter()) - self.started
+
+    @property
+    def fps(self) -> float:
+        """Frames per second over the whole run."""
+        return self.frames / self.elapsed if self.elapsed > 0 else 0.0
+
+    @property
+    def recent_fps(self) -> float:
+        r = self._recent
+        return (len(r) - 1) / (r[-1] - r[0]) if len(r) >= 2 and r[-1] > r[0] else 0.0
+
+    def add(self, result: FrameResult) -> None:
+        self.frames += 1
+        self.last_frame = result.frame.index
+        self.objects = len(result.objects)
+        self.dynamic = sum(1 for o in result.objects if o.dynamic)
+        self.deleted += len(result.deleted)
+        for k, v in result.timings_ms.items():
+            self.timings.setdefault(k, deque(maxlen=20000)).append(float(v))
+        self._recent.append(time.perf_counter())
+
+    def stage_ms(self) -> dict[str, dict[str, float]]:
+        return {k: {"mean": float(np.mean(v)), "median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
+                for k, v in self.timings.items() if v}
+
+
+class _Snapshots:
+    """Pipeline snapshots by frame index (state *before* that frame), bounded in number: when
+    full, every other one of the older half is dropped, so far-back replays stay possible at a
+    coarser spacing while recent ones keep the fine spacing."""
+
+    def __init__(self, every: int, keep: int):
+        self.every = max(1, every)
+        self.keep = max(2, keep)
+        self._snaps: OrderedDict[int, object] = OrderedDict()
+
+    def maybe_take(self, index: int, pipeline: PipelineLike, force: bool = False) -> None:
+        if (force or index % self.every == 0) and index not in self._snaps:
+            self._snaps[index] = pipeline.snapshot()
+            self._snaps = OrderedDict(sorted(self._snaps.items()))
+            if len(self._snaps) > self.keep:
+                keys = list(self._snaps)
+                for k in keys[1:len(keys) // 2:2]:
+                    del self._snaps[k]
+
+    def at_or_before(self, index: int) -> tuple[int, object] | None:
+        best = [k for k in self._snaps if k <= index]
+        return (best[-1], self._snaps[best[-1]]) if best else None
+
+    def drop_after(self, index: int) -> None:
+        """After a replay from ``index`` with new parameters, later snapshots are stale."""
+        for k in [k for k in self._snaps if k > index]:
+            del self._snaps[k]
+
+
+class _Reader:
+    """The reader thread: frames (with the skip records since the previous one) into a bounded
+    queue, or into a one-slot mailbox that keeps the newest frame (``latest=True``)."""
+
+    def __init__(self, frames: Iterator[tuple[Frame, list[SkipRecord]]], *, latest: bool, pace: bool,
+                 speed: float = 1.0, depth: int = 4):
+        self._frames = frames
+        self.latest = latest
+        self.pace = pace
+        self.speed = speed
+        self._q: queue.Queue = queue.Queue(maxsize=1 if latest else depth)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.dropped = 0  # total
+        self._carry: list[SkipRecord] = []  # skips of dropped frames, passed on with the next one
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="semmap-reader", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        t_wall0 = t_rec0 = None
+        try:
+            for frame, skips in self._frames:
+                if self._stop.is_set():
+                    return
+                if self.pace:  # play at the recording's speed
+                    if t_wall0 is None:
+                        t_wall0, t_rec0 = time.perf_counter(), frame.timestamp
+                    delay = (frame.timestamp - t_rec0) / self.speed - (time.perf_counter() - t_wall0)
+                    if delay > 0 and self._stop.wait(delay):
+                        return
+                if self.latest:
+                    with self._lock:
+                        try:  # the pipeline has not taken the previous frame: drop it, keep this one
+                            old, old_skips = self._q.get_nowait()
+                            self.dropped += 1
+                            skips = old_skips + skips
+                        except queue.Empty:
+                            pass
+                        self._q.put_nowait((frame, skips))
+                elif not self._put((frame, skips)):
+                    return
+        except BaseException as exc:  # reported by the pipeline thread, which re-raises it
+            self.error = exc
+        self._put(_END)
+
+    def get(self, timeout: float) -> Any:
+        """The next (frame, skips), _END, or None on timeout."""
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def stop(self) -> None:
+        self._stop.set()
+        # The thread checks the flag between frames; a frame being decoded finishes first.
+        self._thread.join(timeout=10.0)
+
+
+class _DetectStage:
+    """The detector thread between the reader and the pipeline: detects on frame i+1 while the
+    pipeline thread segments and maps frame i. Same interface as ``_Reader``; items gain a
+    third element, ``work(frame)``'s result."""
+
+    def __init__(self, upstream: _Reader, work: Callable[[Frame], Any], depth: int = 2):
+        self.upstream = upstream
+        self._work = work
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="semmap-detect", daemon=True)
+        self._thread.start()
+
+    @property
+    def dropped(self) -> int:
+        return self.upstream.dropped
+
+    @property
+    def error(self) -> BaseException | None:
+        return self._error or self.upstream.error
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                item = self.upstream.get(timeout=0.1)
+                if item is None:
+                    continue
+                if item is _END:
+                    break
+                frame, skips = item
+                if not self._put((frame, skips, self._work(frame))):
+                    return
+        except BaseException as exc:
+            self._error = exc
+        self._put(_END)
+
+    def get(self, timeout: float) -> Any:
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.upstream.stop()
+        self._thread.join(timeout=10.0)
+
+
+class Runner:
+    """Runs a pipeline over a recording and hands each result to the sinks.
+
+    ``source``: an opened ``Source``; ``reopen``: a callable returning a fresh one (for a replay
+    that goes back further than the frame cache). ``sinks``: callables taking a FrameResult, run on
+    the sink thread in order (the Rerun logger's ``log``, an evaluator's ``add``, ...).
+    ``text_sink(message, level, frame, time)``: where warnings (dropped frames, failures, config
+    changes) go, also on the sink thread. ``store``: a ParamStore-like object with
+    ``snapshot() -> (version, config)`` and ``take_changes()``; ``playback``: a
+    PlaybackControl-like object with ``next_action(next_frame, timeout)``; ``hold_at_end``: with
+    a playback controller, wait at the end of the recording for a replay instead of finishing.
+    """
+
+    def __init__(self, source: Any, pipeline: PipelineLike, *, reopen: Callable[[], Any] | None = None,
+                 frames: FrameRange | None = None, sinks: list[Callable[[FrameResult], None]] | None = None,
+                 text_sink: Callable[[str, str, int, float], None] | None = None,
+                 store: Any = None, playback: Any = None, realtime: bool = False, speed: float = 1.0,
+                 snapshot_every: int = 10, max_snapshots: int = 100, cache_frames: int = 0,
+                 hold_at_end: bool = False, queue_depth: int = 4, overlap_detection: bool = True):
+        self.source = source
+        self._reopen = reopen
+        self._source_used = False
+        self._source_end: int | None = None  # last frame index of the range, once read through
+        self._trailing_skips: list[SkipRecord] = []
+        self.pipeline = pipeline
+        self.range = frames or FrameRange()
+        self.sinks = list(sinks or [])
+        self.text_sink = text_sink
+        self.store = store
+        self.playback = playback
+        self.realtime = realtime
+        self.speed = speed
+        self.hold_at_end = hold_at_end
+        self.queue_depth = queue_depth
+        self.stats = RunStats()
+        self.last_result: FrameResult | None = None
+        self._stop = threading.Event()
+        self._results: queue.Queue = queue.Queue(maxsize=queue_depth)
+        self._error: BaseException | None = None
+        self._snapshots = _Snapshots(snapshot_every, max_snapshots) if playback is not None else None
+        # Recent frames for replays without re-reading; 0 unless a playback controller is used.
+        self._cache: OrderedDict[int, Frame] = OrderedDict()
+        self._cache_size = cache_frames if playback is not None else 0
+        self._config_version = store.snapshot()[0] if store is not None else None
+        self._reader: _Reader | _DetectStage | None = None
+        # With overlap, the runner runs the pipeline's detectors in their own stage thread and
+        # hands the detections to ``Pipeline.process(frame, detections)``; it then also applies
+        # config changes to the detectors (from the same per-frame snapshot as the pipeline).
+        self._overlap = overlap_detection
+        self._detset: Any = None
+        self._det_snap = store.snapshot() if store is not None else None
+
+    # ---- control ---------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Finish after the current frame (thread-safe; what the first Ctrl-C does)."""
+        self.stats.interrupted = True
+        self._stop.set()
+        if self.playback is not None and hasattr(self.playback, "stop"):
+            self.playback.stop()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    # ---- frames ----------------------------------------------------------------------------
+    def _frames_from(self, start: int) -> Iterator[tuple[Frame, list[SkipRecord]]]:
+        """Frames with index >= start inside the range, each with the skips since the last."""
+        if start in self._cache:  # replay from memory as far as the cache reaches, then read on
+            last = start
+            for i in sorted(k for k in self._cache if k >= start):
+                yield self._cache[i], []
+                last = i
+            if self._source_end is None or last < self._source_end:
+                yield from self._read_source(last + 1)
+        else:
+            yield from self._read_source(start)
+
+    def _read_source(self, start: int) -> Iterator[tuple[Frame, list[SkipRecord]]]:
+        if self._source_used:  # a replay: read the recording again from its beginning
+            if self._reopen is None:
+                raise SemmapError(f"{getattr(self.source, 'uri', 'recording')}: cannot be reopened for a replay")
+            self.source.close()
+            self.source = self._reopen()
+        self._source_used = True
+        src = self.source
+        seen = len(src.skipped)
+        begin = max(start, self.range.start)
+        last = start - 1
+        for frame in src:
+            new = src.skipped[seen:]
+            seen = len(src.skipped)
+            if frame.index < begin:
+                continue
+            if self.range.end is not None and frame.index >= self.range.end:
+                break
+            if self._cache_size:
+                self._cache[frame.index] = frame
+                while len(self._cache) > self._cache_size:
+                    self._cache.popitem(last=False)
+            last = frame.index
+            yield frame, [s for s in new if s.frame >= begin]
+        self._source_end = max(last, self._source_end if self._source_end is not None else -1)
+        # Bad frames at the very end of the recording are reported with the end marker.
+        self._trailing_skips = [s for s in src.skipped[seen:] if s.frame >= begin
+                                and (self.range.end is None or s.frame < self.range.end)]
+
+    def _start_reader(self, start: int) -> None:
+        if self._reader is not None:
+            self._reader.stop()
+        live = bool(getattr(self.source, "is_live", False))
+        self._trailing_skips = []
+        reader = _Reader(self._frames_from(start), latest=self.realtime or live,
+                         pace=self.realtime and not live, speed=self.speed, depth=self.queue_depth)
+        self._reader = _DetectStage(reader, self._detect) if self._detset is not None else reader
+
+    def _detect(self, frame: Frame) -> tuple[dict, dict[str, float], tuple[int, Any] | None]:
+        """Detector stage: (detections per detector, ms per detector and "detect", config snapshot)."""
+        snap = self.store.snapshot() if self.store is not None else None
+        if snap is not None and self._det_snap is not None and snap[0] != self._det_snap[0]:
+            self._configure_detectors(self._det_snap[1], snap[1])
+        self._det_snap = snap
+        t0 = time.perf_counter()
+        dets, per = self._detset.detect(frame)
+        ms = {"detect": (time.perf_counter() - t0) * 1e3}
+        ms.update({f"detect.{k}": v for k, v in per.items()})
+        return dets, ms, snap
+
+    def _configure_detectors(self, old: Any, new: Any) -> None:
+        """A changed ``rebuild`` field of a detector's section rebuilds it; other changes are
+        handed to its ``set_config`` (with its own section, as the detectors expect)."""
+        from semmap_core.detectors import build_detector
+        from semmap_core.pipeline import rebuild_paths
+
+        changed = rebuild_paths(old, new)
+        for det in list(self._detset.detectors):
+            section = "sim" if det.name.startswith("sim") else det.name
+            if any(p.startswith(f"detectors.{section}.") for p in changed):
+                self._detset.replace(det.name, build_detector(det.name, new))
+            elif hasattr(det, "set_config") and hasattr(new.detectors, section):
+                if getattr(old.detectors, section, None) != getattr(new.detectors, section):
+                    det.set_config(getattr(new.detectors, section))
+
+    # ---- the pipeline thread ---------------------------------------------------------------
+    def _emit_text(self, message: str, level: str, frame: int, t: float) -> None:
+        self._put_result(("text", message, level, frame, t))
+
+    def _put_result(self, item: Any) -> None:
+        while True:
+            try:
+                self._results.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                if self._error is not None:
+                    return
+
+    def _apply_config(self, frame: Frame, snap: tuple[int, Any] | None = None) -> None:
+        if self.store is None:
+            return
+        version, cfg = snap if snap is not None else self.store.snapshot()
+        if version == self._config_version:
+            return
+        self.pipeline.set_config(cfg)  # between frames: this frame is the first to use it
+        self._config_version = version
+        changes = self.store.take_changes() if hasattr(self.store, "take_changes") else []
+        for c in changes:
+            self._emit_text(f"config {c.path}: {c.old!r} -> {c.new!r} (from frame {frame.index})",
+                            "INFO", frame.index, frame.timestamp)
+        if not changes:
+            self._emit_text(f"config changed (from frame {frame.index})", "INFO", frame.index, frame.timestamp)
+
+    def _seek(self, n: int) -> int:
+        """Replay from frame n: restore the nearest snapshot at or before n. Returns the frame
+        index the replay really starts at (the snapshot's)."""
+        n = max(n, self.range.start)
+        snap = self._snapshots.at_or_before(n) if self._snapshots else None
+        start = snap[0] if snap else self.range.start
+        if snap:
+            self.pipeline.restore(snap[1])
+            self._snapshots.drop_after(start)
+            if self.store is not None:  # restore brought the snapshot's config back: re-run with today's
+                self.pipeline.set_config(self.store.snapshot()[1])
+        self._emit_text(f"replay from frame {start} (asked {n})", "INFO", start, 0.0)
+        self._start_reader(start)
+        return start
+
+    def _pipeline_loop(self) -> None:
+        failures = 0
+        next_index = self.range.start
+        dropped_seen = 0
+        first = True
+        self._start_reader(self.range.start)
+        at_end = False
+        while not self._stop.is_set():
+            if self.playback is not None:
+                action, n = self.playback.next_action(next_index, timeout=0.1)
+                if action == "stop":
+                    break
+                if action == "idle":
+                    continue
+                if action == "seek":
+                    next_index = self._seek(n)
+                    at_end = False
+                    continue
+            if at_end:  # holding at the end of the recording for a replay
+                time.sleep(0.05)
+                continue
+            item = self._reader.get(timeout=0.1)
+            if item is None:
+                continue
+            if item is _END:
+                if self._reader.error is not None:
+                    raise self._reader.error
+                for s in self._trailing_skips:
+                    self.stats.skipped.append(s)
+                    self._emit_text(f"skipped frame {s.frame} ({s.path}): {s.reason}", "WARN",
+                                    s.frame, 0.0)
+                if self.playback is not None and self.hold_at_end:
+                    at_end = True
+                    continue
+                break
+            frame, skips = item[0], item[1]
+            detected = item[2] if len(item) > 2 else None
+            if self._reader.dropped > dropped_seen:
+                n_new = self._reader.dropped - dropped_seen
+                dropped_seen = self._reader.dropped
+                self.stats.dropped += n_new
+                self._emit_text(f"dropped {n_new} frame(s) before frame {frame.index}: the pipeline is "
+                                f"behind real time ({self.stats.dropped} so far)", "WARN",
+                                frame.index, frame.timestamp)
+            self._apply_config(frame, detected[2] if detected else None)
+            if self._snapshots is not None:  # the first frame always: a replay can go back to it
+                self._snapshots.maybe_take(frame.index, self.pipeline, force=first)
+                first = False
+            try:
+                if detected is None:
+                    result = self.pipeline.process(frame)
+                else:
+                    result = self.pipeline.process(frame, detections=detected[0])
+                    # The detector stage's own times replace the pipeline's "detect: 0"; a
+                    # frame's total is its time in the stages (not the time it waited between).
+                    rest = {k: v for k, v in result.timings_ms.items() if k not in detected[1]}
+                    rest["total"] = rest.get("total", 0.0) + detected[1]["detect"]
+                    result.timings_ms = {**detected[1], **rest}
+                failures = 0
+            except SemmapError:
+                raise
+            except Exception as exc:  # a stage failing on one frame: counted, logged, run goes on
+                failures += 1
+                log.warning("frame %d failed: %s\n%s", frame.index, exc, traceback.format_exc())
+                rec = SkipRecord(frame.index, str(getattr(self.source, "uri", "")), f"pipeline failed: {exc!r}")
+                self.stats.skipped.append(rec)
+                self._emit_text(f"skipped frame {frame.index}: pipeline failed: {exc!r}", "ERROR",
+                                frame.index, frame.timestamp)
+                if failures >= MAX_CONSECUTIVE_FAILURES:
+                    raise
+                next_index = frame.index + 1
+                continue
+            known = {(s.frame, s.reason) for s in result.skipped}
+            result.skipped = [s for s in skips if (s.frame, s.reason) not in known] + list(result.skipped)
+            self.stats.skipped.extend(result.skipped)
+            self._put_result(("result", result))
+            next_index = frame.index + 1
+
+    def _pipeline_main(self) -> None:
+        try:
+            self._pipeline_loop()
+        except BaseException as exc:
+            self._error = exc
+        finally:
+            if self._reader is not None:
+                self._reader.stop()
+            self._put_result(_END)
+
+    # ---- the sink thread -------------------------------------------------------------------
+    def _sink_main(self) -> None:
+        while True:
+            item = self._results.get()
+            if item is _END:
+                return
+            if self._error is not None:
+                continue  # stopping after a failure: drain the queue
+            try:
+                if item[0] == "text":
+                    _, message, level, frame, t = item
+                    if self.text_sink is not None:
+                        self.text_sink(message, level, frame, t)
+                    continue
+                result = item[1]
+                self.stats.add(result)
+                for sink in self.sinks:
+                    sink(result)
+                self.last_result = result
+                self._update_status(result)
+            except BaseException as exc:  # a failing sink stops the run (it would fail every frame)
+                if self._error is None:
+                    self._error = exc
+                self._stop.set()
+
+    def _update_status(self, result: FrameResult) -> None:
+        st = getattr(self.playback, "status", None)
+        if st is None:
+            return
+        st.frame = result.frame.index
+        st.fps = self.stats.recent_fps
+        st.stage_ms = dict(result.timings_ms)
+        st.objects = len(result.objects)
+
+    # ---- run -------------------------------------------------------------------------------
+    def run(self, progress: Callable[["Runner"], None] | None = None, *, handle_sigint: bool = True) -> RunStats:
+        """Run to the end (or until stopped). ``progress(runner)`` is called about 10 times a
+        second on the calling thread. Raises what a stage or sink raised, after the threads stop."""
+        self.stats = RunStats()
+        pipe_t = threading.Thread(target=self._pipeline_main, name="semmap-pipeline", daemon=True)
+        sink_t = threading.Thread(target=self._sink_main, name="semmap-sinks", daemon=True)
+        old_handler = None
+        if handle_sigint and threading.current_thread() is threading.main_thread():
+            def on_sigint(signum, frame):  # first Ctrl-C: stop cleanly; second: the default
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+                self.stop()
+            old_handler = signal.signal(signal.SIGINT, on_sigint)
+        if self._overlap and getattr(self.pipeline, "detectors", None) is not None:
+            self._detset, self.pipeline.detectors = self.pipeline.detectors, None
+        try:
+            sink_t.start()
+            pipe_t.start()
+            while pipe_t.is_alive() or sink_t.is_alive():
+                pipe_t.join(timeout=0.1)
+                if progress is not None:
+                    progress(self)
+                if not pipe_t.is_alive():
+                    sink_t.join(timeout=0.1)
+        except KeyboardInterrupt:  # the second Ctrl-C
+            self.stop()
+            raise
+        finally:
+            if old_handler is not None:
+                signal.signal(signal.SIGINT, old_handler)
+            self.stats.finished = time.perf_counter()
+            if self._detset is not None:  # the pipeline owns (and closes) its detectors again
+                self.pipeline.detectors, self._detset = self._detset, None
+            if self.source is not None:
+                self.source.close()
+        if progress is not None:
+            progress(self)
+        if self._error is not None:
+            raise self._error
+        return self.stats

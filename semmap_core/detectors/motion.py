@@ -1,0 +1,357 @@
+"""Moving-object detector for a moving camera, after Yi et al., CVPRW 2013 ("fastMCD").
+
+Per frame: grayscale, 5x5 median blur, KLT tracking of a regular point grid from the previous
+frame, a robust homography current -> previous (camera-motion compensation), then a dual-mode
+single-Gaussian background model on 4x4-pixel blocks:
+
+* two Gaussians per block (mean, variance, age): the *apparent* model 0 and a *candidate* 1;
+* before the update, the models are warped into the current view: each block centre is mapped
+  by the homography into the previous model grid and mixed from the (up to) four nearest blocks
+  with bilinear weights; the variance also takes the spread of the mixed means; a variance
+  floor; blocks that come from the image border (or outside it) are reset; ages decay where
+  the variance is huge;
+* the older of the two models becomes the apparent one (age-based swap), the block mean is
+  matched against apparent, then candidate (squared distance < 2 sigma^2), otherwise the
+  candidate is re-initialised from the observation;
+* foreground where (I - mu_0)^2 > 4 sigma_0^2 for blocks whose apparent model is older than 1.
+
+The foreground mask then goes through connected components; boxes larger than ``min_area``
+(paper: 1000 px) become "moving object" detections.
+
+``BlockModel`` reproduces the reference C++ (``prob_model.hpp`` of the fastMCD code) given the
+homographies: on ``shared/oracles/fastmcd_probmodel.npz`` every mask pixel agrees and the model
+state agrees to float rounding. Places where this module differs from the reference, and why:
+
+1. Grayscale: the reference applies ``CV_RGB2GRAY`` to OpenCV's BGR frames (red and blue weights
+   swapped); we convert the RGB frame correctly. Only the input image differs, not the model.
+2. Tracked points: the reference tracks ``(W/32)*(H/24)`` points of which only
+   ``(W/32-1)*(H/24-1)`` are grid points (the rest are stale entries of its buffer); we track
+   exactly the grid points, at the same positions (cell centres of a 32x24 grid).
+3. Homography fit: OpenCV's USAC (LO-RANSAC) by default instead of plain RANSAC, same 1 px
+   threshold: on 7-Scenes it finds more inliers (54 % vs 47 % on a sample pair) in about half
+   the time; ``homography_method = "ransac"`` restores the reference. Like the reference, fewer
+   than 10 tracked points give the identity and a failed fit keeps the previous homography.
+4. Vectorised over blocks (numpy + OpenCV, float32 state like the reference). C++ promotes
+   ``pow(float, int)`` to double; a float32 square is the same correctly rounded value, so only
+   exact ties could differ. Block max/min replace the reference's per-pixel loop for the
+   observed variance (the largest squared deviation in a block is at its darkest or brightest
+   pixel): same value. Blocks whose warped position has no in-grid neighbour keep their
+   previous warped mean, as in the reference (which does not overwrite them).
+5. The reference leaves the right/bottom ``W mod 4`` / ``H mod 4`` pixels outside every block;
+   so do we (they are never foreground).
+6. Exposure compensation (``exposure_compensation``, on by default; not in the reference): the
+   warped model means are rescaled by the image's global brightness gain, see
+   ``_compensate_exposure``. Without it the auto-exposure of the IST lab camera turns whole walls
+   into foreground whenever a dark-clothed person enters.
+7. The detector re-initialises when the image size changes or the frame index goes backwards
+   (a replay); the reference has no such notion.
+8. Boxes: the reference stops at the mask. We open the mask (``open_px`` = 2: removes the thin
+   lines of misaligned edges and the speckle that otherwise chains separate movers into one
+   box), optionally close it (``close_px``, off by default: closing merged nearby people), then
+   take 8-connected components. "Enclosing more than 1000 pixels" (paper, section 5) is read as
+   the box area w*h > min_area. The score is the fraction of foreground pixels in the box
+   (the reference has no confidence; fusion weights boxes by score).
+"""
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+
+from .. import classes
+from ..config import MotionConfig, PipelineConfig
+from ..frame import Detection, Frame
+from .base import Detector
+
+log = logging.getLogger("semmap.motion")
+
+
+class BlockModel:
+    """The dual-mode single-Gaussian model on ``block``x``block`` pixel blocks (reference core)."""
+
+    def __init__(self, cfg: MotionConfig, shape: tuple[int, int]):
+        self.cfg = cfg
+        self.block = int(cfg.block_size)
+        h, w = shape
+        self.mh, self.mw = h // self.block, w // self.block
+        if self.mh < 3 or self.mw < 3:
+            raise ValueError(f"image {w}x{h} is too small for {self.block}px blocks")
+        z = np.zeros((2, self.mh, self.mw), np.float32)
+        self.mean, self.var, self.age = z.copy(), z.copy(), z.copy()
+        self.mean_t, self.var_t, self.age_t = z.copy(), z.copy(), z.copy()
+        b = self.block
+        jj, ii = np.mgrid[0:self.mh, 0:self.mw].astype(np.float32)
+        self._X = (b * ii + b / 2.0).astype(np.float32)  # block centres, current view
+        self._Y = (b * jj + b / 2.0).astype(np.float32)
+
+    # ---- the reference's two steps ------------------------------------------------------------
+    def init(self, gray: np.ndarray) -> None:
+        self.motion_compensate(np.eye(3))
+        self.update(gray)
+
+    def motion_compensate(self, H: np.ndarray) -> None:
+        """Warp the model into the current view; ``H`` maps current pixels to previous ones."""
+        c, b, mw, mh = self.cfg, np.float32(self.block), self.mw, self.mh
+        h = np.asarray(H, dtype=np.float64).reshape(9)
+        X, Y = self._X, self._Y
+        # The reference computes in double and stores each step as float.
+        new_w = (h[6] * X + h[7] * Y + h[8]).astype(np.float32)
+        new_i = ((h[0] * X + h[1] * Y + h[2]) / new_w).astype(np.float32) / b
+        new_j = ((h[3] * X + h[4] * Y + h[5]) / new_w).astype(np.float32) / b
+        fi, fj = np.floor(new_i), np.floor(new_j)
+        di = new_i - (fi + np.float32(0.5))
+        dj = new_j - (fj + np.float32(0.5))
+        idx_i, idx_j = fi.astype(np.int64), fj.astype(np.int64)
+        adi, adj = np.abs(di), np.abs(dj)
+        si = np.where(di > 0, 1, -1)
+        sj = np.where(dj > 0, 1, -1)
+        one = np.float32(1.0)
+        # Neighbours: horizontal, vertical, diagonal, self, with bilinear weights around block
+        # centres; a neighbour counts only inside the grid (a zero offset gives it weight 0).
+        ni = np.stack([idx_i + si, idx_i, idx_i + si, idx_i])
+        nj = np.stack([idx_j, idx_j + sj, idx_j + sj, idx_j])
+        w = np.stack([adi * (one - adj), adj * (one - adi), adi * adj, (one - adi) * (one - adj)])
+        ok = (ni >= 0) & (ni < mw) & (nj >= 0) & (nj < mh)
+        w = (w * ok).reshape(4, -1)
+        flat = ((nj * mw + ni) * ok).reshape(4, -1)
+        sum_w = w.sum(axis=0)
+        has = sum_w > 0
+        safe_w = np.where(has, sum_w, one)
+        mean = np.take(self.mean.reshape(2, -1), flat, axis=1)  # (2 models, 4 neighbours, blocks)
+        var = np.take(self.var.reshape(2, -1), flat, axis=1)
+        age = np.take(self.age.reshape(2, -1), flat, axis=1)
+        mean_t = (w * mean).sum(axis=1) / safe_w
+        age_t = (w * age).sum(axis=1) / safe_w
+        var_t = (w * (var + np.float32(c.var_interpolate) * (mean_t[:, None, :] - mean) ** 2)).sum(axis=1) / safe_w
+        # Blocks with no in-grid neighbour keep their previous warped state, as in the reference.
+        shape = (2, mh, mw)
+        has = has.reshape(mh, mw)
+        mean_t = np.where(has, mean_t.reshape(shape), self.mean_t)
+        age_t = np.where(has, age_t.reshape(shape), self.age_t)
+        var_t = np.where(has, var_t.reshape(shape), self.var_t)
+        # Limits and exceptions: variance floor; blocks warped from the border are reset; the age
+        # of a block whose warped variance exploded (a bad warp) decays.
+        var_t = np.maximum(var_t, np.float32(c.min_var))
+        border = (idx_i < 1) | (idx_i >= mw - 1) | (idx_j < 1) | (idx_j >= mh - 1)
+        decay = np.exp(np.float32(-c.age_decay) * np.maximum(np.float32(0.0), var_t - np.float32(c.var_noise)))
+        age_t = np.minimum(age_t * decay, np.float32(c.max_age))
+        self.var_t = np.where(border, np.float32(c.init_var), var_t).astype(np.float32)
+        self.age_t = np.where(border, np.float32(0.0), age_t).astype(np.float32)
+        self.mean_t = mean_t.astype(np.float32)
+
+    def update(self, gray: np.ndarray) -> np.ndarray:
+        """Update with the current image; returns the foreground mask (uint8 0/255, image size)."""
+        c, b, mh, mw = self.cfg, self.block, self.mh, self.mw
+        H, W = gray.shape
+        g8 = gray[:mh * b, :mw * b]
+        gf = g8.astype(np.float32)
+        # Block means: INTER_AREA with an integer factor is the exact 4x4 average.
+        cur = cv2.resize(gf, (mw, mh), interpolation=cv2.INTER_AREA)
+        # Block max / min: a bxb dilation / erosion anchored at the block's top-left pixel.
+        kernel = np.ones((b, b), np.uint8)
+        bmax = cv2.dilate(g8, kernel, anchor=(0, 0))[::b, ::b].astype(np.float32)
+        bmin = cv2.erode(g8, kernel, anchor=(0, 0))[::b, ::b].astype(np.float32)
+        mean_t, var_t, age_t = self.mean_t, self.var_t, self.age_t
+        # Age-based swap: the older model (ties: the candidate, as in the reference's `>=`) becomes
+        # the apparent one; the other restarts from the observation.
+        swap = age_t[1] >= age_t[0]
+        for arr, restart in ((mean_t, cur), (var_t, np.float32(c.init_var)), (age_t, np.float32(0.0))):
+            old1 = arr[1].copy()
+            arr[0] = np.where(swap, old1, arr[0])
+            arr[1] = np.where(swap, restart, arr[1])
+        thr = np.float32(c.match_threshold)
+        m0 = (cur - mean_t[0]) ** 2 < thr * var_t[0]
+        m1 = ~m0 & ((cur - mean_t[1]) ** 2 < thr * var_t[1])
+        # no match: the candidate restarts (age 0) and takes the observation
+        age_t[1] = np.where(~m0 & ~m1, np.float32(0.0), age_t[1])
+        match1 = ~m0
+        one = np.float32(1.0)
+        # Mean: the matched model learns with rate 1/(age+1); the other keeps its warped state.
+        a = np.where(match1, age_t[1], age_t[0])
+        mt = np.where(match1, mean_t[1], mean_t[0])
+        vt = np.where(match1, var_t[1], var_t[0])
+        alpha = a / (a + one)
+        learned = np.where(a < 1, cur, alpha * mt + (one - alpha) * cur)
+        new_mean = mean_t.copy()
+        new_mean[1] = np.where(match1, learned, mean_t[1])
+        new_mean[0] = np.where(match1, mean_t[0], learned)
+        # Variance: the largest squared deviation of a block pixel from the matched mean
+        # (= from the block's darkest or brightest pixel).
+        obs_var = np.maximum((bmax - learned) ** 2, (learned - bmin) ** 2)
+        v = np.where(a == 0, np.maximum(obs_var, np.float32(c.init_var)),
+                     np.maximum(alpha * vt + (one - alpha) * obs_var, np.float32(c.min_var)))
+        age_new = np.minimum(a + one, np.float32(c.max_age))
+        new_var, new_age = var_t.copy(), age_t.copy()
+        new_var[1] = np.where(match1, v, var_t[1])
+        new_var[0] = np.where(match1, var_t[0], v)
+        new_age[1] = np.where(match1, age_new, age_t[1])
+        new_age[0] = np.where(match1, age_t[0], age_new)
+        self.mean, self.var, self.age = new_mean, new_var, new_age
+        # Foreground: squared distance to the updated apparent mean against 4x the warped
+        # apparent variance, only where the apparent model is older than one frame.
+        thr_fg = np.where(age_t[0] > 1, np.float32(c.fg_threshold) * var_t[0], np.float32(np.inf))
+        up = (mw * b, mh * b)
+        mean_full = cv2.resize(new_mean[0], up, interpolation=cv2.INTER_NEAREST)
+        thr_full = cv2.resize(thr_fg.astype(np.float32), up, interpolation=cv2.INTER_NEAREST)
+        d = cv2.subtract(gf, mean_full)
+        fg = cv2.compare(cv2.multiply(d, d), thr_full, cv2.CMP_GT)
+        if fg.shape == (H, W):
+            return fg
+        mask = np.zeros((H, W), np.uint8)
+        mask[:mh * b, :mw * b] = fg
+        return mask
+
+    def state(self) -> np.ndarray:
+        """(2 models, (mean, var, age), mh, mw) float32, the layout of the oracle file."""
+        return np.stack([np.stack([self.mean[m], self.var[m], self.age[m]]) for m in (0, 1)])
+
+
+class GridKLT:
+    """Tracks a regular point grid from the previous frame and fits a RANSAC homography."""
+
+    def __init__(self, cfg: MotionConfig, shape: tuple[int, int]):
+        self.cfg = cfg
+        h, w = shape
+        gw, gh = int(cfg.grid_step_x), int(cfg.grid_step_y)
+        xs = np.arange(w // gw - 1) * gw + gw // 2
+        ys = np.arange(h // gh - 1) * gh + gh // 2
+        gx, gy = np.meshgrid(xs, ys)
+        self.grid = np.stack([gx.ravel(), gy.ravel()], 1).astype(np.float32).reshape(-1, 1, 2)
+        self.H = np.eye(3)
+        self.tracked = 0
+
+    def homography(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+        """Homography mapping current-frame pixels to previous-frame pixels."""
+        c = self.cfg
+        win = int(c.klt_window)
+        nxt, status, _err = cv2.calcOpticalFlowPyrLK(
+            prev, cur, self.grid, None, winSize=(win, win), maxLevel=int(c.klt_levels),
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
+        ok = status.ravel() == 1 if status is not None else np.zeros(len(self.grid), bool)
+        self.tracked = int(ok.sum())
+        if self.tracked < c.min_points:
+            self.H = np.eye(3)  # too few tracks: assume no motion (as the reference)
+            return self.H
+        method = cv2.USAC_DEFAULT if c.homography_method == "usac" else cv2.RANSAC
+        H, _inl = cv2.findHomography(nxt[ok], self.grid[ok], method, float(c.ransac_threshold))
+        if H is not None and np.all(np.isfinite(H)):
+            self.H = H
+        # else keep the previous homography, as the reference does when the fit fails
+        return self.H
+
+
+class MotionDetector(Detector):
+    name = "motion"
+
+    def __init__(self, cfg: MotionConfig):
+        self.cfg = cfg
+        self._prev: np.ndarray | None = None
+        self._last_index: int | None = None
+        self.model: BlockModel | None = None
+        self.klt: GridKLT | None = None
+        self.last_mask: np.ndarray | None = None  # for debugging views
+        self.gain = 1.0  # last exposure gain applied
+
+    def reset(self) -> None:
+        self._prev = None
+        self._last_index = None
+        self.model = None
+
+    def _gray(self, rgb: np.ndarray) -> np.ndarray:
+        g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        k = int(self.cfg.median_ksize)
+        return cv2.medianBlur(g, k) if k > 1 else g
+
+    def foreground(self, frame: Frame) -> np.ndarray:
+        """The foreground mask of this frame (all zeros on the first frame of a sequence)."""
+        gray = self._gray(frame.rgb)
+        restart = (self.model is None or self._prev is None or self._prev.shape != gray.shape
+                   or (self._last_index is not None and frame.index <= self._last_index))
+        self._last_index = frame.index
+        if restart:
+            self.model = BlockModel(self.cfg, gray.shape)
+            self.klt = GridKLT(self.cfg, gray.shape)
+            self.model.init(gray)
+            self._prev = gray
+            self.last_mask = np.zeros(gray.shape, np.uint8)
+            return self.last_mask
+        H = self.klt.homography(self._prev, gray)
+        self.model.motion_compensate(H)
+        if self.cfg.exposure_compensation:
+            self._compensate_exposure(gray)
+        mask = self.model.update(gray)
+        self._prev = gray
+        self.last_mask = mask
+        return mask
+
+    def _compensate_exposure(self, gray: np.ndarray) -> None:
+        """Rescale the warped background means by the image's global brightness gain.
+
+        Not in the reference: auto-exposure cameras (the IST lab recording, most webcams) change
+        the overall brightness when a dark figure enters, and the block model then flags whole
+        walls. The gain is the median, over blocks with an established model, of block mean /
+        model mean, so moving objects (a minority of blocks) do not bias it. It corrects the
+        model, not the image: the model keeps learning native images, which pulls any error in
+        the gain back, and gains within ``exposure_deadband`` of 1 are ignored so noise cannot
+        accumulate into a drift.
+        """
+        m, b = self.model, self.model.block
+        cur = cv2.resize(gray[:m.mh * b, :m.mw * b].astype(np.float32), (m.mw, m.mh),
+                         interpolation=cv2.INTER_AREA)
+        older = m.age_t[1] >= m.age_t[0]
+        mu = np.where(older, m.mean_t[1], m.mean_t[0])
+        age = np.maximum(m.age_t[0], m.age_t[1])
+        ok = (age > 1) & (cur > 16) & (cur < 240) & (mu > 16) & (mu < 240)
+        self.gain = 1.0
+        if ok.sum() < 0.2 * ok.size:
+            return
+        gain = float(np.median(cur[ok] / mu[ok]))
+        if not np.isfinite(gain) or abs(gain - 1.0) < self.cfg.exposure_deadband:
+            return
+        self.gain = gain
+        m.mean_t *= np.float32(gain)
+
+    def detect(self, frame: Frame) -> list[Detection]:
+        mask = self.foreground(frame)
+        return boxes_from_mask(mask, self.cfg)
+
+    def set_config(self, cfg: MotionConfig) -> None:
+        """Thresholds apply from the next frame; block size or grid changes restart the model."""
+        rebuild = (cfg.block_size != self.cfg.block_size or cfg.grid_step_x != self.cfg.grid_step_x
+                   or cfg.grid_step_y != self.cfg.grid_step_y)
+        self.cfg = cfg
+        if self.model is not None:
+            self.model.cfg = cfg
+            self.klt.cfg = cfg
+        if rebuild:
+            self.reset()
+
+
+def boxes_from_mask(mask: np.ndarray, cfg: MotionConfig) -> list[Detection]:
+    """Connected components of the foreground mask -> "moving object" boxes above min_area."""
+    if not mask.any():
+        return []
+    work = mask
+    # Opening first removes thin lines and speckles (edges a homography cannot align, sensor
+    # noise) that would otherwise chain separate movers into one box; closing then joins the
+    # fragments of one mover.
+    for radius, op in ((int(cfg.open_px), cv2.MORPH_OPEN), (int(cfg.close_px), cv2.MORPH_CLOSE)):
+        if radius > 0:
+            kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius + 1, 2 * radius + 1))
+            work = cv2.morphologyEx(work, op, kernel)
+    n, _labels, stats, _c = cv2.connectedComponentsWithStats(work, connectivity=8)
+    fg = mask > 0
+    out = []
+    for i in range(1, n):
+        x, y, w, h, _area = (int(v) for v in stats[i])
+        if w * h <= cfg.min_area:
+            continue
+        fill = float(fg[y:y + h, x:x + w].mean())
+        out.append(Detection(box=np.array([x, y, x + w, y + h], dtype=np.float64), score=fill,
+                             class_id=classes.MOVING_OBJECT, source="motion", dynamic=True))
+    return out
+
+
+def create(config: PipelineConfig) -> MotionDetector:
+    return MotionDetector(config.detectors.motion)

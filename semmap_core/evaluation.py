@@ -1,0 +1,377 @@
+"""Map quality against the simulator's truth, per frame (streaming) and at the end.
+
+How the issue's metrics are read here:
+
+- **Matching** (precision, recall, F1, position/size error): static map objects against the
+  static true objects that are alive and have been *observed* (at least ``min_observed_frames``
+  frames with ``min_area`` of the image and centre within ``max_range``; a moved object counts
+  again only once observed at its new place). A pair may match when the classes are equal and
+  the map centre is within ``match_distance`` of the true centre or inside the true box grown
+  by ``match_margin``; the optimal assignment minimises the summed centre distance (Hungarian,
+  per connected group of candidate pairs so the stress scene stays cheap). Position error is the
+  mean centre distance, size error the mean norm of the size difference, over matched pairs.
+  An empty map has precision 0 (unless the truth is empty too).
+- **Owners** (duplicates, parts, ghosts, lost): class-agnostic. A map object belongs to the
+  nearest alive static true object that it gates geometrically. ``duplicates`` = sum over true
+  objects of (owners - 1); ``parts_merged`` = fraction of observed objects built from parts that
+  have exactly one owner, among those with at least one (None when there are none).
+- **Ghosts**: a static map object with no alive owner that gates an object removed, or the old
+  place of an object moved, at least ``ghost_grace`` s ago; a dynamic map object not matched to
+  any visible person for longer than ``ghost_grace``. ``ghosts`` counts those in the final map,
+  ``ghosts_ever`` every map id that was a ghost in some frame.
+- **static_lost**: deleted static map objects whose owner is still alive, observed and in place.
+- **Dynamic**: each frame, dynamic map objects are assigned to visible persons (and other
+  dynamic true objects) within ``dynamic_gate`` by centre distance. ``dynamic_coverage`` =
+  matched person-frames / visible person-frames; ``id_switches`` = times a person's matched map
+  id changes (MOT style, gaps do not count); ``trajectory_error_m`` = mean matched distance.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from .classes import class_name
+from .errors import SemmapError
+from .results import DeletedObject, FrameResult, ObjectView
+
+
+@dataclass
+class EvalConfig:
+    match_distance: float = 0.5  # m
+    match_margin: float = 0.25  # m, growth of the true box for the "centre inside" gate
+    min_area: float = 0.0015  # fraction of the image an object must cover to count as observed in a frame
+    min_observed_frames: int = 5
+    max_range: float = 5.0  # m, the segmentation's default range
+    ghost_grace: float = 2.0  # s
+    dynamic_gate: float = 1.0  # m
+    every: int = 1  # score the static map every n-th frame (always the last)
+
+
+@dataclass
+class _Person:
+    last_map_id: int | None = None
+    switches: int = 0
+    visible_frames: int = 0
+    covered_frames: int = 0
+
+
+@dataclass
+class _Event:
+    true_id: int
+    center: np.ndarray
+    size: np.ndarray
+    time: float
+
+
+class Evaluator:
+    """Feed every frame's result with ``add``; ``summary()`` gives the metrics at any time."""
+
+    def __init__(self, config: EvalConfig | None = None, **overrides):
+        self.cfg = config or EvalConfig()
+        for k, v in overrides.items():
+            if not hasattr(self.cfg, k):
+                raise TypeError(f"unknown evaluation setting {k!r}")
+            setattr(self.cfg, k, v)
+        self.frames = 0
+        self.observed: dict[int, int] = {}
+        self._last_center: dict[int, np.ndarray] = {}
+        self._was_alive: dict[int, bool] = {}
+        self.events: list[_Event] = []  # removals and old places of moved objects
+        self.persons: dict[int, _Person] = {}
+        self._unmatched_since: dict[int, float] = {}
+        self.ghost_ids: set[int] = set()
+        self.static_lost = 0
+        self.lost_ids: list[int] = []
+        self._traj_err: list[float] = []
+        self.per_frame: list[dict] = []
+        self._last: tuple | None = None
+        self._final: dict | None = None
+
+    # ---- streaming -------------------------------------------------------------------------
+    def add(self, result: FrameResult) -> dict | None:
+        """Account one frame; returns that frame's static scores when it was scored."""
+        truth = result.frame.truth
+        if truth is None:
+            raise SemmapError(f"frame {result.frame.index}: evaluation needs a simulated recording (no truth)")
+        return self.add_truth(truth, result.objects, result.deleted)
+
+    def add_truth(self, truth, objects: list[ObjectView], deleted: list[DeletedObject] = ()) -> dict | None:
+        self.frames += 1
+        self._observe(truth)
+        self._dynamic(truth, objects)
+        self._lost(truth, deleted)
+        self._last = (truth, objects)
+        self._final = None
+        if (self.frames - 1) % max(1, self.cfg.every) == 0:
+            scores = self._score_static(truth, objects)
+            self.per_frame.append({"frame": int(truth.index), "time": float(truth.time), **_brief(scores)})
+            self._final = scores
+            return scores
+        return None
+
+    def observe_only(self, truth) -> None:
+        """Account a frame's truth with no map (for ``score_map`` of a saved map)."""
+        self.frames += 1
+        self._observe(truth)
+
+    # ---- truth bookkeeping -----------------------------------------------------------------
+    def _observe(self, truth) -> None:
+        cfg = self.cfg
+        seen = truth.alive & (truth.pixels >= cfg.min_area * truth.instance.size) & (truth.distances <= cfg.max_range)
+        for r, oid in enumerate(truth.ids.tolist()):
+            if truth.dynamic[r]:
+                continue
+            alive, c = bool(truth.alive[r]), truth.centers[r]
+            prev = self._last_center.get(oid)
+            if self._was_alive.get(oid, False) and not alive:
+                self.events.append(_Event(oid, c.copy(), truth.sizes[r].copy(), truth.time))
+            elif prev is not None and alive and np.linalg.norm(c - prev) > 0.05:
+                self.events.append(_Event(oid, prev.copy(), truth.sizes[r].copy(), truth.time))
+                self.observed[oid] = 0  # must be seen again at the new place
+            self._last_center[oid] = c.copy()
+            self._was_alive[oid] = alive
+            if seen[r]:
+                self.observed[oid] = self.observed.get(oid, 0) + 1
+
+    def _targets(self, truth) -> np.ndarray:
+        """Rows of the static true objects the map should hold now."""
+        obs = np.array([self.observed.get(int(i), 0) >= self.cfg.min_observed_frames for i in truth.ids], dtype=bool)
+        return np.flatnonzero(obs & truth.alive & ~truth.dynamic)
+
+    # ---- gates -----------------------------------------------------------------------------
+    def _gate(self, pos: np.ndarray, centers: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+        """(M, T) bool: map centres near or inside (grown) true boxes."""
+        d = np.linalg.norm(pos[:, None] - centers[None], axis=2)
+        inside = np.all(np.abs(pos[:, None] - centers[None]) <= sizes[None] / 2 + self.cfg.match_margin, axis=2)
+        return (d <= self.cfg.match_distance) | inside, d
+
+    def _candidates(self, pos: np.ndarray, centers: np.ndarray, sizes: np.ndarray):
+        """Sparse candidate pairs (m, t, distance) of the geometric gate, via a KD-tree."""
+        if not len(pos) or not len(centers):
+            return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+        reach = max(self.cfg.match_distance, float(np.linalg.norm(sizes / 2 + self.cfg.match_margin, axis=1).max()))
+        tree = cKDTree(centers)
+        ms, ts = [], []
+        for m, cand in enumerate(tree.query_ball_point(pos, reach)):
+            ms.extend([m] * len(cand))
+            ts.extend(cand)
+        ms, ts = np.asarray(ms, int), np.asarray(ts, int)
+        if not len(ms):
+            return ms, ts, np.zeros(0)
+        diff = pos[ms] - centers[ts]
+        d = np.linalg.norm(diff, axis=1)
+        ok = (d <= self.cfg.match_distance) | np.all(np.abs(diff) <= sizes[ts] / 2 + self.cfg.match_margin, axis=1)
+        return ms[ok], ts[ok], d[ok]
+
+    # ---- static scoring --------------------------------------------------------------------
+    def _score_static(self, truth, objects: list[ObjectView]) -> dict:
+        cfg = self.cfg
+        statics = [o for o in objects if not o.dynamic]
+        rows = self._targets(truth)
+        pos = np.array([o.position for o in statics], dtype=float).reshape(-1, 3)
+        siz = np.array([o.size for o in statics], dtype=float).reshape(-1, 3)
+        mcls = np.array([o.class_id for o in statics], dtype=int)
+        # Optimal class-equal assignment against every alive static object: a map object of a
+        # real object is correct even if the evaluation did not count that object as observed
+        # (precision); recall counts the matches of the observed ones.
+        alive_rows = np.flatnonzero(truth.alive & ~truth.dynamic)
+        tc, ts, tcls = truth.centers[alive_rows], truth.sizes[alive_rows], truth.class_ids[alive_rows]
+        m_i, t_i, d = self._candidates(pos, tc, ts)
+        same = mcls[m_i] == tcls[t_i]
+        pairs = _assign(m_i[same], t_i[same], d[same], len(statics), len(alive_rows))
+        is_target = np.isin(alive_rows, rows)
+        matched = len(pairs)
+        matched_targets = sum(bool(is_target[t]) for _, t in pairs)
+        pe = [float(np.linalg.norm(pos[m] - tc[t])) for m, t in pairs]
+        se = [float(np.linalg.norm(siz[m] - ts[t])) for m, t in pairs]
+        precision = matched / len(statics) if statics else (1.0 if not len(rows) else 0.0)
+        recall = matched_targets / len(rows) if len(rows) else 1.0
+        f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+        # Owners among all alive static true objects (class-agnostic).
+        owner = np.full(len(statics), -1)
+        for m, t in pairs:  # a matched map object belongs to its match
+            owner[m] = alive_rows[t]
+        # The others to the gated object nearest relative to its size (a map object on a table
+        # top belongs to the table, not to the cup beside its centre).
+        best = np.full(len(statics), np.inf)
+        scale = np.linalg.norm(ts, axis=1) / 2 + cfg.match_margin
+        for m, t, dd in zip(m_i, t_i, d):
+            if owner[m] >= 0 and best[m] == np.inf and (m, t) not in pairs_set(pairs):
+                continue
+            rel = dd / scale[t]
+            if rel < best[m] and not any(pm == m for pm, _ in pairs):
+                best[m], owner[m] = rel, alive_rows[t]
+        target_set = set(rows.tolist())
+        counts: dict[int, int] = {}
+        for m, r in enumerate(owner):
+            if r >= 0 and r in target_set:
+                counts[int(r)] = counts.get(int(r), 0) + 1
+        duplicates = sum(c - 1 for c in counts.values())
+        part_rows = [r for r in rows if truth.has_parts[r] and counts.get(int(r), 0) > 0]
+        parts_merged = (sum(counts[int(r)] == 1 for r in part_rows) / len(part_rows)) if part_rows else None
+        # Static ghosts.
+        ghosts = []
+        old = [e for e in self.events if truth.time - e.time >= cfg.ghost_grace]
+        if old and len(statics):
+            ec = np.array([e.center for e in old])
+            es = np.array([e.size for e in old])
+            g, _ = self._gate(pos, ec, es)
+            for m in np.flatnonzero((owner < 0) & g.any(axis=1)):
+                ghosts.append(statics[m].id)
+        self.ghost_ids.update(ghosts)
+        dyn_ghosts = [i for i, t0 in self._unmatched_since.items() if truth.time - t0 > cfg.ghost_grace]
+        per_class: dict[str, dict[str, int]] = {}
+        for c in truth.class_ids[rows]:
+            per_class.setdefault(class_name(int(c)), {"true": 0, "matched": 0})["true"] += 1
+        for _, t in pairs:
+            if is_target[t]:
+                per_class[class_name(int(tcls[t]))]["matched"] += 1
+        return {"precision": precision, "recall": recall, "f1": f1,
+                "position_error_m": float(np.mean(pe)) if pe else 0.0,
+                "size_error_m": float(np.mean(se)) if se else 0.0,
+                "matched": matched, "matched_observed": int(matched_targets), "map_objects": len(statics),
+                "true_objects": int(len(rows)),
+                "duplicates": int(duplicates), "parts_merged": parts_merged,
+                "parts_objects": len(part_rows),
+                "ghosts": len(ghosts) + len(dyn_ghosts), "static_ghosts": len(ghosts),
+                "dynamic_ghosts": len(dyn_ghosts), "per_class": per_class}
+
+    # ---- dynamic objects -------------------------------------------------------------------
+    def _dynamic(self, truth, objects: list[ObjectView]) -> None:
+        cfg = self.cfg
+        dyn = [o for o in objects if o.dynamic]
+        # Assignment against every dynamic object in view (for ghosts and id switches); coverage
+        # counts only those big and near enough to be mapped (``min_area``, ``max_range``).
+        vis = np.flatnonzero(truth.dynamic & truth.alive & (truth.pixels > 0))
+        countable = (truth.pixels[vis] >= cfg.min_area * truth.instance.size) & (truth.distances[vis] <= cfg.max_range)
+        pos = np.array([o.position for o in dyn], dtype=float).reshape(-1, 3)
+        pairs = []
+        if len(dyn) and len(vis):
+            d = np.linalg.norm(pos[:, None] - truth.centers[vis][None], axis=2)
+            cost = np.where(d <= cfg.dynamic_gate, d, 1e6)
+            pairs = [(m, t) for m, t in zip(*linear_sum_assignment(cost)) if d[m, t] <= cfg.dynamic_gate]
+        matched_map = {m for m, _ in pairs}
+        for t in vis[countable]:
+            self.persons.setdefault(int(truth.ids[t]), _Person()).visible_frames += 1
+        for m, t in pairs:
+            p = self.persons.setdefault(int(truth.ids[vis[t]]), _Person())
+            p.covered_frames += bool(countable[t])
+            if p.last_map_id is not None and p.last_map_id != dyn[m].id:
+                p.switches += 1
+            p.last_map_id = dyn[m].id
+            self._traj_err.append(float(np.linalg.norm(pos[m] - truth.centers[vis[t]])))
+        present = set()
+        for m, o in enumerate(dyn):
+            present.add(o.id)
+            if m in matched_map:
+                self._unmatched_since.pop(o.id, None)
+            else:
+                t0 = self._unmatched_since.setdefault(o.id, truth.time)
+                if truth.time - t0 > cfg.ghost_grace:
+                    self.ghost_ids.add(o.id)
+        for i in list(self._unmatched_since):
+            if i not in present:
+                del self._unmatched_since[i]
+
+    def _lost(self, truth, deleted) -> None:
+        gone = [d.object for d in deleted if not d.object.dynamic]
+        if not gone:
+            return
+        rows = self._targets(truth)
+        if not len(rows):
+            return
+        pos = np.array([o.position for o in gone], dtype=float)
+        g, _ = self._gate(pos, truth.centers[rows], truth.sizes[rows])
+        for k in np.flatnonzero(g.any(axis=1)):
+            self.static_lost += 1
+            self.lost_ids.append(gone[k].id)
+
+    # ---- results ---------------------------------------------------------------------------
+    def summary(self) -> dict:
+        if self._last is None:
+            raise SemmapError("no frames were evaluated")
+        final = self._final if self._final is not None else self._score_static(*self._last)
+        vis = sum(p.visible_frames for p in self.persons.values())
+        cov = sum(p.covered_frames for p in self.persons.values())
+        out = dict(final)
+        out.update({
+            "frames": self.frames,
+            "ghosts_ever": len(self.ghost_ids),
+            "static_lost": self.static_lost,
+            "id_switches": sum(p.switches for p in self.persons.values()),
+            "dynamic_coverage": cov / vis if vis else None,
+            "trajectory_error_m": float(np.mean(self._traj_err)) if self._traj_err else None,
+            "dynamic_objects_seen": len(self.persons),
+        })
+        return out
+
+
+def _assign(m_i: np.ndarray, t_i: np.ndarray, d: np.ndarray, n_m: int, n_t: int) -> list[tuple[int, int]]:
+    """Minimum-distance one-to-one assignment over sparse candidate pairs, per connected group."""
+    if not len(m_i):
+        return []
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(m_i)), (m_i, n_m + t_i)), shape=(n_m + n_t, n_m + n_t))
+    _, label = connected_components(graph, directed=False)
+    pairs = []
+    comp = label[m_i]
+    for c in np.unique(comp):
+        sel = comp == c
+        ms, ts = np.unique(m_i[sel]), np.unique(t_i[sel])
+        cost = np.full((len(ms), len(ts)), 1e6)
+        cost[np.searchsorted(ms, m_i[sel]), np.searchsorted(ts, t_i[sel])] = d[sel]
+        for a, b in zip(*linear_sum_assignment(cost)):
+            if cost[a, b] < 1e6:
+                pairs.append((int(ms[a]), int(ts[b])))
+    return pairs
+
+
+def _brief(s: dict) -> dict:
+    return {k: s[k] for k in ("precision", "recall", "f1", "position_error_m", "duplicates", "ghosts")}
+
+
+def score_map(map_dict: dict, truth, config: EvalConfig | None = None, observed_all: bool | None = None) -> dict:
+    """Score a saved map (``map_io.read_map``) against the truth.
+
+    ``truth`` is the last frame's ``FrameTruth`` or a sequence of every frame's truth (the
+    earlier ones only build the "observed" history). With a single truth (or
+    ``observed_all=True``) every alive static object counts as observed. Dynamic metrics need
+    the per-frame map and are None here.
+    """
+    from .map_io import objects_from_map
+
+    seq = list(truth) if isinstance(truth, (list, tuple)) else [truth]
+    if not seq:
+        raise SemmapError("score_map needs at least one frame of truth")
+    ev = Evaluator(config)
+    for tr in seq:
+        ev.observe_only(tr)
+    if observed_all or (observed_all is None and len(seq) == 1):
+        for i in seq[-1].ids.tolist():
+            ev.observed[int(i)] = max(ev.observed.get(int(i), 0), ev.cfg.min_observed_frames)
+    ev.events.extend(scene_events(seq[-1]))
+    objects, deleted = objects_from_map(map_dict)
+    scores = ev._score_static(seq[-1], objects)
+    ev._lost(seq[-1], deleted)
+    scores.update({"frames": int(map_dict.get("frames") or len(seq)), "static_lost": ev.static_lost,
+                   "ghosts_ever": len(ev.ghost_ids), "id_switches": None, "dynamic_coverage": None,
+                   "trajectory_error_m": None})
+    return scores
+
+
+def scene_events(truth) -> list[_Event]:
+    """Removals and old places of moved objects up to the truth's time, from its scene."""
+    out = []
+    scene = getattr(truth, "scene", None)
+    for o in (scene.objects if scene is not None else []):
+        if o.removed_at is not None and o.removed_at <= truth.time:
+            c = o.position_at(o.removed_at - 1e-6) + o.local_center
+            out.append(_Event(o.id, c, o.local_size.copy(), o.removed_at))
+        if o.moved_at is not None and o.moved_at <= truth.time:
+            out.append(_Event(o.id, o.position + o.local_center, o.local_size.copy(), o.moved_at))
+    return out

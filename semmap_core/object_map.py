@@ -1,0 +1,647 @@
+"""The object map of the main paper, section 4: transform, expectation, association, update.
+
+Per frame (also with no detections) ``ObjectMap.update(segments, frame)``:
+
+1. transform each segment (camera frame) to the map frame with ``frame.world_from_camera``;
+2. expectation: mark the objects that should be seen in this image;
+3. association: by tracking id + distance, else by class + distance + IoU of sizes;
+4. update positions, sizes, persistence filters; new objects; deletions.
+
+Readings of the paper and improvements on it are commented where they are made. Objects live in
+a uniform grid (``_Grid``) so that expectation and association look only at the cells near the
+camera and the detections: the cost of a frame depends on the objects nearby, not on the map's
+size (5,000 objects cost about what 100 do).
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import semantics
+from .classes import MOVING_OBJECT
+from .config import PipelineConfig
+from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
+from .geometry import iou_of_sizes, is_rigid, transform_points
+from .persistence import make_filter
+from .results import DeletedObject, ObjectView
+from .segmentation import voxel_downsample
+
+log = logging.getLogger("semmap.map")
+
+# Box corner signs, for the projected 2D box of an object's 3D box.
+_CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
+# Half-width in pixels of the depth window read at an object's projected centre (a 5x5 median
+# is robust to single invalid or edge pixels, which a one-pixel read is not).
+_DEPTH_WINDOW = 2
+
+
+class _Trajectory:
+    """Growing (K, 4) array of t, x, y, z rows; capacity doubles so appends are amortised O(1)."""
+
+    def __init__(self) -> None:
+        self._buf = np.empty((8, 4))
+        self._n = 0
+
+    def append(self, t: float, p: np.ndarray) -> None:
+        if self._n == len(self._buf):
+            self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
+        self._buf[self._n, 0] = t
+        self._buf[self._n, 1:] = p
+        self._n += 1
+
+    def extend(self, rows: np.ndarray) -> None:
+        for r in rows:
+            self.append(float(r[0]), r[1:])
+
+    def array(self) -> np.ndarray:
+        return self._buf[: self._n].copy()
+
+    def __len__(self) -> int:
+        return self._n
+
+
+@dataclass
+class MapObject:
+    """One object of the map (the paper's o_n plus what H7's semantics need)."""
+
+    id: int
+    class_id: int
+    dynamic: bool
+    track_id: int
+    position: np.ndarray  # (3,) map frame
+    size: np.ndarray  # (3,) axis-aligned extent
+    updates: int
+    filter: object  # persistence.PersistenceFilter
+    persistence: float
+    first_seen: float
+    last_seen: float
+    trajectory: _Trajectory = field(default_factory=_Trajectory)
+    points: np.ndarray = field(default_factory=lambda: np.empty((0, 3), np.float32))  # map frame
+    class_probs: np.ndarray | None = None
+    gamma: float = 0.0
+    misses: int = 0  # expected-but-missed frames since the last association
+    expected: bool = False
+    associated: bool = False
+
+
+@dataclass
+class _Det:
+    """A segmented detection in the map frame."""
+
+    detection: Detection
+    position: np.ndarray
+    size: np.ndarray
+    points: np.ndarray
+
+
+class _Grid:
+    """Uniform voxel hash of object centres: cell -> set of object ids."""
+
+    def __init__(self, cell: float) -> None:
+        self.cell = float(cell)
+        self.cells: dict[tuple[int, int, int], set[int]] = {}
+        self.where: dict[int, tuple[int, int, int]] = {}
+
+    def key(self, p: np.ndarray) -> tuple[int, int, int]:
+        c = self.cell
+        return (math.floor(p[0] / c), math.floor(p[1] / c), math.floor(p[2] / c))
+
+    def insert(self, oid: int, p: np.ndarray) -> None:
+        k = self.key(p)
+        self.cells.setdefault(k, set()).add(oid)
+        self.where[oid] = k
+
+    def move(self, oid: int, p: np.ndarray) -> None:
+        k = self.key(p)
+        old = self.where.get(oid)
+        if old == k:
+            return
+        if old is not None:
+            self._discard(oid, old)
+        self.cells.setdefault(k, set()).add(oid)
+        self.where[oid] = k
+
+    def remove(self, oid: int) -> None:
+        old = self.where.pop(oid, None)
+        if old is not None:
+            self._discard(oid, old)
+
+    def _discard(self, oid: int, k: tuple[int, int, int]) -> None:
+        s = self.cells.get(k)
+        if s is not None:
+            s.discard(oid)
+            if not s:
+                del self.cells[k]
+
+    def query_box(self, lo: np.ndarray, hi: np.ndarray) -> list[int]:
+        """Ids of objects whose cell overlaps the axis-aligned box [lo, hi]."""
+        k0, k1 = self.key(lo), self.key(hi)
+        n = (k1[0] - k0[0] + 1) * (k1[1] - k0[1] + 1) * (k1[2] - k0[2] + 1)
+        out: list[int] = []
+        if n > len(self.cells):
+            # A huge query box over a sparse map: cheaper to test the occupied cells.
+            for k, ids in self.cells.items():
+                if all(k0[i] <= k[i] <= k1[i] for i in range(3)):
+                    out.extend(ids)
+            return out
+        cells = self.cells
+        for x in range(k0[0], k1[0] + 1):
+            for y in range(k0[1], k1[1] + 1):
+                for z in range(k0[2], k1[2] + 1):
+                    ids = cells.get((x, y, z))
+                    if ids:
+                        out.extend(ids)
+        return out
+
+
+def _grid_cell(cfg: PipelineConfig) -> float:
+    # Association looks +-max_distance around a detection (3 cells per axis at most); expectation
+    # looks at the frustum's bounding box (about 2 * range / cell cells per axis). A cell of
+    # max(max_distance, range / 5) keeps both queries to a few hundred cells at most.
+    a = cfg.association
+    return max(a.max_distance, a.expectation_range / 5.0, 0.05)
+
+
+class ObjectMap:
+    """The sparse object-oriented semantic map."""
+
+    def __init__(self, cfg: PipelineConfig):
+        self.cfg = cfg
+        self._objects: dict[int, MapObject] = {}
+        self._next_id = 1
+        self._by_track: dict[int, int] = {}  # tracking id -> object id
+        self._dynamic: set[int] = set()  # ids of dynamic objects (predicted forward when unseen)
+        self._grid = _Grid(_grid_cell(cfg))
+        self._views: dict[int, ObjectView] = {}  # reported (confirmed) objects' current views
+        self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
+        self.skipped: list[SkipRecord] = []  # frames whose map update was skipped (no/bad pose)
+        self.frames = 0  # frames whose map update ran
+        self.last_time: float | None = None
+        self.merger = semantics.OverSegmentationMerger(cfg.semantics, cfg.segmentation.voxel_size)
+
+    # ------------------------------------------------------------------ public
+    def set_config(self, cfg: PipelineConfig) -> None:
+        """Use a new config from the next update on (objects and filters are kept; filters keep
+        the P_M / P_F / prior they were made with, new objects get the new ones)."""
+        self.cfg = cfg
+        if _grid_cell(cfg) != self._grid.cell:
+            self._grid = _Grid(_grid_cell(cfg))
+            for o in self._objects.values():
+                self._grid.insert(o.id, o.position)
+        self.merger.cfg = cfg.semantics
+
+    def forget_tracks(self) -> None:
+        """Tracking ids restart when the tracker is rebuilt: drop the id index (objects keep theirs)."""
+        self._by_track.clear()
+        for o in self._objects.values():
+            o.track_id = NO_TRACK
+            self._touch_view(o)
+
+    @property
+    def _objects_list(self) -> list[MapObject]:
+        return list(self._objects.values())
+
+    def get(self, oid: int) -> MapObject:
+        return self._objects[oid]
+
+    def __len__(self) -> int:
+        return len(self._objects)
+
+    def objects(self) -> list[ObjectView]:
+        """The reported map: confirmed objects (see ``_confirmed``)."""
+        return list(self._views.values())
+
+    def update(self, segments: list[Segment], frame: Frame) -> tuple[list[ObjectView], list[DeletedObject]]:
+        t = float(frame.timestamp)
+        T = frame.world_from_camera
+        reason = None
+        if T is None:
+            reason = "no camera pose: map not updated"
+        elif np.shape(T) != (4, 4) or not np.all(np.isfinite(T)) or not is_rigid(np.asarray(T, float), tol=1e-3):
+            reason = "camera pose not finite or not rigid: map not updated"
+        elif not math.isfinite(t):
+            reason = "timestamp not finite: map not updated"
+        if reason is not None:
+            rec = SkipRecord(frame.index, "", reason)
+            self.skipped.append(rec)
+            log.warning("frame %d: %s", frame.index, reason)
+            return self.objects(), []
+        T = np.asarray(T, dtype=float)
+        self.frames += 1
+        self.last_time = t if self.last_time is None else max(self.last_time, t)
+
+        # Views to refresh: every object touched now, and those whose expected/associated flags
+        # were set last frame (they must show False again).
+        dirty: set[int] = set(self._flagged)
+        for oid in self._flagged:
+            o = self._objects.get(oid)
+            if o is not None:
+                o.expected = o.associated = False
+
+        dets = [d for d in (self._to_map(s, T) for s in segments) if d is not None]  # (1)
+        expected, in_front = self._expectation(frame, T)  # (2)
+        pairs = self._associate(dets)  # (3) det index -> object id
+        deleted: list[DeletedObject] = []
+        touched: set[int] = set()
+
+        # (4) update
+        for oid in expected:
+            self._objects[oid].expected = True
+        for i, oid in pairs.items():
+            self._apply(self._objects[oid], dets[i], t)
+            touched.add(oid)
+        for oid in expected:
+            o = self._objects[oid]
+            if not o.associated:
+                o.filter.update(False, t)
+                o.persistence = o.filter.predict(t)
+                o.misses += 1
+                touched.add(oid)
+        # Unexpected dynamic objects: predict the filter forward (the paper's "it should also
+        # disappear in the map"); unexpected static objects are left untouched.
+        for oid in self._dynamic:
+            o = self._objects[oid]
+            if not o.expected and not o.associated:
+                o.persistence = o.filter.predict(t)
+                touched.add(oid)
+        for i, d in enumerate(dets):
+            if i not in pairs:
+                touched.add(self._create(d, t).id)
+
+        # Delete below the threshold. A tentative object (never confirmed, see _confirmed) is
+        # also dropped after ``tentative_misses`` expected misses in a row: a false detection is
+        # not repeated, and the persistence filter alone, whose prior assumes the object existed,
+        # would keep it for seconds. Tentative objects were never reported, so their deletion is
+        # not reported either.
+        pc = self.cfg.persistence
+        for oid in list(touched):
+            o = self._objects[oid]
+            confirmed = self._confirmed(o)
+            if o.persistence < pc.delete_below or (not confirmed and o.misses >= pc.tentative_misses):
+                view = self._remove(oid)
+                if confirmed and view is not None:
+                    deleted.append(DeletedObject(view, frame.index, t))
+                touched.discard(oid)
+                dirty.discard(oid)
+
+        sc = self.cfg.semantics
+        if sc.merge_enabled:
+            # The merger only needs the objects that can show up in this image: those in front of
+            # the camera within range (keeps the update's cost independent of the map's size).
+            near = [self._objects[i] for i in in_front if i in self._objects]
+            raw = [d.detection for d in dets]
+            for keep, drop in self.merger.step(near, raw, frame):
+                if keep in self._objects and drop in self._objects:
+                    self.merge(keep, drop)
+                    touched.add(keep)
+                    dirty.discard(drop)
+
+        dirty |= touched
+        self._flagged = {oid for oid in touched if oid in self._objects
+                         and (self._objects[oid].expected or self._objects[oid].associated)}
+        for oid in dirty:
+            o = self._objects.get(oid)
+            if o is not None:
+                self._touch_view(o)
+        return self.objects(), deleted
+
+    def merge(self, keep_id: int, drop_id: int) -> None:
+        """Fold object ``drop_id`` into ``keep_id`` (over-segmentation merge) and remove it.
+
+        Position and size: the box enclosing both boxes (two parts of one object); the
+        points are united and downsampled again; class state via ``semantics.merge_class_probs``;
+        the kept object's persistence filter is kept (it is the one with more evidence when the
+        merger keeps the object with more updates)."""
+        a, b = self._objects[keep_id], self._objects[drop_id]
+        lo = np.minimum(a.position - a.size / 2, b.position - b.size / 2)
+        hi = np.maximum(a.position + a.size / 2, b.position + b.size / 2)
+        # Two parts of one object: the merged box encloses both parts' boxes.
+        a.size = hi - lo
+        a.position = (hi + lo) / 2
+        a.updates += b.updates
+        a.points = self._cap_points(np.concatenate([a.points, b.points]), merge=True)
+        a.class_probs, a.gamma = semantics.merge_class_probs(a.class_probs, a.gamma, b.class_probs, b.gamma)
+        if a.class_probs is not None:
+            a.class_id = int(np.argmax(a.class_probs)) if self.cfg.association.class_rule == "semantic" else a.class_id
+        a.first_seen = min(a.first_seen, b.first_seen)
+        a.last_seen = max(a.last_seen, b.last_seen)
+        if len(b.trajectory):
+            rows = np.concatenate([a.trajectory.array(), b.trajectory.array()])
+            rows = rows[np.argsort(rows[:, 0], kind="stable")]
+            a.trajectory = _Trajectory()
+            a.trajectory.extend(rows)
+        if a.track_id == NO_TRACK and b.track_id != NO_TRACK:
+            a.track_id = b.track_id
+        self._remove(drop_id)
+        if a.track_id != NO_TRACK:
+            self._by_track[a.track_id] = a.id
+        self._grid.move(a.id, a.position)
+        self._touch_view(a)
+
+    def deepcopy_state(self) -> "ObjectMap":
+        return copy.deepcopy(self)
+
+    # ------------------------------------------------------------------ (1) transform
+    def _to_map(self, seg: Segment, T: np.ndarray) -> _Det | None:
+        pts = np.asarray(seg.points, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts):
+            pm = transform_points(T, pts)
+            lo, hi = pm.min(axis=0), pm.max(axis=0)
+        else:
+            corners = np.asarray(seg.box_min) + (np.asarray(seg.box_max) - np.asarray(seg.box_min)) * (_CORNERS + 0.5)
+            pm = np.empty((0, 3))
+            cw = transform_points(T, corners)
+            lo, hi = cw.min(axis=0), cw.max(axis=0)
+        # The box is re-fitted in the map frame (the AABB of the map-frame points) rather than the
+        # camera-frame box's corners transformed, which would inflate it under rotation. The
+        # position is the segment's centre transformed (paper: x_i^camera -> x_i^map).
+        pos = transform_points(T, np.asarray(seg.center, dtype=np.float64).reshape(1, 3))[0]
+        if not np.all(np.isfinite(pos)):
+            return None
+        # A single voxel still has the voxel's extent: never a zero-size box (IoU would be 0).
+        size = np.maximum(hi - lo, self.cfg.segmentation.voxel_size)
+        return _Det(seg.detection, pos, size, pm.astype(np.float32))
+
+    # ------------------------------------------------------------------ (2) expectation
+    def _expectation(self, frame: Frame, T: np.ndarray) -> tuple[list[int], list[int]]:
+        """(expected ids, ids in front of the camera within range).
+
+        Paper: objects within a radius in front of the camera whose centre projects into the
+        image. We read "radius" as the Euclidean distance from the camera centre and "in front"
+        as z > 0 in the camera frame. Improvements (not in the paper): an object is not expected
+        when (a) the depth image shows something nearer than its near side by more than
+        ``occlusion_margin`` at its projected centre (occluded), or shows no valid depth there
+        (segmentation could not produce a detection, so a miss would be no evidence), or (b) less
+        than ``min_visible_fraction`` of its projected 3D box lies inside the image (a detector
+        does not report an object cut off at the border)."""
+        if not self._objects:
+            return [], []
+        a = self.cfg.association
+        r = a.expectation_range
+        intr = frame.intrinsics
+        R, cam = T[:3, :3], T[:3, 3]
+        # Bounding box of the range-limited view frustum: the camera and rays through the image
+        # corners, edge midpoints and centre at length r (padded for the spherical far cap).
+        w, h = intr.width, intr.height
+        us = np.array([0, w / 2, w, 0, w / 2, w, 0, w / 2, w], float)
+        vs = np.array([0, 0, 0, h / 2, h / 2, h / 2, h, h, h], float)
+        rays = np.stack([(us - intr.cx) / intr.fx, (vs - intr.cy) / intr.fy, np.ones(9)], axis=1)
+        rays = rays / np.linalg.norm(rays, axis=1, keepdims=True) * r
+        pts = np.vstack([cam, rays @ R.T + cam])
+        pad = 0.1 * r
+        ids = self._grid.query_box(pts.min(axis=0) - pad, pts.max(axis=0) + pad)
+        if not ids:
+            return [], []
+        objs = [self._objects[i] for i in ids]
+        P = np.array([o.position for o in objs])
+        S = np.array([o.size for o in objs])
+        pc = (P - cam) @ R  # camera frame: R^T (p - t)
+        dist = np.linalg.norm(pc, axis=1)
+        front = (pc[:, 2] > 1e-6) & (dist <= r)
+        in_front = [ids[k] for k in np.nonzero(front)[0]]
+        if not front.any():
+            return [], in_front
+        idx = np.nonzero(front)[0]
+        pc, P, S, dist = pc[idx], P[idx], S[idx], dist[idx]
+        u = pc[:, 0] / pc[:, 2] * intr.fx + intr.cx
+        v = pc[:, 1] / pc[:, 2] * intr.fy + intr.cy
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        # (b) the projected 3D box, clipped to the image
+        corners = (P[:, None, :] + S[:, None, :] * _CORNERS[None]) - cam
+        cc = corners @ R
+        z = np.maximum(cc[..., 2], 1e-3)  # a corner behind the camera projects far out: box "cut off"
+        cu = cc[..., 0] / z * intr.fx + intr.cx
+        cv = cc[..., 1] / z * intr.fy + intr.cy
+        x0, x1, y0, y1 = cu.min(1), cu.max(1), cv.min(1), cv.max(1)
+        area = np.maximum(x1 - x0, 1e-9) * np.maximum(y1 - y0, 1e-9)
+        inside = (np.clip(x1, 0, w) - np.clip(x0, 0, w)) * (np.clip(y1, 0, h) - np.clip(y0, 0, h))
+        ok &= inside / area >= a.min_visible_fraction
+        # (a) occlusion by the depth image
+        if ok.any():
+            k = np.nonzero(ok)[0]
+            ui = np.clip(u[k].astype(int), 0, w - 1)
+            vi = np.clip(v[k].astype(int), 0, h - 1)
+            off = np.arange(-_DEPTH_WINDOW, _DEPTH_WINDOW + 1)
+            uu = np.clip(ui[:, None, None] + off[None, None, :], 0, w - 1)
+            vv = np.clip(vi[:, None, None] + off[None, :, None], 0, h - 1)
+            win = frame.depth[vv, uu].reshape(len(k), -1).astype(np.float64)
+            win[win <= 0] = np.nan
+            has = ~np.all(np.isnan(win), axis=1)
+            med = np.full(len(k), np.nan)
+            if has.any():
+                med[has] = np.nanmedian(win[has], axis=1)
+            # Depth of the object's near side along the viewing ray: centre depth minus the box's
+            # half-extent in the ray direction (support function of the box), so a large object
+            # seen face-on is not mistaken for an occluded one.
+            ray = pc[k] / dist[k, None]
+            half = 0.5 * (np.abs(ray @ R.T) * S[k]).sum(1)
+            near = pc[k, 2] - half * pc[k, 2] / dist[k]
+            visible = has & (med >= near - a.occlusion_margin)
+            ok[k] = visible
+        expected = [ids[idx[j]] for j in np.nonzero(ok)[0]]
+        return expected, in_front
+
+    # ------------------------------------------------------------------ (3) association
+    def _compatible(self, o: MapObject, det: Detection) -> bool:
+        a = self.cfg.association
+        if a.class_rule == "semantic" and o.class_probs is not None:
+            q = semantics.detection_distribution(det)
+            return semantics.class_similarity(o.class_probs, q) >= self.cfg.semantics.min_similarity
+        if o.class_id == det.class_id:
+            return True  # dynamic and static of one base class are compatible (flag is separate)
+        # A motion-only box carries no class: it may be any moving map object, and a classified
+        # detection may be what an unclassified moving object turns out to be (not in the paper,
+        # which would create a second object for a person the CNN missed in one frame).
+        if det.class_id == MOVING_OBJECT:
+            return o.dynamic
+        if o.class_id == MOVING_OBJECT:
+            return det.dynamic
+        return False
+
+    def _associate(self, dets: list[_Det]) -> dict[int, int]:
+        """Detection index -> object id.
+
+        Step 1 (paper): a detection whose tracking id is an object's, within max_distance.
+        Step 2 (paper): among the objects not yet associated, class-compatible ones within
+        max_distance whose IoU of sizes (detection box moved to the object's centre) exceeds
+        min_iou are candidates; the paper associates each detection with its best-IoU candidate.
+        We make it one-to-one with a greedy-by-best assignment over all (detection, object)
+        candidate pairs: highest IoU first, each detection and object used once. (The paper's
+        per-detection rule could give two detections one object.) ``distance_weight`` (0 = the
+        paper) subtracts distance / max_distance times the weight from the IoU, which separates
+        neighbouring objects of one class and similar size (chairs around a table)."""
+        a = self.cfg.association
+        md = a.max_distance
+        pairs: dict[int, int] = {}
+        used: set[int] = set()
+        for i, d in enumerate(dets):
+            tid = d.detection.track_id
+            if tid == NO_TRACK:
+                continue
+            oid = self._by_track.get(tid)
+            if oid is None or oid in used:
+                continue
+            o = self._objects.get(oid)
+            if o is None or o.track_id != tid:
+                continue
+            if np.linalg.norm(o.position - d.position) < md:
+                pairs[i] = oid
+                used.add(oid)
+        cands: list[tuple[float, int, int]] = []
+        for i, d in enumerate(dets):
+            if i in pairs:
+                continue
+            ids = self._grid.query_box(d.position - md, d.position + md)
+            ids = [j for j in ids if j not in used]
+            if not ids:
+                continue
+            objs = [self._objects[j] for j in ids]
+            P = np.array([o.position for o in objs])
+            S = np.array([o.size for o in objs])
+            dist = np.linalg.norm(P - d.position, axis=1)
+            iou = _iou_sizes(S, d.size)
+            good = (dist < md) & (iou > a.min_iou)
+            for k in np.nonzero(good)[0]:
+                o = objs[k]
+                if self._compatible(o, d.detection):
+                    cands.append((float(iou[k]) - a.distance_weight * float(dist[k]) / max(md, 1e-9), i, o.id))
+        cands.sort(key=lambda c: (-c[0], c[1], c[2]))
+        for _, i, oid in cands:
+            if i in pairs or oid in used:
+                continue
+            pairs[i] = oid
+            used.add(oid)
+        return pairs
+
+    # ------------------------------------------------------------------ (4) update
+    def _apply(self, o: MapObject, d: _Det, t: float) -> None:
+        det = d.detection
+        o.associated = True
+        o.class_probs, o.gamma = semantics.fuse_class_probs(o.class_probs, o.gamma, det, self.cfg.semantics)
+        o.class_id = self._class_of(o, det)
+        if det.dynamic != o.dynamic:
+            # The survival prior is per object type (paper: 0.001 /s static, 1.5 /s dynamic): a
+            # static object that starts moving (or a mover that stops) gets a fresh filter of its
+            # new type, seeded with this detection.
+            o.dynamic = det.dynamic
+            o.filter = make_filter(self.cfg.persistence, o.dynamic, t)
+            (self._dynamic.add if o.dynamic else self._dynamic.discard)(o.id)
+        if det.track_id != NO_TRACK:
+            if o.track_id != NO_TRACK and self._by_track.get(o.track_id) == o.id:
+                del self._by_track[o.track_id]
+            o.track_id = det.track_id
+            self._by_track[det.track_id] = o.id
+        n = o.updates
+        if o.dynamic:
+            o.position = d.position.copy()
+        else:
+            o.position = (n * o.position + d.position) / (n + 1)
+        o.size = (n * o.size + d.size) / (n + 1)
+        o.updates = n + 1
+        o.last_seen = t
+        o.misses = 0
+        # Expected and associated: "true". Associated but not expected (e.g. our occlusion test
+        # was wrong, or the object is partly cut off): also "true" -- a detection is evidence of
+        # presence whatever we expected (the paper is silent on this case).
+        o.filter.update(True, t)
+        o.persistence = o.filter.predict(t)
+        if o.dynamic:
+            o.trajectory.append(t, o.position)
+            o.points = self._cap_points(d.points)  # a mover's old points are stale
+        else:
+            o.points = self._cap_points(np.concatenate([o.points, d.points]), merge=True)
+        self._grid.move(o.id, o.position)
+
+    @staticmethod
+    def _class_of(o: MapObject, det: Detection) -> int:
+        """The object's class after an association.
+
+        The paper sets it to the detection's class, assuming association made them equal. Here
+        they can differ (the tracking-id step ignores class; a detector confuses chair and bench
+        in single frames), so the class is the arg-max of the object's fused class distribution
+        (Nakajima & Saito eq. 4, semantics.py): one confused frame no longer relabels the object.
+        A motion-only box ("moving object") carries no class: the object keeps its own, and an
+        unclassified moving object takes the first real class it is detected as."""
+        if o.class_probs is None:
+            return o.class_id if det.class_id == MOVING_OBJECT else det.class_id
+        p = np.asarray(o.class_probs, dtype=float)
+        if det.class_id != MOVING_OBJECT or o.class_id != MOVING_OBJECT:
+            p = p.copy()
+            p[MOVING_OBJECT] = -1.0
+        best = int(np.argmax(p))
+        if o.class_id == MOVING_OBJECT and det.class_id != MOVING_OBJECT and p[best] <= 0:
+            return det.class_id
+        return best
+
+    def _create(self, d: _Det, t: float) -> MapObject:
+        det = d.detection
+        oid = self._next_id
+        self._next_id += 1
+        probs, gamma = semantics.fuse_class_probs(None, 0.0, det, self.cfg.semantics)
+        f = make_filter(self.cfg.persistence, det.dynamic, t)
+        f.update(True, t)
+        o = MapObject(id=oid, class_id=det.class_id, dynamic=det.dynamic, track_id=det.track_id,
+                      position=d.position.copy(), size=d.size.copy(), updates=1, filter=f,
+                      persistence=f.predict(t), first_seen=t, last_seen=t,
+                      points=self._cap_points(d.points), class_probs=probs, gamma=gamma, associated=True)
+        if o.dynamic:
+            o.trajectory.append(t, o.position)
+            self._dynamic.add(oid)
+        if det.track_id != NO_TRACK:
+            self._by_track[det.track_id] = oid
+        self._objects[oid] = o
+        self._grid.insert(oid, o.position)
+        return o
+
+    def _cap_points(self, pts: np.ndarray, merge: bool = False) -> np.ndarray:
+        """Map-frame points, voxel-downsampled (when merging views) and capped."""
+        pts = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+        if merge and len(pts):
+            pts = _voxel_centroids(pts, self.cfg.segmentation.voxel_size)
+        cap = self.cfg.association.max_points
+        if len(pts) > cap:
+            # Even stride: deterministic and spatially spread (the points are voxel-sorted).
+            pts = pts[np.linspace(0, len(pts) - 1, cap).astype(int)]
+        return pts
+
+    def _confirmed(self, o: MapObject) -> bool:
+        """An object is reported once associated ``confirm_updates`` times (not in the paper: it
+        keeps one-off false detections out of the map). Once confirmed, it stays reported."""
+        return o.updates >= self.cfg.persistence.confirm_updates or o.id in self._views
+
+    def _touch_view(self, o: MapObject) -> None:
+        if self._confirmed(o):
+            self._views[o.id] = self._view(o)
+
+    def _view(self, o: MapObject) -> ObjectView:
+        return ObjectView(id=o.id, class_id=o.class_id, dynamic=o.dynamic, track_id=o.track_id,
+                          position=o.position.copy(), size=o.size.copy(), updates=o.updates,
+                          persistence=float(o.persistence), first_seen=o.first_seen, last_seen=o.last_seen,
+                          trajectory=o.trajectory.array(),
+                          class_probs=None if o.class_probs is None else np.array(o.class_probs, copy=True),
+                          expected=o.expected, associated=o.associated)
+
+    def _remove(self, oid: int) -> ObjectView | None:
+        o = self._objects.pop(oid)
+        self._grid.remove(oid)
+        self._dynamic.discard(oid)
+        if o.track_id != NO_TRACK and self._by_track.get(o.track_id) == oid:
+            del self._by_track[o.track_id]
+        self._flagged.discard(oid)
+        old = self._views.pop(oid, None)
+        return self._view(o) if old is not None else None
+
+
+def _iou_sizes(sizes: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """IoU of sizes of each row of ``sizes`` with ``size`` (geometry.iou_of_sizes, broadcast)."""
+    return iou_of_sizes(sizes, size[None, :])
+
+
+def _voxel_centroids(pts: np.ndarray, leaf: float) -> np.ndarray:
+    """Centroid per origin-anchored voxel (PCL VoxelGrid semantics), for merging views' points."""
+    return np.asarray(voxel_downsample(pts, leaf), dtype=np.float32)

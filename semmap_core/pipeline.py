@@ -1,0 +1,221 @@
+"""The pipeline: detectors -> fusion -> SORT -> segmentation -> object map (-> layers), one
+``FrameResult`` per frame with every stage's output and timing.
+
+Config changes (``set_config``) take effect at the start of the next ``process``: stages whose
+``rebuild`` fields changed are rebuilt, the others get the new section in place. ``snapshot`` /
+``restore`` deep-copy the state (tracker, map, layers, counters) for replay.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from .config import PipelineConfig
+from .detectors import DETECTOR_MODULES, DetectorSet, build_detector
+from .detectors.base import Detector
+from .frame import Detection, Frame
+from .object_map import ObjectMap
+from .results import DeletedObject, FrameResult
+
+log = logging.getLogger("semmap.pipeline")
+
+# Which detector names read which ``detectors.<section>`` of the config.
+_DETECTOR_SECTION = {"yolox": "yolox", "motion": "motion", "sim": "sim", "sim-motion": "sim",
+                     "warehouse": "warehouse"}
+
+
+def rebuild_paths(old: BaseModel, new: BaseModel, prefix: str = "") -> set[str]:
+    """Dotted paths of the ``rebuild`` fields whose values differ between two configs."""
+    out: set[str] = set()
+    for name, info in type(new).model_fields.items():
+        a, b = getattr(old, name), getattr(new, name)
+        path = f"{prefix}{name}"
+        if isinstance(b, BaseModel):
+            out |= rebuild_paths(a, b, path + ".")
+            continue
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        if extra.get("rebuild") and a != b:
+            out.add(path)
+    return out
+
+
+class _Snapshot:
+    """Opaque pipeline state for ``restore``."""
+
+    def __init__(self, state: dict[str, Any]):
+        self.state = state
+
+
+class Pipeline:
+    """Composes the stages. ``detectors`` may be None (then ``process`` needs ``detections``)."""
+
+    def __init__(self, config: PipelineConfig | None = None, detectors: list[Detector] | None = None):
+        from .tracking import Sort
+        from .segmentation import Segmenter
+
+        self._config = config if config is not None else PipelineConfig()
+        self._pending: PipelineConfig | None = None
+        self._lock = threading.Lock()
+        self.detectors = DetectorSet(list(detectors)) if detectors else None
+        self.tracker = Sort(self._config.tracking)
+        self.segmenter = Segmenter(self._config.segmentation)
+        self.map = ObjectMap(self._config)
+        self.layers = self._make_layers(self._config)
+        self.frames = 0
+        self.deleted: list[DeletedObject] = []  # every object deleted so far (for the map export)
+        self.rebuilt: list[str] = []  # stages rebuilt by the last applied config change
+
+    # ------------------------------------------------------------------ config
+    @property
+    def config(self) -> PipelineConfig:
+        with self._lock:
+            return self._pending if self._pending is not None else self._config
+
+    def set_config(self, cfg: PipelineConfig) -> None:
+        """Use ``cfg`` from the next ``process`` on (thread-safe; the last call wins)."""
+        if not isinstance(cfg, PipelineConfig):
+            raise TypeError(f"set_config needs a PipelineConfig, got {type(cfg).__name__}")
+        with self._lock:
+            self._pending = cfg
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            new, self._pending = self._pending, None
+        if new is None or new == self._config:
+            return
+        old = self._config
+        changed = rebuild_paths(old, new)
+        self.rebuilt = []
+        # Detectors: rebuild those whose own section has a changed rebuild field.
+        if self.detectors is not None:
+            for det in list(self.detectors.detectors):
+                sec = _DETECTOR_SECTION.get(det.name)
+                if sec and any(p.startswith(f"detectors.{sec}.") for p in changed) and det.name in DETECTOR_MODULES:
+                    self.detectors.replace(det.name, build_detector(det.name, new))
+                    self.rebuilt.append(f"detect.{det.name}")
+                elif hasattr(det, "set_config"):
+                    det.set_config(new)
+        if any(p.startswith("tracking.") for p in changed):
+            from .tracking import Sort
+
+            self.tracker = Sort(new.tracking)
+            self.map.forget_tracks()  # the new tracker's ids start again at 1
+            self.rebuilt.append("tracking")
+        elif new.tracking != old.tracking:
+            # SORT copies its three parameters at construction; they are safe to change between frames.
+            self.tracker.max_age = int(new.tracking.max_age)
+            self.tracker.min_hits = int(new.tracking.min_hits)
+            self.tracker.iou_threshold = float(new.tracking.iou_threshold)
+        if any(p.startswith("segmentation.") for p in changed):
+            from .segmentation import Segmenter
+
+            self.segmenter = Segmenter(new.segmentation)
+            self.rebuilt.append("segmentation")
+        elif new.segmentation != old.segmentation and hasattr(self.segmenter, "cfg"):
+            self.segmenter.cfg = new.segmentation
+        self.map.set_config(new)
+        if (any(p.startswith("layers.") for p in changed) or new.layers.enabled != old.layers.enabled):
+            self.layers = self._make_layers(new)
+            self.rebuilt.append("layers")
+        elif self.layers is not None and new.layers != old.layers and hasattr(self.layers, "set_config"):
+            self.layers.set_config(new)
+        self._config = new
+        if self.rebuilt:
+            log.info("config change rebuilt: %s", ", ".join(self.rebuilt))
+
+    @staticmethod
+    def _make_layers(cfg: PipelineConfig):
+        if not cfg.layers.enabled:
+            return None
+        from .layers import MapLayers
+
+        return MapLayers(cfg)
+
+    # ------------------------------------------------------------------ one frame
+    def process(self, frame: Frame, detections: dict[str, list[Detection]] | None = None) -> FrameResult:
+        """Run every stage on one frame. ``detections`` (per detector name) replaces the detector
+        stage when given (replays, benchmarks, tests)."""
+        from .fusion import fuse
+
+        self._apply_pending()
+        cfg = self._config
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        if detections is None:
+            if self.detectors is not None:
+                t0 = time.perf_counter()
+                detections, per = self.detectors.detect(frame)
+                timings["detect"] = (time.perf_counter() - t0) * 1e3
+                for name, ms in per.items():
+                    timings[f"detect.{name}"] = ms
+            else:
+                detections = {}
+                timings["detect"] = 0.0
+        else:
+            timings["detect"] = 0.0
+
+        t0 = time.perf_counter()
+        fused = fuse(detections, cfg.fusion)
+        t1 = time.perf_counter()
+        tracked = self.tracker.update(fused)
+        t2 = time.perf_counter()
+        segments = self.segmenter.segment(frame, tracked)
+        t3 = time.perf_counter()
+        n_skip = len(self.map.skipped)
+        objects, deleted = self.map.update(segments, frame)
+        t4 = time.perf_counter()
+        timings["fusion"] = (t1 - t0) * 1e3
+        timings["tracking"] = (t2 - t1) * 1e3
+        timings["segmentation"] = (t3 - t2) * 1e3
+        timings["map"] = (t4 - t3) * 1e3
+        self.deleted.extend(deleted)
+        self.frames += 1
+        result = FrameResult(frame=frame, detections=detections, fused=fused, tracked=tracked,
+                             segments=segments, objects=objects, deleted=deleted, timings_ms=timings,
+                             skipped=list(self.map.skipped[n_skip:]))
+        if self.layers is not None:
+            t5 = time.perf_counter()
+            result.layers = self.layers.update(result) or {}
+            timings["layers"] = (time.perf_counter() - t5) * 1e3
+        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        return result
+
+    # ------------------------------------------------------------------ replay and export
+    def snapshot(self) -> _Snapshot:
+        """Deep copy of the state that a replay needs (tracker, map, layers, counters, config)."""
+        self._apply_pending()
+        return _Snapshot(copy.deepcopy({"tracker": self.tracker, "map": self.map, "layers": self.layers,
+                                        "frames": self.frames, "deleted": self.deleted,
+                                        "config": self._config}))
+
+    def restore(self, snap: _Snapshot) -> None:
+        """Go back to a snapshot (the snapshot stays valid: it can be restored again). The
+        snapshot's config comes back too; detectors are kept (they are stateless per frame)."""
+        if not isinstance(snap, _Snapshot):
+            raise TypeError("restore needs an object returned by Pipeline.snapshot()")
+        s = copy.deepcopy(snap.state)
+        with self._lock:
+            self._pending = None
+        self.tracker, self.map, self.layers = s["tracker"], s["map"], s["layers"]
+        self.frames, self.deleted, self._config = s["frames"], s["deleted"], s["config"]
+
+    def export_map(self, path: str | Path, extra: dict | None = None) -> None:
+        """Write the current map and every deleted object (atomically, see map_io.write_map)."""
+        from .map_io import write_map
+
+        info = {"map_skipped_frames": len(self.map.skipped)}
+        if extra:
+            info.update(extra)
+        write_map(path, self.map.objects(), self.deleted, self.frames, self._config, info)
+
+    def close(self) -> None:
+        if self.detectors is not None:
+            self.detectors.close()
+        if self.layers is not None and hasattr(self.layers, "close"):
+            self.layers.close()

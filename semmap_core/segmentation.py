@@ -1,0 +1,271 @@
+"""Detection segmentation (main paper, section 3.4): box -> depth points -> voxel grid -> euclidean
+clusters -> the cluster with the best score of eq. 1 -> centre + axis-aligned box, camera frame.
+
+``voxel_downsample`` has PCL ``VoxelGrid`` semantics: voxel (i, j, k) = floor(p * (1 / leaf)) computed
+in float32 as PCL does (voxels anchored at the origin, unlike Open3D which anchors them at
+min - leaf/2), one centroid per occupied voxel, in PCL's output order (linear voxel index, x fastest).
+``euclidean_clusters`` has PCL ``EuclideanClusterExtraction`` semantics: single linkage with a
+strict ``distance < tolerance``, clusters outside [min_size, max_size] dropped whole, largest first.
+
+Speed (the reason for the shapes below): a box's points come in image scan order, so runs of
+neighbouring pixels fall in the same voxel; each point's voxel becomes one linear index (exact in
+float32 / float64), runs of equal index are collapsed first, and only the runs are sorted: a few
+hundred to a few thousand keys instead of ~10^4 points.
+Clustering runs on the voxel centroids only: a KD-tree gives the pairs within the tolerance and a
+vectorised union-find (hook larger root to smaller, then pointer-jump) labels the components,
+which is several times cheaper than building a sparse graph for scipy's connected_components.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .frame import Detection, Frame, Segment
+from .geometry import backproject
+
+# Pairs are searched with radius tol * (1 - 4e-16): the KD-tree's test is "<=", PCL's is "<"; the
+# shrink excludes exact ties (d == tol) and is below the rounding error of the distance itself.
+_STRICT = 1.0 - 4e-16
+
+
+# ---- voxel grid ---------------------------------------------------------------------------------
+def _voxelize(points: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``_voxelize_cols`` of finite (N, 3) points."""
+    return _voxelize_cols(np.ascontiguousarray(np.asarray(points, dtype=np.float32).T), leaf)
+
+
+def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Voxel grid of finite points given as C-contiguous float32 columns (3, N).
+
+    Returns ``(centroids (M, 3) float32 in PCL order, counts (M,), run_voxel (R,), run_length (R,))``
+    where the points, in their given order, form R runs of equal voxel: run r has ``run_length[r]``
+    consecutive points, all in voxel ``run_voxel[r]`` (so ``np.repeat(run_voxel, run_length)`` is
+    each point's voxel).
+
+    Written for speed: per-point work is done on contiguous 1-D float32 columns (numpy's reductions
+    and ufuncs over the (N, 3) layout's strided columns, and (N, 3) float64 temporaries, were
+    measured several times slower here), and the sort runs on the runs, not the points.
+    """
+    inv = np.float32(1.0) / np.float32(leaf)  # PCL multiplies by the float inverse leaf size
+    f = [np.floor(cols[a] * inv) for a in range(3)]
+    lo = [float(c.min()) for c in f]
+    n = [float(c.max()) - lo[a] + 1.0 for a, c in enumerate(f)]
+    cells = n[0] * n[1] * n[2]
+    if cells < 2.0 ** 24:  # the linear index is exact in float32 below 2^24
+        key = ((f[2] - np.float32(lo[2])) * np.float32(n[1]) + (f[1] - np.float32(lo[1]))) \
+            * np.float32(n[0]) + (f[0] - np.float32(lo[0]))
+    elif cells < 2.0 ** 53:  # exact in float64
+        key = ((f[2].astype(np.float64) - lo[2]) * n[1] + (f[1] - lo[1])) * n[0] + (f[0] - lo[0])
+    else:  # absurd extents for the leaf: rank the (k, j, i) rows instead
+        rows = np.stack([f[2], f[1], f[0]], axis=1)
+        key = np.unique(rows, axis=0, return_inverse=True)[1].ravel().astype(np.float64)
+    change = np.empty(len(key), dtype=bool)
+    change[0] = True
+    np.not_equal(key[1:], key[:-1], out=change[1:])
+    starts = np.flatnonzero(change)
+    run_len = np.diff(np.append(starts, len(key)))
+    # np.unique(..., return_inverse=True) by hand (it is 2-3x slower at these sizes)
+    run_key = key[starts]
+    order = np.argsort(run_key)
+    sorted_key = run_key[order]
+    new_voxel = np.empty(len(order), dtype=np.int64)
+    new_voxel[0] = 0
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=new_voxel[1:])
+    np.cumsum(new_voxel, out=new_voxel)
+    run_voxel = np.empty_like(new_voxel)
+    run_voxel[order] = new_voxel  # voxel ids ascending in key = PCL order (x fastest)
+    m = int(new_voxel[-1]) + 1
+    counts = np.bincount(run_voxel, weights=run_len, minlength=m)
+    cent = np.empty((m, 3))
+    for a in range(3):
+        # runs are short (pixels of one row in one voxel): float32 run sums lose nothing PCL's
+        # float32 accumulation keeps; the per-voxel totals are accumulated in float64
+        run_sum = np.add.reduceat(cols[a], starts)
+        cent[:, a] = np.bincount(run_voxel, weights=run_sum, minlength=m)
+    cent /= counts[:, None]
+    return cent.astype(np.float32), counts.astype(np.int64), run_voxel, run_len
+
+
+def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
+    """PCL VoxelGrid: the centroid (float32) of the points in each occupied voxel of size ``leaf``,
+    voxels anchored at the origin, in PCL's order. Non-finite points are ignored (as PCL does)."""
+    if not leaf > 0:
+        raise ValueError(f"voxel leaf size must be > 0, got {leaf}")
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        return np.zeros((0, 3), dtype=np.float32)
+    return _voxelize(pts, leaf)[0]
+
+
+# ---- euclidean clusters -------------------------------------------------------------------------
+def _components(pairs: np.ndarray, n: int) -> np.ndarray:
+    """Connected-component label (the smallest member index) of each of n nodes, edges (E, 2)."""
+    lab = np.arange(n)
+    i, j = pairs[:, 0], pairs[:, 1]
+    while len(i):
+        li, lj = lab[i], lab[j]  # roots: lab is fully compressed at this point
+        differ = li != lj
+        if not differ.any():
+            break
+        i, j, li, lj = i[differ], j[differ], li[differ], lj[differ]
+        np.minimum.at(lab, np.maximum(li, lj), np.minimum(li, lj))  # hook larger root to smaller
+        while True:  # pointer jumping until every node points at its root
+            nxt = lab[lab]
+            if np.array_equal(nxt, lab):
+                break
+            lab = nxt
+    return lab
+
+
+def _cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
+    n = len(points)
+    if n < 2:
+        return np.zeros(n, dtype=np.int64)
+    pairs = cKDTree(points).query_pairs(tolerance * _STRICT, output_type="ndarray")
+    return _components(pairs, n)
+
+
+def _order_clusters(labels: np.ndarray, min_size: int, max_size: int) -> list[np.ndarray]:
+    """Index arrays (ascending) of the clusters within [min_size, max_size], largest first, ties by
+    their smallest index (PCL leaves tie order unspecified)."""
+    # labels are root indices (each cluster's smallest member), so a bincount finds the clusters
+    all_sizes = np.bincount(labels, minlength=len(labels))
+    roots = np.flatnonzero(all_sizes)
+    sizes = all_sizes[roots]
+    keep = np.flatnonzero((sizes >= min_size) & (sizes <= max_size))
+    if len(keep) == 0:
+        return []
+    keep = keep[np.lexsort((roots[keep], -sizes[keep]))]
+    order = np.argsort(labels, kind="stable")  # grouped by root (ascending), ascending inside
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    return [order[bounds[c]:bounds[c + 1]] for c in keep]
+
+
+def euclidean_clusters(points: np.ndarray, tolerance: float, min_size: int = 1,
+                       max_size: int = 2**31 - 1) -> list[np.ndarray]:
+    """PCL EuclideanClusterExtraction: points closer than ``tolerance`` (strictly) are linked,
+    clusters are the connected components; those with fewer than ``min_size`` or more than
+    ``max_size`` points are dropped. Returns index arrays, largest cluster first."""
+    if not tolerance > 0:
+        raise ValueError(f"cluster tolerance must be > 0, got {tolerance}")
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return []
+    return _order_clusters(_cluster_labels(pts, tolerance), min_size, max_size)
+
+
+# ---- the stage ----------------------------------------------------------------------------------
+class Segmenter:
+    """Turns 2D detections into camera-frame 3D segments (``cfg`` is a ``SegmentationConfig``).
+
+    How eq. 1 is read: v = w * q_L / q_P + (1 - w) * (1 - h_L / h_max).
+    - The paper writes the second term as h_L / h_max with h_L the distance of the cluster's centre
+      to the box's 3D centre, but says the object "should most probably be present in the center";
+      as printed, the term would reward clusters *far* from the centre. We use 1 - h_L / h_max, the
+      closeness in [0, 1] (h_L <= h_max always: both centres lie inside the cloud's bounding box,
+      whose diagonal is h_max), so a cluster nearer the centre scores higher, as the paper intends.
+    - q_L and q_P count depth pixels (raw points), not voxels: the paper's first characteristic is
+      that most *pixels* of a tight box belong to the object; voxel counts would instead weigh each
+      cluster by its 3D surface area. Clusters themselves are found on the voxel centroids.
+    - The box's 3D centre: mean of the points whose pixels overlap a window of ``center_window`` x
+      the box size around the 2D centre (at least 1 px each side, clipped to the box); when that
+      window has no valid depth it is doubled until it has (up to the whole box).
+    - The cluster's centre is the mean of its voxel centroids (as PCL's compute3DCentroid on the
+      clustered cloud); its box encloses the cluster's raw points (the voxel centroids would
+      shrink the box by up to a voxel on every side); ``points`` are its voxel centroids.
+    - "Beyond max_range": the paper uses only segmented detections within a 5 m *radius* of the
+      camera, so the chosen cluster's centre distance is tested after segmentation.
+    """
+
+    def __init__(self, cfg) -> None:
+        self.cfg = cfg
+        self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
+
+    def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
+        self.dropped = []
+        out = []
+        for det in dets:
+            seg = self.segment_one(frame, det)
+            if isinstance(seg, str):
+                self.dropped.append((det, seg))
+            else:
+                out.append(seg)
+        return out
+
+    def segment_one(self, frame: Frame, det: Detection) -> Segment | str:
+        """The segment of one detection, or a string saying why there is none."""
+        cfg = self.cfg
+        box = np.asarray(det.box, dtype=float)
+        if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
+            return "empty or invalid box"
+        with np.errstate(invalid="ignore"):  # an inf depth gives nan, filtered below
+            pts, _ = backproject(frame.depth, frame.intrinsics, box)
+        if len(pts) == 0:
+            return "no valid depth in the box"
+        # (3, N) copy: numpy's reductions over (N, 3) columns are several times slower than this
+        cols = np.ascontiguousarray(pts.T)
+        finite = np.isfinite(cols).all(axis=0)
+        if not finite.all():  # readers give finite depth; a bad value must not break the grid
+            cols = np.ascontiguousarray(cols[:, finite])
+            if cols.shape[1] == 0:
+                return "no valid depth in the box"
+            pts = cols.T
+        cent, counts, run_voxel, run_len = _voxelize_cols(cols, cfg.voxel_size)
+        clusters = _order_clusters(_cluster_labels(cent, cfg.cluster_tolerance),
+                                   cfg.min_cluster_size, cfg.max_cluster_size)
+        if not clusters:
+            return "no cluster within the size limits"
+        h_max = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
+        center3d = self._box_center(frame, box)
+        k = len(clusters)
+        cluster_of = np.full(len(cent), k, dtype=np.int64)  # k = in no kept cluster
+        for i, c in enumerate(clusters):
+            cluster_of[c] = i
+        sizes = np.bincount(cluster_of, minlength=k + 1)[:k].astype(np.float64)
+        centres = np.stack([np.bincount(cluster_of, weights=cent[:, a], minlength=k + 1)[:k] / sizes
+                            for a in range(3)], axis=1)
+        q_l = np.bincount(cluster_of, weights=counts, minlength=k + 1)[:k]
+        if h_max > 0:
+            closeness = 1.0 - np.minimum(1.0, np.linalg.norm(centres - center3d, axis=1) / h_max)
+        else:
+            closeness = np.ones(k)
+        w = cfg.score_weight
+        scores = w * q_l / float(len(pts)) + (1.0 - w) * closeness
+        best = int(np.argmax(scores))
+        centre = centres[best]
+        dist = float(np.linalg.norm(centre))
+        if dist > cfg.max_range:
+            return f"beyond max_range ({dist:.2f} m > {cfg.max_range} m)"
+        in_best = np.repeat(cluster_of[run_voxel] == best, run_len)
+        raw = np.compress(in_best, cols, axis=1)  # C-contiguous, unlike cols[:, in_best]
+        return Segment(detection=det, center=centre, box_min=raw.min(axis=1).astype(np.float64),
+                       box_max=raw.max(axis=1).astype(np.float64), points=cent[clusters[best]],
+                       clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best)
+
+    def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray:
+        """Mean of the valid points in the window of ``center_window`` x the box size (at least
+        2 x 2 px) around the 2D box centre; the window doubles until it holds depth (the box has
+        some, so this ends at the box at the latest)."""
+        cu, cv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
+        hu = max(1.0, self.cfg.center_window * (box[2] - box[0]) / 2.0)
+        hv = max(1.0, self.cfg.center_window * (box[3] - box[1]) / 2.0)
+        while True:
+            window = np.array([max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
+                               min(box[3], cv + hv)])
+            with np.errstate(invalid="ignore"):
+                pts, _ = backproject(frame.depth, frame.intrinsics, window)
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            if len(pts):
+                return pts.astype(np.float64).sum(axis=0) / len(pts)
+            if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
+                raise AssertionError("unreachable: the box has finite valid depth")
+            hu, hv = hu * 2.0, hv * 2.0
+
+
+def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:
+    """One-shot form of ``Segmenter(cfg).segment(frame, dets)``."""
+    return Segmenter(cfg).segment(frame, dets)
+
+
+__all__ = ["voxel_downsample", "euclidean_clusters", "Segmenter", "segment"]

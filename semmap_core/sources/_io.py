@@ -1,0 +1,220 @@
+"""File helpers the recording readers share: images, depth, pose text, depth reprojection.
+
+Every function raises ``RecordingError`` naming the file (and frame) instead of returning
+garbage, so a reader can either refuse the recording or ``skip()`` the frame.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import RecordingError
+from ..frame import Intrinsics
+from ..geometry import is_rigid, quaternion_to_matrix
+
+
+def _read_bytes(path: Path, frame: int | None) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise RecordingError(path, "file not found", frame) from None
+    except OSError as exc:
+        raise RecordingError(path, f"cannot read: {exc.strerror or exc}", frame) from None
+
+
+def _check_complete(path: Path, data: bytes, frame: int | None) -> None:
+    """OpenCV decodes a truncated JPEG with only a warning (grey bottom rows), so check the
+    end-of-image marker ourselves. PNG decoding fails outright on truncation, but the IEND
+    check makes the message say what is wrong."""
+    if data[:3] == b"\xff\xd8\xff" and b"\xff\xd9" not in data[-16:]:
+        raise RecordingError(path, "truncated JPEG (no end-of-image marker)", frame)
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-16:]:
+        raise RecordingError(path, "truncated PNG (no IEND chunk)", frame)
+
+
+def read_color(path: str | Path, frame: int | None = None) -> np.ndarray:
+    """RGB uint8 HxWx3 of a colour image file (JPEG, PNG, PPM, ...)."""
+    path = Path(path)
+    data = _read_bytes(path, frame)
+    _check_complete(path, data, frame)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RecordingError(path, "not a readable image (corrupt or unknown format)", frame)
+    if img.dtype != np.uint8:
+        raise RecordingError(path, f"colour image must be 8-bit, got {img.dtype}", frame)
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_image(path: str | Path, frame: int | None = None) -> np.ndarray:
+    """Raw single-channel depth of a 16-bit PNG/PGM (units decided by the reader's scale)."""
+    path = Path(path)
+    data = _read_bytes(path, frame)
+    _check_complete(path, data, frame)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RecordingError(path, "not a readable depth image (corrupt or unknown format)", frame)
+    if img.ndim != 2 or img.dtype != np.uint16:
+        raise RecordingError(path, f"depth image must be single-channel 16-bit, got "
+                                   f"{img.dtype} with shape {img.shape}", frame)
+    return img
+
+
+def depth_to_metres(raw: np.ndarray, units_per_metre: float) -> np.ndarray:
+    """float32 metres with 0 = invalid (sensor zeros, NaN, inf and negatives all become 0)."""
+    d = raw.astype(np.float32) / np.float32(units_per_metre)
+    d[~np.isfinite(d) | (d < 0)] = 0.0
+    return d
+
+
+def check_sizes(rgb: np.ndarray, depth: np.ndarray, path: str | Path, frame: int) -> None:
+    if rgb.shape[:2] != depth.shape[:2]:
+        raise RecordingError(path, f"colour is {rgb.shape[1]}x{rgb.shape[0]} but depth is "
+                                   f"{depth.shape[1]}x{depth.shape[0]}", frame)
+
+
+def read_pose_matrix(path: str | Path, frame: int | None = None) -> np.ndarray:
+    """A 4x4 world_from_camera matrix written as 4 lines of 4 numbers (7-Scenes)."""
+    path = Path(path)
+    text = _read_bytes(path, frame).decode("utf-8", errors="replace")
+    try:
+        rows = [[float(v) for v in line.split()] for line in text.splitlines() if line.strip()]
+        T = np.array(rows, dtype=float)
+    except ValueError as exc:
+        raise RecordingError(path, f"pose does not parse: {exc}", frame) from None
+    if T.shape != (4, 4):
+        raise RecordingError(path, f"pose must be 4 lines of 4 numbers, got shape {T.shape}", frame)
+    check_pose(T, path, frame)
+    return T
+
+
+def check_pose(T: np.ndarray, path: str | Path, frame: int | None, where: str = "") -> None:
+    if not np.all(np.isfinite(T)):
+        raise RecordingError(path, f"{where}pose holds NaN or inf", frame)
+    # 7-Scenes rotations are orthonormal only to ~1e-5 (printed with 8 digits); 1e-3 still
+    # rejects anything that is not a rotation.
+    if not is_rigid(T, tol=1e-3):
+        raise RecordingError(path, f"{where}pose is not a rigid transform", frame)
+
+
+def pose_from_tq(values: list[float]) -> np.ndarray:
+    """4x4 from tx ty tz qx qy qz qw (TUM / ROS order)."""
+    T = np.eye(4)
+    T[:3, :3] = quaternion_to_matrix(*values[3:7])
+    T[:3, 3] = values[:3]
+    return T
+
+
+def slerp_pose(t: float, t0: float, T0: np.ndarray, t1: float, T1: np.ndarray) -> np.ndarray:
+    """Pose at t between (t0, T0) and (t1, T1): linear in translation, slerp in rotation."""
+    if t1 <= t0:
+        return T0.copy()
+    from scipy.spatial.transform import Rotation, Slerp
+
+    a = (t - t0) / (t1 - t0)
+    rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
+    T = np.eye(4)
+    T[:3, :3] = Slerp([0.0, 1.0], rots)([a]).as_matrix()[0]
+    T[:3, 3] = (1 - a) * T0[:3, 3] + a * T1[:3, 3]
+    return T
+
+
+def reproject_depth(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
+                    color_from_depth: np.ndarray) -> np.ndarray:
+    """Depth (metres, depth camera) resampled into the colour camera (metres, colour size).
+
+    Each valid depth pixel is back-projected, moved into the colour frame and splatted to its
+    nearest colour pixel; where several land on one pixel the nearest surface wins (z-buffer).
+    Forward splatting leaves no depth where the colour camera sees what the depth camera did not
+    (occlusion shadows) — those pixels stay 0 (invalid) rather than being filled by guesses.
+    """
+    h, w = depth.shape
+    vs, us = np.nonzero(depth > 0)
+    z = depth[vs, us].astype(np.float64)
+    x = (us - depth_intr.cx) / depth_intr.fx * z
+    y = (vs - depth_intr.cy) / depth_intr.fy * z
+    pts = np.stack([x, y, z], axis=1) @ color_from_depth[:3, :3].T + color_from_depth[:3, 3]
+    zc = pts[:, 2]
+    ok = zc > 1e-6
+    pts, zc = pts[ok], zc[ok]
+    uc = np.rint(pts[:, 0] / zc * color_intr.fx + color_intr.cx).astype(np.int64)
+    vc = np.rint(pts[:, 1] / zc * color_intr.fy + color_intr.cy).astype(np.int64)
+    inside = (uc >= 0) & (uc < color_intr.width) & (vc >= 0) & (vc < color_intr.height)
+    uc, vc, zc = uc[inside], vc[inside], zc[inside]
+    out = np.full(color_intr.height * color_intr.width, np.inf)
+    np.minimum.at(out, vc * color_intr.width + uc, zc)
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(color_intr.height, color_intr.width).astype(np.float32)
+
+
+def sample_indices(n: int, k: int = 10) -> list[int]:
+    """Up to k indices spread evenly over [0, n) (for info's depth range)."""
+    if n <= 0:
+        return []
+    return sorted(set(np.linspace(0, n - 1, min(n, k)).round().astype(int).tolist()))
+
+
+def depth_stats(depths: list[np.ndarray]) -> dict:
+    valid = [d[d > 0] for d in depths]
+    allv = np.concatenate(valid) if valid else np.empty(0)
+    total = sum(d.size for d in depths)
+    return {
+        "depth_min_m": float(allv.min()) if allv.size else None,
+        "depth_max_m": float(allv.max()) if allv.size else None,
+        "depth_invalid_fraction": float(1 - allv.size / total) if total else None,
+        "depth_sampled_frames": len(depths),
+    }
+
+
+def _reason(exc: RecordingError) -> str:
+    """The message without its "path (frame N): " prefix (the skip record holds those)."""
+    text = str(exc)
+    prefix = exc.path if exc.frame is None else f"{exc.path} (frame {exc.frame})"
+    return text[len(prefix) + 2:] if text.startswith(prefix + ": ") else text
+
+
+class IndexedSource:
+    """Mixin for file-based readers with random access: ``read(i)`` loads frame i (raising
+    ``RecordingError`` for a bad frame); iteration skips bad frames through ``Source.skip``."""
+
+    def read(self, i: int):  # pragma: no cover - implemented by readers
+        raise NotImplementedError
+
+    def _frame_path(self, i: int) -> str:
+        return self.uri
+
+    def __iter__(self):
+        for i in range(len(self)):
+            try:
+                frame = self.read(i)
+            except RecordingError as exc:
+                self.skip(i if exc.frame is None else exc.frame, exc.path, _reason(exc))
+                continue
+            yield frame
+
+    def _first_readable(self, probe: int = 3):
+        """The first readable frame among the first ``probe``; if none reads, the recording is
+        refused with the first frame's error (a bad frame 0 alone is just skipped later)."""
+        first_err = None
+        for i in range(min(probe, len(self))):
+            try:
+                return self.read(i)
+            except RecordingError as exc:
+                first_err = first_err or exc
+        if first_err is None:
+            raise RecordingError(self.uri, "recording has no frames")
+        raise first_err
+
+    def _sampled_depth_info(self) -> dict:
+        depths = []
+        for i in sample_indices(len(self)):
+            try:
+                depths.append(self.read(i).depth)
+            except RecordingError as exc:  # reported by info like a skip during a run
+                self.skip(i if exc.frame is None else exc.frame, exc.path, _reason(exc))
+        return depth_stats(depths)

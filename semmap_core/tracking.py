@@ -1,0 +1,242 @@
+"""SORT (Bewley et al. 2016): a constant-velocity Kalman filter per track on the box state
+[u, v, s, r, u', v', s'] (centre, area, aspect ratio; r has no velocity), IoU association by
+optimal assignment, and track birth/death by ``min_hits`` / ``max_age``.
+
+The numbers follow the reference implementation so that ``update_arrays`` reproduces its output on
+MOT15 (boxes to 0.01 px, ids up to a permutation): P0 = diag(10, 10, 10, 10, 1e4, 1e4, 1e4),
+Q = diag(1, 1, 1, 1, 0.01, 0.01, 1e-4), R = diag(1, 1, 10, 10), Joseph-form covariance update,
+the area velocity zeroed when it would make the area non-positive, tracks whose predicted box is
+not finite dropped, the "unique overlap" shortcut before the assignment solver, and the output
+rule (updated this frame and hit_streak >= min_hits, or still within the first min_hits frames).
+
+Unlike the reference all tracks live in stacked numpy arrays and are predicted/updated in one batch,
+which is what makes this ~several times faster (see ``semmap bench core_stages``).
+
+``Sort.update(list[Detection])`` is the pipeline's entry point (paper 3.3): every detection is
+returned (class, score, source, dynamic flag, class scores and its own box kept) with the id of its
+confirmed track, or ``NO_TRACK`` while its track is unconfirmed or when its box cannot be tracked.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .frame import NO_TRACK, Detection
+
+_F = np.eye(7)
+_F[0, 4] = _F[1, 5] = _F[2, 6] = 1.0
+_FT = _F.T.copy()
+_Q = np.diag([1.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.0001])
+_R = np.diag([1.0, 1.0, 10.0, 10.0])
+_P0 = np.diag([10.0, 10.0, 10.0, 10.0, 10000.0, 10000.0, 10000.0])
+_I7 = np.eye(7)
+
+
+def _z_from_boxes(b: np.ndarray) -> np.ndarray:
+    """xyxy (N, 4+) -> measurements [u, v, s, r] (N, 4), in the reference's operation order."""
+    w = b[:, 2] - b[:, 0]
+    h = b[:, 3] - b[:, 1]
+    z = np.empty((len(b), 4))
+    z[:, 0] = b[:, 0] + w / 2.0
+    z[:, 1] = b[:, 1] + h / 2.0
+    z[:, 2] = w * h
+    z[:, 3] = w / h
+    return z
+
+
+def _boxes_from_x(x: np.ndarray) -> np.ndarray:
+    """States (N, 7+) -> xyxy boxes (N, 4); NaN where s * r < 0 (as the reference)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.sqrt(x[:, 2] * x[:, 3])
+        h = x[:, 2] / w
+    out = np.empty((len(x), 4))
+    out[:, 0] = x[:, 0] - w / 2.0
+    out[:, 1] = x[:, 1] - h / 2.0
+    out[:, 2] = x[:, 0] + w / 2.0
+    out[:, 3] = x[:, 1] + h / 2.0
+    return out
+
+
+def _iou(dets: np.ndarray, trks: np.ndarray) -> np.ndarray:
+    """IoU (D, T) without +1, computed in the same operation order as the reference."""
+    xx1 = np.maximum(dets[:, None, 0], trks[None, :, 0])
+    yy1 = np.maximum(dets[:, None, 1], trks[None, :, 1])
+    xx2 = np.minimum(dets[:, None, 2], trks[None, :, 2])
+    yy2 = np.minimum(dets[:, None, 3], trks[None, :, 3])
+    wh = np.maximum(0.0, xx2 - xx1) * np.maximum(0.0, yy2 - yy1)
+    area_d = (dets[:, 2] - dets[:, 0]) * (dets[:, 3] - dets[:, 1])
+    area_t = (trks[:, 2] - trks[:, 0]) * (trks[:, 3] - trks[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return wh / (area_d[:, None] + area_t[None, :] - wh)
+
+
+class Sort:
+    """Multi-object tracker. ``cfg`` is a ``TrackingConfig`` (max_age, min_hits, iou_threshold)."""
+
+    def __init__(self, cfg) -> None:
+        self.max_age = int(cfg.max_age)
+        self.min_hits = int(cfg.min_hits)
+        self.iou_threshold = float(cfg.iou_threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        self.frame_count = 0
+        self._next_id = 1  # ids start at 1 (MOT convention, as the reference outputs)
+        self._x = np.zeros((0, 7))
+        self._P = np.zeros((0, 7, 7))
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._tsu = np.zeros(0, dtype=np.int64)  # frames since the last update
+        self._streak = np.zeros(0, dtype=np.int64)  # consecutive updates
+        self._hits = np.zeros(0, dtype=np.int64)
+
+    @property
+    def num_tracks(self) -> int:
+        return len(self._ids)
+
+    # ---- one frame ------------------------------------------------------------------------------
+    def _step(self, dets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one frame with (N, >=4) xyxy detections.
+
+        Returns ``(track_of_det (N,) index into the post-update track arrays, confirmed (N,) bool)``.
+        """
+        self.frame_count += 1
+        n_det = len(dets)
+        if len(self._ids):
+            self._predict()
+        n_trk = len(self._ids)
+
+        matches = np.zeros((0, 2), dtype=np.int64)
+        if n_det and n_trk:
+            iou = _iou(dets, self._pred)
+            above = iou > self.iou_threshold
+            if above.sum(1).max() == 1 and above.sum(0).max() == 1:
+                matches = np.stack(np.nonzero(above), axis=1)
+            else:
+                rows, cols = linear_sum_assignment(-iou)
+                matches = np.stack([rows, cols], axis=1)
+            if len(matches):
+                good = iou[matches[:, 0], matches[:, 1]] >= self.iou_threshold
+                # the reference appends detections of rejected pairs after the never-matched ones
+                rejected = matches[~good, 0]
+                matches = matches[good]
+            else:
+                rejected = matches[:0, 0]
+        else:
+            rejected = np.zeros(0, dtype=np.int64)
+
+        track_of_det = np.full(n_det, -1, dtype=np.int64)
+        if len(matches):
+            self._kalman_update(matches[:, 1], _z_from_boxes(dets[matches[:, 0]]))
+            track_of_det[matches[:, 0]] = matches[:, 1]
+        matched_mask = np.zeros(n_det, dtype=bool)
+        matched_mask[matches[:, 0]] = True
+        matched_mask[rejected] = True
+        new = np.concatenate([np.nonzero(~matched_mask)[0], rejected])
+        if len(new):
+            track_of_det[new] = self._birth(dets[new])
+
+        updated = self._tsu < 1
+        confirmed_trk = updated & ((self._streak >= self.min_hits) | (self.frame_count <= self.min_hits))
+        confirmed = confirmed_trk[track_of_det] if n_det else np.zeros(0, dtype=bool)
+        self._confirmed_trk = confirmed_trk
+        return track_of_det, confirmed
+
+    def _cull(self) -> np.ndarray:
+        """Drop tracks unseen for more than max_age frames; returns the old index of each kept one."""
+        keep = np.nonzero(self._tsu <= self.max_age)[0]
+        if len(keep) != len(self._ids):
+            self._take(keep)
+        return keep
+
+    def _take(self, idx: np.ndarray) -> None:
+        self._x = self._x[idx]
+        self._P = self._P[idx]
+        self._ids = self._ids[idx]
+        self._tsu = self._tsu[idx]
+        self._streak = self._streak[idx]
+        self._hits = self._hits[idx]
+
+    def _predict(self) -> None:
+        x = self._x
+        x[(x[:, 6] + x[:, 2]) <= 0, 6] = 0.0  # never predict a negative area
+        self._x = x @ _FT
+        self._P = _F @ self._P @ _FT + _Q
+        self._streak[self._tsu > 0] = 0
+        self._tsu += 1
+        pred = _boxes_from_x(self._x)
+        ok = np.isfinite(pred).all(axis=1)
+        if not ok.all():
+            keep = np.nonzero(ok)[0]
+            self._take(keep)
+            pred = pred[keep]
+        self._pred = pred
+
+    def _kalman_update(self, trk: np.ndarray, z: np.ndarray) -> None:
+        P = self._P[trk]
+        x = self._x[trk]
+        S = P[:, :4, :4] + _R
+        K = P[:, :, :4] @ np.linalg.inv(S)  # (M, 7, 4); H selects the first four state entries
+        y = z - x[:, :4]
+        self._x[trk] = x + (K @ y[:, :, None])[:, :, 0]
+        I_KH = np.broadcast_to(_I7, P.shape).copy()
+        I_KH[:, :, :4] -= K
+        self._P[trk] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ _R @ K.transpose(0, 2, 1)
+        self._tsu[trk] = 0
+        self._hits[trk] += 1
+        self._streak[trk] += 1
+
+    def _birth(self, boxes: np.ndarray) -> np.ndarray:
+        n = len(boxes)
+        x = np.zeros((n, 7))
+        x[:, :4] = _z_from_boxes(boxes)
+        first = len(self._ids)
+        self._x = np.concatenate([self._x, x])
+        self._P = np.concatenate([self._P, np.broadcast_to(_P0, (n, 7, 7))])
+        self._ids = np.concatenate([self._ids, np.arange(self._next_id, self._next_id + n)])
+        self._next_id += n
+        self._tsu = np.concatenate([self._tsu, np.zeros(n, dtype=np.int64)])
+        self._streak = np.concatenate([self._streak, np.zeros(n, dtype=np.int64)])
+        self._hits = np.concatenate([self._hits, np.zeros(n, dtype=np.int64)])
+        return np.arange(first, first + n)
+
+    # ---- public entry points --------------------------------------------------------------------
+    def update_arrays(self, dets: np.ndarray | None = None) -> np.ndarray:
+        """Reference semantics: (N, 5) [x1, y1, x2, y2, score] -> (M, 5) [x1, y1, x2, y2, id] of the
+        confirmed tracks updated this frame, boxes = filter state after the update, rows in the
+        reference's order (last created track first). Call it for every frame, empty ones too."""
+        dets = np.zeros((0, 5)) if dets is None else np.asarray(dets, dtype=float)
+        if dets.size == 0:
+            dets = np.zeros((0, 5))
+        elif dets.ndim != 2 or dets.shape[1] < 4:
+            raise ValueError(f"SORT detections must be (N, 5) x1, y1, x2, y2, score; got shape {dets.shape}")
+        self._step(dets)
+        out_idx = np.nonzero(self._confirmed_trk)[0][::-1]
+        out = np.empty((len(out_idx), 5))
+        if len(out_idx):
+            out[:, :4] = _boxes_from_x(self._x[out_idx])
+            out[:, 4] = self._ids[out_idx]
+        self._cull()
+        return out
+
+    def update(self, dets: list[Detection]) -> list[Detection]:
+        """Track one frame's detections (call it for every frame, also with an empty list).
+
+        Returns a copy of every input detection, in input order, with ``track_id`` set to its
+        confirmed track's id or ``NO_TRACK``. A box that is not finite or has no area is not given
+        to the filter (it would poison it) and comes back with ``NO_TRACK``.
+        """
+        boxes = np.array([d.box for d in dets], dtype=float).reshape(-1, 4)
+        ok = np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+        ok_idx = np.nonzero(ok)[0]
+        track_of_det, confirmed = self._step(boxes[ok_idx])
+        ids = np.full(len(dets), NO_TRACK, dtype=np.int64)
+        if len(ok_idx):
+            ids[ok_idx] = np.where(confirmed, self._ids[track_of_det], NO_TRACK)
+        self._cull()
+        return [dataclasses.replace(d, box=np.array(d.box, dtype=float), track_id=int(i))
+                for d, i in zip(dets, ids)]
+
+
+__all__ = ["Sort"]

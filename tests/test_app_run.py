@@ -1,0 +1,293 @@
+"""``semmap run`` / ``semmap demo`` end to end on real and simulated recordings: the .rrd verifies
+and holds every stage's entities with the expected types and counts on the ``frame`` timeline,
+the map export agrees with the viewer, bad frames are skipped and reported, Ctrl-C still writes
+a valid .rrd and the map, and the web viewer binds 127.0.0.1 only."""
+from __future__ import annotations
+
+import gc
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from typer.testing import CliRunner
+
+from semmap_app import rerun_logger as L
+from semmap_app.cli import cli
+from semmap_core.classes import class_name
+from test_app_logger import at_frame, latest, read_rrd, texts, verify
+
+MODEL = "models/yolox-nano/yolox_nano.onnx"
+
+
+@pytest.fixture(autouse=True)
+def _strict():
+    rr.set_strict_mode(True)
+    yield
+
+
+def semmap(*args: str) -> str:
+    """Run the CLI in-process; fail with its output if it does not exit 0."""
+    res = CliRunner().invoke(cli, [str(a) for a in args])
+    if res.exit_code != 0:
+        raise AssertionError(f"semmap {' '.join(map(str, args))} -> {res.exit_code}\n{res.output}\n{res.exception!r}")
+    return " ".join(res.output.split())  # unwrapped: rich wraps at the terminal width
+
+
+def frames_of(rows: dict, entity: str) -> list[int]:
+    return sorted({f for f, _ in rows.get(entity, []) if f is not None})
+
+
+def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: dict) -> None:
+    """Every stage on its entity with its archetype, once per frame; the map at the last frame
+    equals the exported map."""
+    per_frame = {L.CAMERA: "Transform3D:translation", L.RGB: "EncodedImage:blob", L.DEPTH: "EncodedDepthImage:blob",
+                 L.FUSED: "Boxes2D:half_sizes", L.TRACKED: "Boxes2D:half_sizes", L.CHOSEN: "Points3D:positions",
+                 L.REJECTED: "Points3D:positions", L.SEGMENT_BOXES: "Boxes3D:half_sizes",
+                 L.OBJECTS: "Boxes3D:centers", L.TRAJECTORIES: "LineStrips3D:strips",
+                 "timings/total": "Scalars:scalars", "timings/segmentation": "Scalars:scalars",
+                 "timings/map": "Scalars:scalars", "counts/objects": "Scalars:scalars"}
+    per_frame.update({f"{L.DETECTIONS}/{d}": "Boxes2D:half_sizes" for d in detectors})
+    per_frame.update({f"timings/detect.{d}": "Scalars:scalars" for d in detectors})
+    for entity, comp in per_frame.items():
+        got = sorted(f for f, c in rows.get(entity, []) if f is not None and comp in c)
+        assert got == frames, (entity, got)
+    assert latest(rows, L.IMAGE, "Pinhole:image_from_camera", frames[0]) is not None
+    assert any("AnnotationContext:context" in c for f, c in rows["world"] if f is None)
+    # Logged counts agree with the logged boxes, frame by frame.
+    for f in frames:
+        for d in detectors:
+            n = len(at_frame(rows, f"{L.DETECTIONS}/{d}", "Boxes2D:half_sizes", f))
+            assert at_frame(rows, f"counts/detections.{d}", "Scalars:scalars", f) == [n]
+        assert at_frame(rows, "counts/objects", "Scalars:scalars", f) == [
+            len(at_frame(rows, L.OBJECTS, "Boxes3D:centers", f))]
+    # The 3D boxes at the last frame are the exported map's objects: same count, ids, classes.
+    last = frames[-1]
+    labels = at_frame(rows, L.OBJECTS, "Boxes3D:labels", last)
+    assert len(labels) == len(map_json["objects"])
+    for o in map_json["objects"]:
+        want = f"{'dynamic ' if o['dynamic'] else ''}{o['class_name']} #{o['id']} p={o['persistence']:.2f}"
+        assert want in labels
+    centers = np.array(at_frame(rows, L.OBJECTS, "Boxes3D:centers", last)).reshape(-1, 3)
+    exported = np.array([o["position"] for o in map_json["objects"]]).reshape(-1, 3)
+    assert np.allclose(np.sort(centers, axis=0), np.sort(exported, axis=0), atol=1e-4)
+
+
+# ---- 7-Scenes with YOLOX + motion --------------------------------------------------------
+def test_run_7scenes_yolox_rrd_has_every_stage(shared, tmp_path):
+    rrd, out = tmp_path / "kitchen.rrd", tmp_path / "map.json"
+    log = semmap("run", shared / "data" / "7scenes-redkitchen", "--model", shared / MODEL, "--frames", "0:6",
+                 "--save", rrd, "--export-map", out)
+    assert "6 frames" in log and "per-stage time" in log
+    verify(rrd)
+    rows = read_rrd(rrd)
+    m = json.loads(out.read_text())
+    assert m["frames"] == 6 and m["objects"]
+    check_stages(rows, list(range(6)), ["yolox", "motion"], m)
+    # Frame 0 (shared README): dining table 0.838, chair 0.741, cup 0.667, chair 0.530.
+    yolox0 = at_frame(rows, f"{L.DETECTIONS}/yolox", "Boxes2D:labels", 0)
+    assert sorted(lbl.rsplit(" ", 1)[0] for lbl in yolox0) == ["chair", "chair", "cup", "dining table"]
+    # Camera pose = the recording's pose file.
+    pose5 = np.loadtxt(shared / "data" / "7scenes-redkitchen" / "frames" / "frame-000005.pose.txt")
+    assert np.allclose(at_frame(rows, L.CAMERA, "Transform3D:translation", 5)[0], pose5[:3, 3], atol=1e-5)
+    # Tracked boxes carry SORT ids once confirmed (min_hits 3: from the 3rd frame on, or at once).
+    assert any(lbl.startswith("#") for lbl in at_frame(rows, L.TRACKED, "Boxes2D:labels", 5))
+    # Static kitchen: static objects in class colours, no dynamic ones.
+    assert all(not o["dynamic"] for o in m["objects"])
+    assert {class_name(o["class_id"]) for o in m["objects"]} <= {"chair", "cup", "dining table", "tv", "book",
+                                                                  "bottle", "bowl", "potted plant", "oven",
+                                                                  "microwave", "sink", "refrigerator", "vase"}
+
+
+# ---- demo --------------------------------------------------------------------------------
+def test_demo_save_needs_no_network_and_no_model(tmp_path, monkeypatch):
+    monkeypatch.setenv("SEMMAP_CACHE", str(tmp_path / "empty-cache"))  # no model anywhere
+
+    def no_network(self, address):
+        raise OSError(f"network disabled in this test (connect to {address})")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    rrd, out = tmp_path / "demo.rrd", tmp_path / "demo.json"
+    semmap("demo", "--save", rrd, "--frames", "0:4", "--export-map", out)
+    verify(rrd)
+    rows = read_rrd(rrd)
+    m = json.loads(out.read_text())
+    check_stages(rows, list(range(4)), ["sim", "sim-motion"], m)
+
+
+# ---- a RealSense recording written here --------------------------------------------------
+def _write_realsense_db3(path: Path, kitchen: Path, n: int) -> None:
+    """7-Scenes frames (half size) recorded through a librealsense software device (no poses:
+    the run gets them from RGB-D odometry)."""
+    import cv2
+
+    rs = pytest.importorskip("pyrealsense2")
+    W, H = 320, 240
+    sd = rs.software_device()
+    ds, cs = sd.add_sensor("Stereo Module"), sd.add_sensor("RGB Camera")
+    intr = rs.intrinsics()
+    intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = W, H, 292.5, 292.5, 160.0, 120.0
+    intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
+    profiles = []
+    for sensor, kind, fmt, bpp, uid in ((ds, rs.stream.depth, rs.format.z16, 2, 0), (cs, rs.stream.color, rs.format.rgb8, 3, 1)):
+        v = rs.video_stream()
+        v.type, v.index, v.uid, v.width, v.height, v.fps, v.bpp, v.fmt = kind, 0, uid, W, H, 30, bpp, fmt
+        v.intrinsics = intr
+        profiles.append(sensor.add_video_stream(v))
+    ds.add_read_only_option(rs.option.depth_units, 0.001)
+    rec = rs.recorder(str(path), sd)
+    rec_sensors = rec.query_sensors()
+    for s in rec_sensors:
+        s.open(s.get_stream_profiles())
+        s.start(lambda f: None)
+    keep = []
+    for i in range(n):
+        bgr = cv2.imread(str(kitchen / "frames" / f"frame-{i:06d}.color.jpg"))
+        depth = cv2.imread(str(kitchen / "frames" / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        rgb = np.ascontiguousarray(cv2.resize(bgr, (W, H))[:, :, ::-1])
+        depth = np.ascontiguousarray(cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST))
+        keep += [rgb, depth]
+        for sensor, prof, arr, b in ((ds, profiles[0], depth, 2), (cs, profiles[1], rgb, 3)):
+            f = rs.software_video_frame()
+            f.pixels, f.stride, f.bpp = arr, W * b, b
+            f.timestamp, f.domain, f.frame_number = i * 1000 / 30, rs.timestamp_domain.hardware_clock, i
+            f.profile = prof.as_video_stream_profile()
+            sensor.on_video_frame(f)
+        time.sleep(0.02)
+    time.sleep(0.3)
+    for s in rec_sensors:
+        s.stop()
+        s.close()
+    del rec, rec_sensors
+    gc.collect()  # the recorder writes the file when released
+
+
+def test_run_on_a_realsense_recording(shared, tmp_path):
+    db3 = tmp_path / "kitchen.db3"
+    _write_realsense_db3(db3, shared / "data" / "7scenes-redkitchen", 6)
+    assert db3.is_file()
+    rrd, out = tmp_path / "rs.rrd", tmp_path / "rs.json"
+    semmap("run", db3, "--model", shared / MODEL, "--save", rrd, "--export-map", out)
+    verify(rrd)
+    rows = read_rrd(rrd)
+    frames = frames_of(rows, L.RGB)
+    assert len(frames) >= 5  # every recorded frame (librealsense may hold back the last one)
+    m = json.loads(out.read_text())
+    check_stages(rows, frames, ["yolox", "motion"], m)
+    assert latest(rows, L.IMAGE, "Pinhole:resolution", frames[0])[0] == pytest.approx([320, 240])
+
+
+# ---- IST lab: people walking through --------------------------------------------------------
+def test_run_ist_lab_dynamic_persons_have_trajectories(shared, tmp_path):
+    from test_sources_manifest import write_ist_manifest
+
+    manifest = write_ist_manifest(shared / "data" / "ist-lab-people", tmp_path)
+    # The manifest says 1 frame per second (no timestamps); at the paper's dynamic survival rate
+    # of 1.5 /s a person seen in every frame would still fall below 0.5 between two frames, so
+    # this run gives dynamic objects a longer life. (--config is exercised on the way.)
+    cfg = tmp_path / "ist.toml"
+    cfg.write_text("[persistence]\ndynamic_rate = 0.1\n")
+    rrd, out = tmp_path / "ist.rrd", tmp_path / "ist.json"
+    semmap("run", manifest, "--model", shared / MODEL, "--config", cfg, "--frames", "30:40", "--save", rrd,
+           "--export-map", out)
+    verify(rrd)
+    rows = read_rrd(rrd)
+    m = json.loads(out.read_text())
+    check_stages(rows, list(range(30, 40)), ["yolox", "motion"], m)
+    persons = [o for o in m["objects"] + m["deleted"] if o["class_name"] == "person" and o["dynamic"]]
+    assert persons and max(len(o["trajectory"]) for o in persons) >= 3
+    # The viewer draws their trajectories (red), one strip per dynamic object with >= 2 points.
+    strips = at_frame(rows, L.TRAJECTORIES, "LineStrips3D:strips", 39)
+    moving = [o for o in m["objects"] if o["dynamic"] and len(o["trajectory"]) >= 2]
+    assert len(strips) == len(moving) >= 1
+    assert at_frame(rows, "counts/dynamic", "Scalars:scalars", 39) == [sum(o["dynamic"] for o in m["objects"])]
+    assert "person" in " ".join(at_frame(rows, L.OBJECTS, "Boxes3D:labels", 39))
+
+
+# ---- bad frames --------------------------------------------------------------------------
+def test_run_with_bad_frames_skips_reports_and_writes_the_map(shared, tmp_path):
+    kitchen = shared / "data" / "7scenes-redkitchen"
+    root = tmp_path / "broken"
+    (root / "frames").mkdir(parents=True)
+    shutil.copy(kitchen / "camera-intrinsics.txt", root)
+    for i in range(6):
+        for ext in ("color.jpg", "depth.png", "pose.txt"):
+            shutil.copy(kitchen / "frames" / f"frame-{i:06d}.{ext}", root / "frames")
+    jpg = root / "frames" / "frame-000002.color.jpg"
+    jpg.write_bytes(jpg.read_bytes()[:4000])  # truncated
+    (root / "frames" / "frame-000004.depth.png").write_bytes(b"not a png")
+    rrd, out = tmp_path / "bad.rrd", tmp_path / "bad.json"
+    log = semmap("run", root, "--detectors", "motion", "--save", rrd, "--export-map", out)
+    assert "2 frames skipped" in log
+    verify(rrd)
+    rows = read_rrd(rrd)
+    assert frames_of(rows, L.RGB) == [0, 1, 3, 5]
+    warnings = texts(rows, L.WARNINGS)
+    assert any("skipped frame 2" in w and "frame-000002.color.jpg" in w for w in warnings)
+    assert any("skipped frame 4" in w and "frame-000004.depth.png" in w for w in warnings)
+    assert at_frame(rows, "counts/skipped", "Scalars:scalars", 5) == [2.0]
+    m = json.loads(out.read_text())
+    assert m["frames"] == 4 and sorted(s["frame"] for s in m["skipped_frames"]) == [2, 4]
+
+
+# ---- Ctrl-C and --serve (subprocesses: real signals, real ports) ----------------------------
+def _spawn(*args: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
+    return subprocess.Popen([sys.executable, "-m", "semmap_app.cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)
+
+
+def test_ctrl_c_stops_cleanly_and_still_writes_map_and_rrd(tmp_path):
+    rrd, out = tmp_path / "int.rrd", tmp_path / "int.json"
+    p = _spawn("demo", "--save", rrd, "--export-map", out, "--frames", "0:300")
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
+            time.sleep(0.2)  # wait until some frames are in the file
+        p.send_signal(signal.SIGINT)
+        output, _ = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    assert p.returncode == 130, output
+    assert "interrupted" in output
+    verify(rrd)
+    m = json.loads(out.read_text())
+    assert m["interrupted"] is True and 0 < m["frames"] < 300
+    rows = read_rrd(rrd)
+    assert len(frames_of(rows, L.OBJECTS)) == m["frames"]  # every processed frame was logged
+
+
+def test_serve_binds_loopback_only_and_prints_the_url(tmp_path):
+    p = _spawn("demo", "--serve", "--frames", "0:2", "--quiet")
+    try:
+        url, lines, deadline = None, [], time.time() + 120
+        while time.time() < deadline and url is None:
+            line = p.stdout.readline()
+            lines.append(line)
+            m = re.search(r"(http://127\.0\.0\.1:\d+/\?url=\S+)", line)
+            url = m.group(1) if m else None
+        assert url, "".join(lines)
+        web_port = int(re.search(r":(\d+)/", url).group(1))
+        grpc_port = int(re.search(r"127\.0\.0\.1%3A(\d+)", url).group(1))
+        time.sleep(1.0)
+        listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
+        for port in (web_port, grpc_port):
+            addrs = [ln.split()[3] for ln in listening.splitlines() if ln.split()[3].endswith(f":{port}")]
+            assert addrs and all(a.startswith("127.0.0.1:") for a in addrs), (port, addrs)
+        with urllib.request.urlopen(url.split("?")[0], timeout=10) as r:  # the viewer's page
+            assert r.status == 200
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode in (0, 130)

@@ -1,0 +1,185 @@
+"""Metrics on hand-made maps built from the simulator's truth."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semmap_core.classes import PERSON, class_id
+from semmap_core.evaluation import Evaluator, score_map
+from semmap_core.frame import Frame
+from semmap_core.map_io import object_to_dict
+from semmap_core.results import DeletedObject, FrameResult, ObjectView
+from semmap_core.sim import Simulator
+
+
+def view(oid, cls, pos, size, dynamic=False) -> ObjectView:
+    return ObjectView(oid, cls, dynamic, -1, np.asarray(pos, float), np.asarray(size, float), 5, 0.9, 0.0, 1.0,
+                      np.zeros((0, 4)))
+
+
+def as_map(objs) -> dict:
+    return {"objects": [object_to_dict(o) for o in objs], "deleted": [], "frames": 1, "config": {}}
+
+
+def true_map(truth, shift=(0.0, 0.0, 0.0)):
+    return [view(1000 + int(o.id), o.class_id, o.center + shift, o.size) for o in truth.objects
+            if o.alive and not o.dynamic]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return Simulator("office", seed=3, frames=900, width=160, height=120, noise=False)
+
+
+@pytest.fixture(scope="module")
+def truths(sim):
+    return [sim.render(i).truth for i in range(0, 900, 6)]
+
+
+@pytest.fixture(scope="module")
+def late(sim):
+    return sim.render(880).truth  # after the removal (0.4 T) and the move (0.6 T)
+
+
+def test_true_map_is_perfect(late):
+    s = score_map(as_map(true_map(late)), late)
+    assert s["precision"] == 1.0 and s["recall"] == 1.0 and s["f1"] == 1.0
+    assert s["position_error_m"] == 0.0 and s["size_error_m"] == 0.0
+    assert s["ghosts"] == 0 and s["duplicates"] == 0 and s["static_lost"] == 0
+    assert s["true_objects"] == sum(o.alive and not o.dynamic for o in late.objects)
+
+
+def test_shifted_map_reports_the_shift(late):
+    s = score_map(as_map(true_map(late, (0.2, 0.0, 0.0))), late)
+    assert s["position_error_m"] == pytest.approx(0.2, abs=1e-9)
+    assert s["precision"] == 1.0 and s["recall"] == 1.0
+    s = score_map(as_map(true_map(late, (0.12, -0.16, 0.0))), late)
+    assert s["position_error_m"] == pytest.approx(0.2, abs=1e-9)
+
+
+def test_duplicate_and_missing_object(late):
+    objs = true_map(late)
+    n = len(objs)
+    dup = objs[3]
+    objs = objs[1:] + [view(5000, dup.class_id, dup.position + [0.1, 0, 0], dup.size)]  # drop one, duplicate one
+    s = score_map(as_map(objs), late)
+    assert s["map_objects"] == n and s["matched"] == n - 1
+    assert s["precision"] == pytest.approx((n - 1) / n) and s["recall"] == pytest.approx((n - 1) / n)
+    assert s["duplicates"] == 1
+
+
+def test_wrong_class_is_not_a_match_but_a_duplicate_owner(late):
+    objs = true_map(late)
+    chair = next(o for o in objs if o.class_id == class_id("chair"))
+    objs.append(view(6000, class_id("bench"), chair.position, chair.size))  # chair also mapped as bench
+    s = score_map(as_map(objs), late)
+    assert s["duplicates"] == 1 and s["matched"] == len(objs) - 1
+
+
+def test_removed_and_moved_objects_left_in_the_map_are_ghosts(sim, late):
+    removed = next(o for o in sim.scene.objects if o.removed_at is not None)
+    moved = next(o for o in sim.scene.objects if o.moved_at is not None)
+    objs = true_map(late)
+    objs.append(view(7000, removed.class_id, removed.position + removed.local_center, removed.local_size))
+    s = score_map(as_map(objs), late)
+    assert s["ghosts"] == 1 and s["precision"] == pytest.approx((len(objs) - 1) / len(objs))
+    objs.append(view(7001, moved.class_id, moved.position + moved.local_center, moved.local_size))
+    assert score_map(as_map(objs), late)["ghosts"] == 2
+
+
+def test_parts_merge_fraction():
+    sim = Simulator("office", seed=3, frames=900, width=160, height=120, noise=False, parts=True)
+    tr = sim.render(100).truth
+    objs = true_map(tr)
+    base = score_map(as_map(objs), tr)
+    assert base["parts_merged"] == 1.0 and base["parts_objects"] >= 6
+    split = [o for o in tr.objects if o.has_parts][0]
+    for k, p in enumerate(p for p in tr.parts if p.parent == split.id):
+        objs.append(view(8000 + k, split.class_id, p.center, p.size))
+    objs = [o for o in objs if o.id != 1000 + split.id]
+    s = score_map(as_map(objs), tr)
+    assert s["parts_merged"] == pytest.approx((base["parts_objects"] - 1) / base["parts_objects"])
+    assert s["duplicates"] == 1
+
+
+def _result(frame_truth, objects, deleted=()):
+    h, w = frame_truth.instance.shape
+    frame = Frame(frame_truth.index, frame_truth.time, np.zeros((h, w, 3), np.uint8), np.zeros((h, w), np.float32),
+                  _INTR, frame_truth.world_from_camera, frame_truth)
+    return FrameResult(frame, {}, [], [], [], objects, list(deleted), {})
+
+
+_INTR = Simulator("office", frames=1, width=160, height=120).intrinsics
+
+
+def test_streaming_dynamic_metrics_and_lost_objects(truths):
+    ev = Evaluator(min_observed_frames=1)
+    person_rows = None
+    switched = False
+    for tr in truths:
+        i = tr.index
+        objs = true_map(tr)
+        if person_rows is None:
+            person_rows = np.flatnonzero(tr.dynamic)
+        for r in person_rows:
+            if tr.alive[r] and tr.pixels[r] > 0:  # persons are in the map while in view
+                pid = 9000 + int(tr.ids[r]) + (100 if i >= 450 and not switched else 0)
+                objs.append(view(pid, PERSON, tr.centers[r] + [0.1, 0, 0], tr.sizes[r], dynamic=True))
+        ev.add(_result(tr, objs))
+    s = ev.summary()
+    assert s["dynamic_coverage"] == 1.0
+    assert s["trajectory_error_m"] == pytest.approx(0.1, abs=1e-6)
+    persons_seen_after = s["dynamic_objects_seen"]
+    assert 1 <= s["id_switches"] <= persons_seen_after * 2  # the id change at frame 450, once per person in view
+    assert s["precision"] == 1.0 and s["recall"] == 1.0 and s["static_lost"] == 0 and s["ghosts"] == 0
+    # a map that loses a present object and never shows persons
+    ev2 = Evaluator(min_observed_frames=1)
+    for k, tr in enumerate(truths[:60]):
+        i = tr.index
+        objs = true_map(tr)
+        gone = objs.pop(0) if k == 30 else None
+        objs = objs[1:] if k > 30 else objs
+        ev2.add(_result(tr, objs, [DeletedObject(gone, i, tr.time)] if gone else []))
+    s2 = ev2.summary()
+    assert s2["static_lost"] == 1 and s2["recall"] < 1.0
+    assert s2["dynamic_coverage"] in (None, 0.0)
+
+
+def test_lingering_dynamic_object_is_a_ghost(truths):
+    ev = Evaluator(min_observed_frames=1)
+    for tr in truths[:40]:
+        objs = true_map(tr) + [view(99, PERSON, [0.0, 0.0, -5.0], [0.5, 0.5, 1.7], dynamic=True)]
+        ev.add(_result(tr, objs))
+    s = ev.summary()
+    assert s["ghosts"] == 1 and s["ghosts_ever"] == 1
+
+
+def test_eval_command_scores_a_map_file_and_runs_the_mapper(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from semmap_app.cli import cli
+
+    uri = "sim://office?seed=3&frames=24&size=160x120"
+    sim = Simulator("office", seed=3, frames=24, width=160, height=120)
+    tr = sim.render(23).truth
+    from semmap_core.map_io import write_map
+
+    write_map(tmp_path / "map.json", true_map(tr), [], 24, {})
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(cli, ["eval", uri, "--map", str(tmp_path / "map.json"), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    m = json.loads(out.read_text())
+    for k in ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts", "static_lost",
+              "id_switches", "dynamic_coverage", "frames"):
+        assert k in m
+    assert m["precision"] == 1.0 and m["frames"] == 24
+    out2 = tmp_path / "run.json"
+    res = CliRunner().invoke(cli, ["eval", uri, "--json", str(out2), "--export-map", str(tmp_path / "run_map.json")])
+    assert res.exit_code == 0, res.output
+    m2 = json.loads(out2.read_text())
+    assert m2["frames"] == 24 and 0.0 <= m2["precision"] <= 1.0 and len(m2["per_frame"]) == 24
+    assert (tmp_path / "run_map.json").exists()
+    res = CliRunner().invoke(cli, ["eval", "/no/such/recording"])
+    assert res.exit_code != 0

@@ -1,0 +1,301 @@
+"""Object map (paper section 4) on hand-made segments and synthetic depth images."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semmap_core.classes import MOVING_OBJECT, class_id
+from semmap_core.config import PipelineConfig
+from semmap_core.frame import NO_TRACK, Detection, Frame, Intrinsics, Segment
+from semmap_core.geometry import invert_pose, transform_points
+from semmap_core.object_map import ObjectMap
+
+INTR = Intrinsics(160, 120, 100.0, 100.0, 80.0, 60.0)
+CHAIR = class_id("chair")
+PERSON = class_id("person")
+TV = class_id("tv")
+
+
+def cfg(**assoc) -> PipelineConfig:
+    c = PipelineConfig()
+    c.semantics.merge_enabled = False
+    for k, v in assoc.items():
+        sec, key = k.split("__")
+        setattr(getattr(c, sec), key, v)
+    return c
+
+
+def pose(pos=(0.0, 0.0, 0.0), yaw=0.0) -> np.ndarray:
+    """world_from_camera for a camera at pos looking along world +z rotated by yaw about world y."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    T[:3, 3] = pos
+    return T
+
+
+def frame(i, t, T=None, depth=4.0) -> Frame:
+    d = np.full((INTR.height, INTR.width), depth, np.float32)
+    return Frame(i, t, np.zeros((INTR.height, INTR.width, 3), np.uint8), d, INTR,
+                 world_from_camera=pose() if T is None else T)
+
+
+def seg(center_world, size, cls=CHAIR, T=None, dynamic=False, track=NO_TRACK, n=5) -> Segment:
+    """A segment (camera frame) of a box of ``size`` at ``center_world``, given by a grid of points."""
+    T = pose() if T is None else T
+    g = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pw = np.asarray(center_world) + g * np.asarray(size)
+    pc = transform_points(invert_pose(T), pw)
+    c = transform_points(invert_pose(T), np.asarray(center_world, float)[None])[0]
+    det = Detection(np.array([10.0, 10.0, 50.0, 50.0]), 0.9, cls, "sim", dynamic=dynamic, track_id=track)
+    return Segment(det, c, pc.min(0), pc.max(0), pc.astype(np.float32))
+
+
+def run(m, frames_segs):
+    out = []
+    for f, segs in frames_segs:
+        out.append(m.update(segs, f))
+    return out
+
+
+def test_static_weighted_mean_and_size():
+    m = ObjectMap(cfg())
+    positions = [(0.0, 0.0, 3.0), (0.1, 0.0, 3.0), (0.2, 0.0, 3.0), (0.3, 0.0, 3.0)]
+    sizes = [0.5, 0.6, 0.7, 0.8]
+    for i, (p, s) in enumerate(zip(positions, sizes)):
+        objs, _ = m.update([seg(p, (s, s, s))], frame(i, i * 0.1))
+    assert len(objs) == 1
+    o = objs[0]
+    # weighted mean with weight = prior updates equals the running mean
+    np.testing.assert_allclose(o.position, np.mean(positions, axis=0), atol=1e-9)
+    np.testing.assert_allclose(o.size, [np.mean(sizes)] * 3, atol=1e-6)
+    assert o.updates == 4 and not o.dynamic and o.associated and o.expected
+    assert o.first_seen == 0.0 and o.last_seen == pytest.approx(0.3)
+    mo = m.get(o.id)
+    assert len(mo.points) > 0 and mo.class_probs is not None and mo.gamma > 0
+
+
+def test_dynamic_position_set_and_trajectory():
+    m = ObjectMap(cfg())
+    xs = [0.0, 0.2, 0.4, 0.6, 0.8]
+    for i, x in enumerate(xs):
+        objs, _ = m.update([seg((x, 0, 3), (0.5, 1.7, 0.4), cls=PERSON, dynamic=True)], frame(i, i * 0.1))
+    o = objs[0]
+    assert o.dynamic and o.class_id == PERSON
+    np.testing.assert_allclose(o.position, (0.8, 0, 3), atol=1e-9)
+    assert o.trajectory.shape == (5, 4)
+    np.testing.assert_allclose(o.trajectory[:, 1], xs, atol=1e-9)
+    np.testing.assert_allclose(o.trajectory[:, 0], [0, 0.1, 0.2, 0.3, 0.4])
+
+
+def test_missing_pose_and_nan_pose_are_counted_skips():
+    m = ObjectMap(cfg())
+    for i in range(3):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i * 0.1))
+    before = [(o.id, o.persistence, o.updates) for o in m.objects()]
+    f = frame(3, 0.3)
+    f.world_from_camera = None
+    objs, deleted = m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], f)
+    bad = np.full((4, 4), np.nan)
+    objs2, _ = m.update([], frame(4, 0.4, T=bad))
+    assert [(o.id, o.persistence, o.updates) for o in objs2] == before and deleted == []
+    assert [s.frame for s in m.skipped] == [3, 4]
+    assert "pose" in m.skipped[0].reason and m.frames == 3
+
+
+def test_expected_but_missed_is_deleted_with_time_and_frame():
+    m = ObjectMap(cfg())
+    for i in range(5):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
+    oid = m.objects()[0].id
+    deleted = []
+    i = 5
+    while not deleted and i < 2000:
+        # depth 4 m behind the object's place: the place is seen empty
+        objs, deleted = m.update([], frame(i, i / 15))
+        if not deleted:
+            assert objs[0].expected and not objs[0].associated
+        i += 1
+    assert deleted and deleted[0].object.id == oid
+    assert deleted[0].frame == i - 1 and deleted[0].time == pytest.approx((i - 1) / 15)
+    assert deleted[0].object.persistence < m.cfg.persistence.delete_below
+    assert m.objects() == []
+
+
+def test_unexpected_static_untouched_out_of_view_and_occluded():
+    c = cfg()
+    m = ObjectMap(c)
+    for i in range(5):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
+    p0 = m.objects()[0].persistence
+    # looking away (yaw 180 deg): not expected, not touched for a long time
+    for i in range(5, 200):
+        objs, deleted = m.update([], frame(i, i / 15, T=pose(yaw=np.pi)))
+        assert not deleted and not objs[0].expected
+    # occluded: depth 1.5 m at the projection, nearer than the object's near side (2.75 m) by > 0.3 m
+    for i in range(200, 400):
+        objs, deleted = m.update([], frame(i, i / 15, depth=1.5))
+        assert not deleted and not objs[0].expected
+    # beyond the expectation range
+    for i in range(400, 450):
+        objs, deleted = m.update([], frame(i, i / 15, T=pose((0, 0, -3))))
+        assert not deleted and not objs[0].expected
+    assert objs[0].persistence == p0
+    # the object's own front face at the projection (depth 2.75 m) is not an occluder
+    objs, _ = m.update([], frame(450, 30.0, depth=2.76))
+    assert objs[0].expected
+
+
+def test_not_expected_when_mostly_outside_image():
+    m = ObjectMap(cfg())
+    # a 2 m wide object at 3 m whose centre projects 5 px inside the right image border: its
+    # projected box spans u = 118..198 px, 52 % of it inside the 160 px image
+    x = (INTR.width - 5 - INTR.cx) / INTR.fx * 3.0
+    for i in range(3):
+        m.update([seg((x, 0, 3), (2.0, 0.5, 0.5))], frame(i, i / 15))
+    objs, _ = m.update([], frame(3, 0.2))
+    assert objs[0].expected
+    m.cfg.association.min_visible_fraction = 0.6
+    objs, _ = m.update([], frame(3, 0.2))
+    assert not objs[0].expected
+    m.cfg.association.min_visible_fraction = 0.0
+    objs, _ = m.update([], frame(4, 0.3))
+    assert objs[0].expected
+
+
+def test_association_track_id_then_class_rules():
+    m = ObjectMap(cfg())
+    for i in range(3):
+        m.update([seg((0, 0, 3), (0.5, 0.9, 0.5), cls=CHAIR, track=7)], frame(i, i / 15))
+    (chair,) = m.objects()
+    # tracking id wins even for another class (paper step 1), within max_distance
+    objs, _ = m.update([seg((0.3, 0, 3), (0.5, 0.9, 0.5), cls=TV, track=7)], frame(3, 0.2))
+    # ... and one confused frame does not relabel it: the class is the fused distribution's arg-max
+    assert len(objs) == 1 and objs[0].class_id == CHAIR and objs[0].updates == 4
+    for i in range(4, 8):
+        objs, _ = m.update([seg((0.3, 0, 3), (0.5, 0.9, 0.5), cls=TV, track=7)], frame(i, i / 15))
+    assert len(objs) == 1 and objs[0].class_id == TV
+    # same tracking id but beyond max_distance: not associated -> new object
+    objs, _ = m.update([seg((1.5, 0, 3), (0.5, 0.9, 0.5), cls=TV, track=7)], frame(8, 0.6))
+    assert len(m) == 2
+    m2 = ObjectMap(cfg())
+    for i in range(3):
+        m2.update([seg((0, 0, 3), (0.5, 0.9, 0.5), cls=CHAIR)], frame(i, i / 15))
+    # class differs, no track: new object; same base class but dynamic: compatible
+    m2.update([seg((0.1, 0, 3), (0.5, 0.9, 0.5), cls=TV)], frame(3, 0.2))
+    assert len(m2) == 2
+    m2.update([seg((0.05, 0, 3), (0.5, 0.9, 0.5), cls=CHAIR, dynamic=True)], frame(4, 0.27))
+    chair = [o for o in m2.objects() if o.class_id == CHAIR][0]
+    assert chair.dynamic and chair.updates == 4
+    np.testing.assert_allclose(chair.position, (0.05, 0, 3), atol=1e-9)
+
+
+def test_motion_only_box_keeps_the_class_of_a_moving_object():
+    m = ObjectMap(cfg())
+    for i in range(3):
+        m.update([seg((0, 0, 3), (0.5, 1.7, 0.4), cls=PERSON, dynamic=True)], frame(i, i / 15))
+    objs, _ = m.update([seg((0.1, 0, 3), (0.5, 1.7, 0.4), cls=MOVING_OBJECT, dynamic=True)], frame(3, 0.2))
+    assert len(m) == 1 and objs[0].class_id == PERSON and objs[0].updates == 4
+
+
+def test_min_iou_and_best_iou_one_to_one():
+    m = ObjectMap(cfg())
+    for i in range(3):
+        m.update([seg((0, 0, 3), (0.4, 0.4, 0.4)), seg((0.6, 0, 3), (1.0, 1.0, 1.0))], frame(i, i / 15))
+    a, b = sorted(m.objects(), key=lambda o: o.position[0])
+    # both detections are within 1 m of both objects: best IoU decides, one to one
+    objs, _ = m.update([seg((0.35, 0, 3), (1.0, 1.0, 1.0)), seg((0.3, 0, 3), (0.4, 0.4, 0.4))], frame(3, 0.2))
+    assert len(objs) == 2
+    a2, b2 = m.get(a.id), m.get(b.id)
+    assert a2.updates == 4 and b2.updates == 4
+    assert a2.size[0] == pytest.approx(0.4, abs=1e-6) and b2.size[0] == pytest.approx(1.0, abs=1e-6)
+    # IoU of sizes below min_iou: a tiny detection makes a new object
+    m.cfg.association.min_iou = 0.5
+    m.update([seg((0.0, 0, 3), (0.1, 0.1, 0.1))], frame(4, 0.27))
+    assert len(m) == 3
+
+
+def test_unexpected_dynamic_object_predicted_out_of_the_map():
+    m = ObjectMap(cfg())
+    for i in range(10):
+        m.update([seg((0, 0, 3), (0.5, 1.7, 0.4), cls=PERSON, dynamic=True)], frame(i, i / 15))
+    deleted, i = [], 10
+    while not deleted:
+        objs, deleted = m.update([], frame(i, i / 15, T=pose(yaw=np.pi)))
+        i += 1
+    # rate 1.5 /s: a person out of view is gone well within 2 s
+    assert (i - 10) / 15 < 2.0 and deleted[0].object.dynamic
+
+
+def test_tentative_object_not_reported_and_dropped():
+    m = ObjectMap(cfg())
+    objs, _ = m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(0, 0.0))
+    assert objs == [] and len(m) == 1  # one detection: tentative, not reported
+    objs, deleted = m.update([], frame(1, 0.07))
+    objs, deleted = m.update([], frame(2, 0.13))
+    assert len(m) == 0 and deleted == []  # never reported, so not reported as deleted
+
+
+def test_grid_expectation_equals_brute_force():
+    rng = np.random.default_rng(3)
+    c = cfg()
+    m = ObjectMap(c)
+    P = rng.uniform(-12, 12, (3000, 3))
+    for k, p in enumerate(P):
+        m._create(m._to_map(seg(p, (0.3, 0.3, 0.3)), np.eye(4)), 0.0)
+    for trial in range(5):
+        T = pose(rng.uniform(-5, 5, 3), rng.uniform(-np.pi, np.pi))
+        f = frame(trial, 1.0, T=T, depth=0.0)
+        f.depth[:] = 100.0  # nothing occludes
+        exp, _ = m._expectation(f, T)
+        # brute force over every object
+        brute = []
+        for o in m._objects.values():
+            pc = transform_points(invert_pose(T), o.position[None])[0]
+            if pc[2] <= 0 or np.linalg.norm(pc) > c.association.expectation_range:
+                continue
+            u = pc[0] / pc[2] * INTR.fx + INTR.cx
+            v = pc[1] / pc[2] * INTR.fy + INTR.cy
+            cu = []
+            for s in np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T:
+                q = transform_points(invert_pose(T), (o.position + s * o.size / 2)[None])[0]
+                z = max(q[2], 1e-3)
+                cu.append((q[0] / z * INTR.fx + INTR.cx, q[1] / z * INTR.fy + INTR.cy))
+            cu = np.array(cu)
+            area = np.ptp(cu[:, 0]) * np.ptp(cu[:, 1])
+            ins = (np.clip(cu[:, 0].max(), 0, INTR.width) - np.clip(cu[:, 0].min(), 0, INTR.width)) * \
+                  (np.clip(cu[:, 1].max(), 0, INTR.height) - np.clip(cu[:, 1].min(), 0, INTR.height))
+            if 0 <= u < INTR.width and 0 <= v < INTR.height and ins / area >= 0.5:
+                brute.append(o.id)
+        assert sorted(exp) == sorted(brute) and len(brute) > 0
+
+
+def test_merge_combines_state():
+    m = ObjectMap(cfg())
+    for i in range(3):
+        m.update([seg((0, 0, 3), (0.4, 0.4, 0.4), track=1), seg((0.6, 0, 3), (0.4, 0.4, 0.4), track=2)],
+                 frame(i, i / 15))
+    a, b = sorted(m.objects(), key=lambda o: o.position[0])
+    na, nb = len(m.get(a.id).points), len(m.get(b.id).points)
+    m.merge(a.id, b.id)
+    assert len(m) == 1
+    o = m.get(a.id)
+    assert o.updates == 6
+    np.testing.assert_allclose(o.size, [1.0, 0.4, 0.4], atol=1e-6)
+    np.testing.assert_allclose(o.position, [0.3, 0, 3], atol=1e-6)
+    assert na <= len(o.points) <= na + nb
+    assert [v.id for v in m.objects()] == [a.id]
+    # the dropped object's track now leads to the kept one
+    m.update([seg((0.5, 0, 3), (1.0, 0.4, 0.4), track=2)], frame(3, 0.2))
+    assert m.get(a.id).updates == 7
+
+
+def test_deepcopy_is_independent():
+    import copy
+
+    m = ObjectMap(cfg())
+    for i in range(3):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
+    snap = copy.deepcopy(m)
+    m.update([seg((0.2, 0, 3), (0.5, 0.5, 0.5))], frame(3, 0.2))
+    assert snap.objects()[0].updates == 3 and m.objects()[0].updates == 4

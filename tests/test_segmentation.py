@@ -1,0 +1,193 @@
+"""Voxel grid and euclidean clustering against PCL's outputs, and the segmentation stage (eq. 1)."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial.distance import cdist
+
+from semmap_core.config import SegmentationConfig
+from semmap_core.frame import Detection, Frame, Intrinsics
+from semmap_core.geometry import backproject, project
+from semmap_core.segmentation import Segmenter, euclidean_clusters, voxel_downsample
+
+INTR = Intrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
+
+
+@pytest.fixture(scope="module")
+def oracle(shared):
+    return json.loads((shared / "oracles" / "pcl_open3d.json").read_text())
+
+
+def test_voxel_grid_matches_pcl(oracle):
+    differs_from_open3d = 0
+    for case in oracle["voxel"]:
+        got = voxel_downsample(np.array(case["points"]), case["leaf"])
+        ref = np.array(case["pcl_voxelgrid_centroids_pcl_order"])
+        assert got.shape == ref.shape, (case["input"], case["leaf"])
+        np.testing.assert_allclose(got, ref, atol=2e-6)  # PCL accumulates in float32; same order
+        o3d = np.array(case["open3d_voxel_down_sample_sorted"])
+        if got.shape != o3d.shape or not np.allclose(np.sort(got, axis=0), np.sort(o3d, axis=0), atol=1e-5):
+            differs_from_open3d += 1
+    assert differs_from_open3d >= 2  # the anchoring difference the oracle was made to show
+
+
+def _partition(clusters):
+    return sorted(tuple(sorted(c)) for c in clusters)
+
+
+def test_euclidean_clusters_match_pcl(oracle):
+    for case in oracle["euclidean_cluster"]:
+        got = euclidean_clusters(np.array(case["points"]), case["tolerance"], case["min_size"], case["max_size"])
+        ref = case["clusters_pcl_order"]
+        assert _partition([g.tolist() for g in got]) == _partition(ref)
+        assert [len(g) for g in got] == [len(r) for r in ref]  # largest first, as PCL
+        assert all(np.all(np.diff(g) > 0) for g in got)  # indices ascending inside a cluster
+
+
+def test_clustering_is_strict_less_than():
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0 - 1e-6, 0, 0]])
+    got = _partition([c.tolist() for c in euclidean_clusters(pts, 1.0)])
+    assert got == [(0,), (1, 2)]  # |p0 p1| == tol is not linked, |p1 p2| < tol is
+
+
+def test_clustering_equals_single_linkage_brute_force():
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 3, size=(400, 3)).astype(np.float32)
+    tol = 0.2
+    adj = cdist(pts.astype(np.float64), pts.astype(np.float64)) < tol
+    n, lab = connected_components(adj, directed=False)
+    sizes = np.bincount(lab)
+    for lo, hi in [(1, 10**6), (3, 20)]:
+        ref = [np.flatnonzero(lab == k).tolist() for k in range(n) if lo <= sizes[k] <= hi]
+        got = euclidean_clusters(pts, tol, lo, hi)
+        assert _partition([g.tolist() for g in got]) == _partition(ref)
+        assert [len(g) for g in got] == sorted((len(r) for r in ref), reverse=True)
+
+
+def test_clustering_equals_open3d_dbscan_min_points_1():
+    o3d = pytest.importorskip("open3d")
+    rng = np.random.default_rng(7)
+    pts = np.concatenate([rng.normal(c, 0.05, size=(150, 3)) for c in ([0, 0, 1], [0.3, 0, 1], [1, 1, 2])])
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    lab = np.asarray(pc.cluster_dbscan(eps=0.06, min_points=1))
+    ref = [np.flatnonzero(lab == k).tolist() for k in np.unique(lab)]
+    got = euclidean_clusters(pts, 0.06)
+    assert _partition([g.tolist() for g in got]) == _partition(ref)
+
+
+def test_voxel_grid_edge_cases():
+    assert voxel_downsample(np.zeros((0, 3)), 0.1).shape == (0, 3)
+    pts = np.array([[0.05, 0.05, 0.05], [np.nan, 0, 0], [0.06, 0.04, 0.05], [-0.01, 0.0, 0.0]])
+    got = voxel_downsample(pts, 0.1)  # the NaN point is ignored; -0.01 falls in voxel -1
+    np.testing.assert_allclose(got, [[-0.01, 0.0, 0.0], [0.055, 0.045, 0.05]], atol=1e-7)
+    with pytest.raises(ValueError):
+        voxel_downsample(pts, 0.0)
+
+
+# ---- the stage -------------------------------------------------------------------------------------
+def _frame(depth: np.ndarray) -> Frame:
+    h, w = depth.shape
+    return Frame(index=0, timestamp=1.5, rgb=np.zeros((h, w, 3), np.uint8), depth=depth.astype(np.float32),
+                 intrinsics=INTR)
+
+
+def _det(box) -> Detection:
+    return Detection(box=np.array(box, float), score=0.9, class_id=56, source="sim")
+
+
+def test_picks_the_object_not_the_background():
+    depth = np.full((480, 640), 4.0, np.float32)  # wall at 4 m
+    depth[200:300, 280:360] = 2.0  # object facing the camera at 2 m, box 80 x 100 px
+    seg = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([260, 180, 380, 320])])
+    assert len(seg) == 1
+    s = seg[0]
+    assert len(s.clusters) == 2 and len(s.scores) == 2
+    assert s.chosen == int(np.argmax(s.scores))
+    assert abs(s.center[2] - 2.0) < 1e-3
+    uv, _ = project(s.center[None], INTR)
+    assert np.allclose(uv[0], [319.5, 249.5], atol=5)  # mean of voxel centroids: a few px off
+    assert np.all(s.box_min <= s.center) and np.all(s.center <= s.box_max)
+    # the box encloses the object's raw points: x from pixel 280 to 359 at 2 m
+    assert s.box_min[0] == pytest.approx((280 - 320) / 585 * 2.0, abs=1e-5)
+    assert s.box_max[0] == pytest.approx((359 - 320) / 585 * 2.0, abs=1e-5)
+    assert abs(s.points[:, 2] - 2.0).max() < 1e-5
+
+
+def test_distance_term_prefers_the_cluster_at_the_box_centre():
+    # two equal flat patches at the same depth, one under the box centre (x = 350), one at its edge
+    depth = np.zeros((480, 640), np.float32)
+    depth[220:260, 330:370] = 2.0
+    depth[220:260, 410:450] = 2.0
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([250, 160, 450, 320])])[0]
+    assert len(s.clusters) == 2
+    assert s.center[0] == pytest.approx((350 - 320) / 585 * 2.0, abs=0.03)  # the centred patch
+    assert s.scores[s.chosen] > min(s.scores)  # equal pixel counts: closeness decided
+
+
+def test_size_term_and_weight():
+    # a small patch at the box centre and a large one at the box edge
+    depth = np.zeros((480, 640), np.float32)
+    depth[230:250, 340:360] = 2.0
+    depth[170:330, 380:450] = 2.0
+    box = [250, 160, 450, 320]
+    big = Segmenter(SegmentationConfig(score_weight=0.75)).segment(_frame(depth), [_det(box)])[0]
+    assert big.center[0] > (380 - 320) / 585 * 2.0  # w = 0.75: the cluster holding most pixels
+    near = Segmenter(SegmentationConfig(score_weight=0.0)).segment(_frame(depth), [_det(box)])[0]
+    assert near.center[0] == pytest.approx((350 - 320) / 585 * 2.0, abs=0.03)  # w = 0: closeness only
+    # eq. 1 as read: v = w q_L / q_P + (1 - w) (1 - h_L / h_max), q in pixels
+    pts, _ = backproject(depth, INTR, np.array(box, float))
+    c3d = backproject(depth, INTR, np.array([340.0, 232.0, 360.0, 248.0]))[0].mean(axis=0)  # 0.1 x box
+    h_max = np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))
+    q_small, q_big = 20 * 20, 150 * 70  # the big patch's rows 170-319 lie in the box
+    assert len(pts) == q_small + q_big
+    w = 0.75
+    expect = w * q_big / (q_small + q_big) + (1 - w) * (1 - np.linalg.norm(big.center - c3d) / h_max)
+    assert max(big.scores) == pytest.approx(expect, abs=1e-6)
+
+
+def test_drops_boxes_without_depth_or_beyond_range():
+    depth = np.zeros((480, 640), np.float32)
+    depth[100:140, 100:140] = 7.0  # beyond the 5 m radius
+    depth[300:340, 300:340] = 2.0
+    seg = Segmenter(SegmentationConfig())
+    out = seg.segment(_frame(depth), [_det([90, 90, 150, 150]), _det([400, 10, 500, 60]),
+                                      _det([290, 290, 350, 350]), _det([5, 5, 5, 40])])
+    assert len(out) == 1 and out[0].detection.box[0] == 290
+    reasons = [r for _, r in seg.dropped]
+    assert len(reasons) == 3
+    assert any("max_range" in r for r in reasons) and any("no valid depth" in r for r in reasons)
+    assert seg.segment(_frame(depth), []) == []
+
+
+def test_center_window_falls_back_when_centre_has_no_depth():
+    depth = np.zeros((480, 640), np.float32)
+    depth[200:300, 250:300] = 2.0  # a ring-free object left of the (empty) box centre
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([240, 190, 400, 310])])
+    assert len(s) == 1 and abs(s[0].center[2] - 2.0) < 1e-3
+
+
+def test_non_finite_depth_does_not_break_a_box():
+    depth = np.zeros((480, 640), np.float32)
+    depth[200:260, 300:340] = 2.0
+    depth[230:232, 318:322] = np.inf  # right at the box centre
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([290, 190, 350, 270])])
+    assert len(s) == 1 and np.isfinite(s[0].center).all() and abs(s[0].center[2] - 2.0) < 1e-3
+
+
+def test_real_kitchen_frame(shared):
+    root = shared / "data" / "7scenes-redkitchen" / "frames"
+    raw = cv2.imread(str(root / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED)
+    depth = raw.astype(np.float32) / 1000.0
+    depth[raw == 65535] = 0.0
+    box = [180.0, 200.0, 460.0, 470.0]
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det(box)])
+    assert len(s) == 1
+    s = s[0]
+    uv, z = project(s.center[None], INTR)
+    assert box[0] <= uv[0, 0] <= box[2] and box[1] <= uv[0, 1] <= box[3] and 0.3 < z[0] < 5.0
+    assert np.all(s.box_min <= s.center + 1e-6) and np.all(s.center <= s.box_max + 1e-6)
+    assert np.all(np.diff(s.points, axis=0).any(axis=1))  # voxel centroids, no duplicates
