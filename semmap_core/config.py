@@ -210,8 +210,11 @@ class WarehouseConfig(Section):
     border_px: float = param(2.0, "A segment whose ROI comes this close to the image border is cut by it",
                              ge=0.0, le=100.0, unit="px", step=1.0)
     emit_unknown: bool = Field(False, description="Also output 'unknown' proposals as detections")
-    appearance_iou: float = param(0.5, "A YOLOX box overlapping a geometric ROI by this IoU lends it its class",
+    appearance_iou: float = param(0.5, "A CNN box overlapping a geometric ROI by this IoU lends it its class",
                                   ge=0.0, le=1.0, step=0.01)
+    appearance_sources: list[str] = Field(
+        default_factory=lambda: ["yolox", "sim"],
+        description="Detectors whose boxes stand in for the paper's CNN+SVM appearance check")
     classes: dict[str, list[list[float]]] = Field(
         default_factory=_default_warehouse_classes,
         description="Class dimension table: class name -> list of [width m, height m] entries",
@@ -289,6 +292,17 @@ class AssociationConfig(Section):
                                         "(paper 0: IoU only)", ge=0.0, le=10.0, step=0.05)
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)
+    box_rule: Literal["evidence", "mean"] = Field(
+        "evidence", description="Static objects' box and position: 'mean' = the paper's weighted mean of the "
+                                "detections' cluster centres and sizes; 'evidence' = the box of the voxels seen in "
+                                "enough of the object's detections, position its centre (the paper's mean sits on "
+                                "the visible surface and follows floor/neighbour points: 0.15-0.35 m off in the "
+                                "simulator)")
+    evidence_fraction: float = param(0.2, "box_rule 'evidence': a voxel belongs to the object when at least this "
+                                          "fraction of the best-seen voxel's detections saw it", ge=0.0, le=1.0,
+                                     step=0.05)
+    max_voxels: int = param(4000, "box_rule 'evidence': voxels counted per object (the least seen are dropped)",
+                            ge=10, le=10**6, unit="voxels", step=100)
 
 
 class PersistenceConfig(Section):
@@ -308,6 +322,9 @@ class PersistenceConfig(Section):
                                     ge=1.01, le=1e6, step=1.0)
     confirm_updates: int = param(3, "Associations before a new object is reported in the map (paper 1)",
                                  ge=1, le=100, step=1)
+    confirm_updates_dynamic: int = param(1, "Associations before a new dynamic object is reported (paper 1): a "
+                                            "false mover is gone within a second by the dynamic prior anyway",
+                                         ge=1, le=100, step=1)
     tentative_misses: int = param(2, "An object not yet confirmed is dropped after this many expected misses "
                                      "in a row (not in the paper)", ge=1, le=1000, unit="frames", step=1)
 
@@ -326,9 +343,10 @@ class SemanticsConfig(Section):
                                  "(merge when the count exceeds this; paper 10)", ge=0, le=10000, unit="frames",
                              step=1)
     merge_distance: float = param(
-        2.0, "sigma_dist (eq. 8) in voxels of segmentation.voxel_size: the pair's closest stored points must be "
-             "nearer than this many voxels (paper 2 cm between surfels ~ 2 surfel spacings; 2 voxels = 10 cm at 5 cm)",
-        ge=0.0, le=20.0, unit="voxels", step=0.1)
+        4.0, "sigma_dist (eq. 8) in voxels of segmentation.voxel_size: the pair's closest stored points must be "
+             "nearer than this many voxels. Paper 2 cm = ~2 surfel spacings beyond where its segmentation splits "
+             "(touching pieces); ours splits at gaps over cluster_tolerance (0.1 m = 2 voxels), so 2 + 2 = 4 voxels "
+             "(20 cm at 5 cm)", ge=0.0, le=40.0, unit="voxels", step=0.1)
     min_similarity: float = param(
         0.25, "association.class_rule = 'semantic': smallest cosine similarity of the object's and the detection's "
               "class distributions for them to be associated", ge=0.0, le=1.0, step=0.01)
@@ -365,18 +383,26 @@ class GridConfig(Section):
     up_axis: Literal["z", "-z", "y", "-y"] = Field(
         "z", description="Map-frame axis that points up (the grid is the plane across it)",
         json_schema_extra={"rebuild": True})
-    entropy_low: float = param(0.25, "Cells whose normalised entropy H/log K is below this keep their arg-max",
+    entropy_low: float = param(0.2, "Cells whose normalised entropy H/log K is below this keep their arg-max",
                                ge=0.0, le=1.0, step=0.01)
-    entropy_high: float = param(0.6, "Cells above this normalised entropy are 'unknown'; between the two the "
+    entropy_high: float = param(0.8, "Cells above this normalised entropy are 'unknown'; between the two the "
                                      "same-surface neighbourhood decides", ge=0.0, le=1.0, step=0.01)
-    prior_weight: float = param(1.0, "Weight (in observations) of the uniform initial distribution of a cell",
+    prior_weight: float = param(0.0, "Weight (in observations) of the uniform initial distribution of a cell "
+                                     "(0 = eq. 23: uniform only until the first point)",
                                 ge=0.0, le=1000.0, step=0.1)
-    neighbourhood: int = param(1, "Radius of adjacent cells considered for uncertain cells", ge=1, le=10,
+    neighbourhood: int = param(2, "Radius of adjacent cells considered for uncertain cells", ge=1, le=10,
                                unit="cells", step=1)
     height_tolerance: float = param(0.25, "Adjacent cells are the same surface when their top and bottom heights "
                                           "differ by less than this", ge=0.0, le=10.0, unit="m", step=0.05)
     include_dynamic: bool = Field(False, description="Also map the points of dynamic objects")
+    label_source: Literal["detection", "object"] = Field(
+        "detection", description="Class of a segment's points: its detection's distribution (each frame votes) "
+                                 "or its map object's class")
     use_range_scan: bool = Field(True, description="Also map the labelled range-scan cones of the warehouse detector")
+    range_scan_confirmed_only: bool = Field(
+        True, description="Map only the range-scan segments whose class an appearance detector lent or confirmed")
+    min_height: float = param(0.05, "Points lower than this over the map's floor (up axis = 0) are floor, not mapped",
+                              ge=-10.0, le=10.0, unit="m", step=0.01)
     log_every: int = param(10, "Infer labels and hand out the grid image every n-th frame (0 = never)", ge=0,
                            le=100000, unit="frames", step=1)
 

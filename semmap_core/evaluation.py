@@ -11,15 +11,17 @@ How the issue's metrics are read here:
   per connected group of candidate pairs so the stress scene stays cheap). Position error is the
   mean centre distance, size error the mean norm of the size difference, over matched pairs.
   An empty map has precision 0 (unless the truth is empty too).
-- **Owners** (duplicates, parts, ghosts, lost): class-agnostic. A map object belongs to the
-  nearest alive static true object that it gates geometrically. ``duplicates`` = sum over true
+- **Owners** (duplicates, parts, ghosts, lost): class-agnostic. A matched map object belongs to its
+  match; any other to the alive static true object it gates that is nearest relative to its
+  size (distance / (half diagonal + margin)). ``duplicates`` = sum over true
   objects of (owners - 1); ``parts_merged`` = fraction of observed objects built from parts that
   have exactly one owner, among those with at least one (None when there are none).
 - **Ghosts**: a static map object with no alive owner that gates an object removed, or the old
   place of an object moved, at least ``ghost_grace`` s ago; a dynamic map object not matched to
   any visible person for longer than ``ghost_grace``. ``ghosts`` counts those in the final map,
   ``ghosts_ever`` every map id that was a ghost in some frame.
-- **static_lost**: deleted static map objects whose owner is still alive, observed and in place.
+- **static_lost**: deleted static map objects whose true object is still alive, observed and in
+  place, and held by no other static map object (deleting a duplicate loses nothing).
 - **Dynamic**: each frame, dynamic map objects are assigned to visible persons (and other
   dynamic true objects) within ``dynamic_gate`` by centre distance. ``dynamic_coverage`` =
   matched person-frames / visible person-frames; ``id_switches`` = times a person's matched map
@@ -102,7 +104,7 @@ class Evaluator:
         self.frames += 1
         self._observe(truth)
         self._dynamic(truth, objects)
-        self._lost(truth, deleted)
+        self._lost(truth, deleted, objects)
         self._last = (truth, objects)
         self._final = None
         if (self.frames - 1) % max(1, self.cfg.every) == 0:
@@ -198,11 +200,12 @@ class Evaluator:
         # top belongs to the table, not to the cup beside its centre).
         best = np.full(len(statics), np.inf)
         scale = np.linalg.norm(ts, axis=1) / 2 + cfg.match_margin
+        matched_m = {m for m, _ in pairs}
         for m, t, dd in zip(m_i, t_i, d):
-            if owner[m] >= 0 and best[m] == np.inf and (m, t) not in pairs_set(pairs):
+            if m in matched_m:
                 continue
             rel = dd / scale[t]
-            if rel < best[m] and not any(pm == m for pm, _ in pairs):
+            if rel < best[m]:
                 best[m], owner[m] = rel, alive_rows[t]
         target_set = set(rows.tolist())
         counts: dict[int, int] = {}
@@ -276,7 +279,9 @@ class Evaluator:
             if i not in present:
                 del self._unmatched_since[i]
 
-    def _lost(self, truth, deleted) -> None:
+    def _lost(self, truth, deleted, objects: list[ObjectView]) -> None:
+        """Count deletions of static map objects whose true object is present and now held by
+        no other static map object (deleting a duplicate loses nothing)."""
         gone = [d.object for d in deleted if not d.object.dynamic]
         if not gone:
             return
@@ -285,7 +290,10 @@ class Evaluator:
             return
         pos = np.array([o.position for o in gone], dtype=float)
         g, _ = self._gate(pos, truth.centers[rows], truth.sizes[rows])
-        for k in np.flatnonzero(g.any(axis=1)):
+        kept = np.array([o.position for o in objects if not o.dynamic], dtype=float).reshape(-1, 3)
+        held = self._gate(kept, truth.centers[rows], truth.sizes[rows])[0].any(axis=0) if len(kept) else \
+            np.zeros(len(rows), bool)
+        for k in np.flatnonzero((g & ~held[None]).any(axis=1)):
             self.static_lost += 1
             self.lost_ids.append(gone[k].id)
 
@@ -357,7 +365,7 @@ def score_map(map_dict: dict, truth, config: EvalConfig | None = None, observed_
     ev.events.extend(scene_events(seq[-1]))
     objects, deleted = objects_from_map(map_dict)
     scores = ev._score_static(seq[-1], objects)
-    ev._lost(seq[-1], deleted)
+    ev._lost(seq[-1], deleted, objects)
     scores.update({"frames": int(map_dict.get("frames") or len(seq)), "static_lost": ev.static_lost,
                    "ghosts_ever": len(ev.ghost_ids), "id_switches": None, "dynamic_coverage": None,
                    "trajectory_error_m": None})

@@ -28,23 +28,9 @@ import numpy as np
 from . import classes
 from .config import FusionConfig
 from .frame import Detection
+from .geometry import iou_xyxy
 
 CONF_TYPES = ("avg", "max", "box_and_model_avg", "absent_model_aware_avg")
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU (N, M) of xyxy boxes (no +1)."""
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b)))
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
 def cluster_score(scores: np.ndarray, weights: np.ndarray, models: np.ndarray, all_weights: np.ndarray,
@@ -118,7 +104,7 @@ def weighted_boxes_fusion(boxes_list, scores_list, labels_list, weights=None, io
         fused = np.empty((0, 4))
         for j in range(len(sub)):
             if len(fused):
-                ious = iou_matrix(fused, sub[j:j + 1, 5:9])[:, 0]
+                ious = iou_xyxy(fused, sub[j:j + 1, 5:9])[:, 0]
                 best = int(np.argmax(ious))
                 if ious[best] > iou_thr:
                     members[best].append(j)
@@ -150,7 +136,7 @@ def fuse(detections: dict[str, list[Detection]], cfg: FusionConfig) -> list[Dete
     dynamic_ids = _dynamic_ids(tuple(cfg.dynamic_classes))
     owner = np.full(len(motion), -1)
     if semantic and motion:
-        ious = iou_matrix(np.array([d.box for d in motion], dtype=float),
+        ious = iou_xyxy(np.array([d.box for d in motion], dtype=float),
                           np.array([d.box for d in semantic], dtype=float))
         best = ious.argmax(axis=1)
         ok = ious[np.arange(len(motion)), best] > cfg.iou_threshold

@@ -64,6 +64,60 @@ class _Trajectory:
         return self._n
 
 
+_OFF = 1 << 20  # voxel index offset: keys pack three 21-bit indices (+-1,048,576 voxels = +-52 km at 5 cm)
+
+
+class _Evidence:
+    """Per static object: how many of its detections hit each map voxel (sorted packed keys + counts).
+
+    Why (not in the paper): the paper's position is the weighted mean of the detections' cluster
+    centres and its size the mean of their boxes. A cluster centre is the centroid of the
+    *visible surface* (the top of a table, the front of a fridge) and a cluster often carries some
+    floor or a neighbour, so that mean sits 0.15-0.35 m from the object's box centre in the
+    simulator. Counting, per voxel, the detections that saw it and taking the box of the voxels
+    hit by at least ``evidence_fraction`` x the best-hit voxel's count keeps what is seen again
+    and again from different views (the object) and drops what only some views contain (floor
+    around it, a neighbour). The paper says the object's box is centred on its position; we keep
+    that, with both taken from this box."""
+
+    def __init__(self) -> None:
+        self.keys = np.zeros(0, np.int64)
+        self.counts = np.zeros(0, np.int64)
+
+    def add(self, pts: np.ndarray, leaf: float, cap: int) -> None:
+        if not len(pts):
+            return
+        k = np.floor(np.asarray(pts, float) / leaf).astype(np.int64) + _OFF
+        new = np.unique((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2])
+        self.merge(new, np.ones(len(new), np.int64), cap)
+
+    def merge(self, keys: np.ndarray, counts: np.ndarray, cap: int) -> None:
+        allk = np.concatenate([self.keys, keys])
+        allc = np.concatenate([self.counts, counts])
+        uk, inv = np.unique(allk, return_inverse=True)
+        self.keys, self.counts = uk, np.bincount(inv.ravel(), weights=allc).astype(np.int64)
+        if cap and len(self.keys) > cap:
+            keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
+            self.keys, self.counts = self.keys[keep], self.counts[keep]
+
+    def voxels(self, frac: float) -> np.ndarray:
+        """(M, 3) integer voxel indices of the voxels with enough hits."""
+        if not len(self.keys):
+            return np.zeros((0, 3), np.int64)
+        sel = self.keys[self.counts >= max(1.0, frac * float(self.counts.max()))]
+        m = (1 << 21) - 1
+        return np.stack([(sel >> 42) & m, (sel >> 21) & m, sel & m], axis=1) - _OFF
+
+    def box(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray] | None:
+        v = self.voxels(frac)
+        if not len(v):
+            return None
+        return v.min(axis=0) * leaf, (v.max(axis=0) + 1) * leaf
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+
 @dataclass
 class MapObject:
     """One object of the map (the paper's o_n plus what H7's semantics need)."""
@@ -83,6 +137,7 @@ class MapObject:
     points: np.ndarray = field(default_factory=lambda: np.empty((0, 3), np.float32))  # map frame
     class_probs: np.ndarray | None = None
     gamma: float = 0.0
+    evidence: _Evidence = field(default_factory=_Evidence)  # static objects' voxel hit counts
     misses: int = 0  # expected-but-missed frames since the last association
     expected: bool = False
     associated: bool = False
@@ -324,6 +379,8 @@ class ObjectMap:
         a.position = (hi + lo) / 2
         a.updates += b.updates
         a.points = self._cap_points(np.concatenate([a.points, b.points]), merge=True)
+        if len(b.evidence):
+            a.evidence.merge(b.evidence.keys, b.evidence.counts, self.cfg.association.max_voxels)
         a.class_probs, a.gamma = semantics.merge_class_probs(a.class_probs, a.gamma, b.class_probs, b.gamma)
         if a.class_probs is not None:
             a.class_id = int(np.argmax(a.class_probs)) if self.cfg.association.class_rule == "semantic" else a.class_id
@@ -525,6 +582,7 @@ class ObjectMap:
         o.class_probs, o.gamma = semantics.fuse_class_probs(o.class_probs, o.gamma, det, self.cfg.semantics)
         o.class_id = self._class_of(o, det)
         if det.dynamic != o.dynamic:
+            o.evidence = _Evidence()  # a mover's old voxels say nothing about where it stops
             # The survival prior is per object type (paper: 0.001 /s static, 1.5 /s dynamic): a
             # static object that starts moving (or a mover that stops) gets a fresh filter of its
             # new type, seeded with this detection.
@@ -543,6 +601,8 @@ class ObjectMap:
             o.position = (n * o.position + d.position) / (n + 1)
         o.size = (n * o.size + d.size) / (n + 1)
         o.updates = n + 1
+        if not o.dynamic:
+            self._evidence_update(o, d)
         o.last_seen = t
         o.misses = 0
         # Expected and associated: "true". Associated but not expected (e.g. our occlusion test
@@ -553,9 +613,25 @@ class ObjectMap:
         if o.dynamic:
             o.trajectory.append(t, o.position)
             o.points = self._cap_points(d.points)  # a mover's old points are stale
-        else:
+        elif self.cfg.association.box_rule != "evidence":
             o.points = self._cap_points(np.concatenate([o.points, d.points]), merge=True)
         self._grid.move(o.id, o.position)
+
+    def _evidence_update(self, o: MapObject, d: _Det) -> None:
+        """Static object: count the detection's voxels; with box_rule 'evidence' the object's box
+        (and so its position, the box centre) is the box of the well-supported voxels."""
+        a = self.cfg.association
+        if a.box_rule != "evidence":
+            return
+        leaf = self.cfg.segmentation.voxel_size
+        o.evidence.add(d.points, leaf, a.max_voxels)
+        box = o.evidence.box(a.evidence_fraction, leaf)
+        if box is not None:
+            lo, hi = box
+            o.position = (lo + hi) / 2
+            o.size = hi - lo
+            v = o.evidence.voxels(a.evidence_fraction)
+            o.points = self._cap_points(((v + 0.5) * leaf).astype(np.float32))
 
     @staticmethod
     def _class_of(o: MapObject, det: Detection) -> int:
@@ -592,6 +668,8 @@ class ObjectMap:
         if o.dynamic:
             o.trajectory.append(t, o.position)
             self._dynamic.add(oid)
+        else:
+            self._evidence_update(o, d)
         if det.track_id != NO_TRACK:
             self._by_track[det.track_id] = oid
         self._objects[oid] = o
@@ -612,7 +690,9 @@ class ObjectMap:
     def _confirmed(self, o: MapObject) -> bool:
         """An object is reported once associated ``confirm_updates`` times (not in the paper: it
         keeps one-off false detections out of the map). Once confirmed, it stays reported."""
-        return o.updates >= self.cfg.persistence.confirm_updates or o.id in self._views
+        pc = self.cfg.persistence
+        need = pc.confirm_updates_dynamic if o.dynamic else pc.confirm_updates
+        return o.updates >= need or o.id in self._views
 
     def _touch_view(self, o: MapObject) -> None:
         if self._confirmed(o):

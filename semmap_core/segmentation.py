@@ -47,18 +47,22 @@ def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarra
     measured several times slower here), and the sort runs on the runs, not the points.
     """
     inv = np.float32(1.0) / np.float32(leaf)  # PCL multiplies by the float inverse leaf size
-    f = [np.floor(cols[a] * inv) for a in range(3)]
-    lo = [float(c.min()) for c in f]
-    n = [float(c.max()) - lo[a] + 1.0 for a, c in enumerate(f)]
-    cells = n[0] * n[1] * n[2]
-    if cells < 2.0 ** 24:  # the linear index is exact in float32 below 2^24
-        key = ((f[2] - np.float32(lo[2])) * np.float32(n[1]) + (f[1] - np.float32(lo[1]))) \
-            * np.float32(n[0]) + (f[0] - np.float32(lo[0]))
-    elif cells < 2.0 ** 53:  # exact in float64
-        key = ((f[2].astype(np.float64) - lo[2]) * n[1] + (f[1] - lo[1])) * n[0] + (f[0] - lo[0])
-    else:  # absurd extents for the leaf: rank the (k, j, i) rows instead
-        rows = np.stack([f[2], f[1], f[0]], axis=1)
-        key = np.unique(rows, axis=0, return_inverse=True)[1].ravel().astype(np.float64)
+    f = np.multiply(cols, inv)
+    np.floor(f, out=f)
+    lo = f.min(axis=1).astype(np.float64)
+    hi = f.max(axis=1).astype(np.float64)
+    n = hi - lo + 1.0
+    cells = float(n[0] * n[1] * n[2])
+    if cells < 2.0 ** 24 and max(-lo.min(), hi.max()) < 2.0 ** 24:
+        # voxel indices, their offsets and the linear index (x fastest) are all exact in float32
+        f -= lo.astype(np.float32)[:, None]
+        key = np.array([1.0, n[0], n[0] * n[1]], dtype=np.float32) @ f
+    else:
+        f64 = f.astype(np.float64) - lo[:, None]
+        if cells < 2.0 ** 53:  # exact in float64
+            key = np.array([1.0, n[0], n[0] * n[1]]) @ f64
+        else:  # absurd extents for the leaf: rank the (k, j, i) rows instead
+            key = np.unique(f64[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.float64)
     change = np.empty(len(key), dtype=bool)
     change[0] = True
     np.not_equal(key[1:], key[:-1], out=change[1:])

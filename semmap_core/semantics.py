@@ -228,42 +228,48 @@ class OverSegmentationMerger:
         cam_from_world = invert_pose(np.asarray(frame.world_from_camera, dtype=float))
         fx, fy = intr.fx / k, intr.fy / k
         cx, cy = intr.cx / k, intr.cy / k
-        all_idx, all_z, all_lab = [], [], []
+        # Gather every object's points (or box grid) with its id, then splat them all at once.
+        world, halves, owners = [], [], []
         for obj in objects:
             if getattr(obj, "dynamic", False):
                 continue
             pts = getattr(obj, "points", None)
             if pts is not None and len(pts):
-                pc = transform_points(cam_from_world, np.asarray(pts, dtype=float).reshape(-1, 3))
-                half_m = np.full(len(pc), 0.5 * self.voxel_size)
+                pw = np.asarray(pts, dtype=float).reshape(-1, 3)
+                half_m = 0.5 * self.voxel_size
             else:
                 # No stored points: the box's footprint, as a grid of points over its volume.
                 pos = np.asarray(obj.position, dtype=float)
                 size = np.maximum(np.asarray(obj.size, dtype=float), 1e-3)
                 n = np.clip(np.ceil(size / max(self.voxel_size, 1e-3)), 2, 12).astype(int)
                 axes = [np.linspace(pos[i] - size[i] / 2, pos[i] + size[i] / 2, n[i]) for i in range(3)]
-                grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-                pc = transform_points(cam_from_world, grid)
-                half_m = np.full(len(pc), 0.5 * float(np.max(size / (n - 1))))
-            front = pc[:, 2] > 0.05
-            pc, half_m = pc[front], half_m[front]
-            if not len(pc):
-                continue
-            z = pc[:, 2]
-            u = pc[:, 0] / z * fx + cx
-            v = pc[:, 1] / z * fy + cy
-            half = np.clip(np.rint(half_m * fx / z - 0.5), 0, MAX_SPLAT).astype(int)
-            for r in np.unique(half):
-                sel = half == r
-                off = np.arange(-r, r + 1)
-                du, dv = np.meshgrid(off, off, indexing="xy")
-                uu = (np.floor(u[sel])[:, None] + du.ravel()[None, :]).ravel()
-                vv = (np.floor(v[sel])[:, None] + dv.ravel()[None, :]).ravel()
-                zz = np.repeat(z[sel], du.size)
-                ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-                all_idx.append((vv[ok] * w + uu[ok]).astype(np.int64))
-                all_z.append(zz[ok])
-                all_lab.append(np.full(int(ok.sum()), int(obj.id), dtype=np.int64))
+                pw = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+                half_m = 0.5 * float(np.max(size / (n - 1)))
+            world.append(pw)
+            halves.append(np.full(len(pw), half_m))
+            owners.append(np.full(len(pw), int(obj.id), dtype=np.int64))
+        if not world:
+            return labels.reshape(h, w), k
+        pc = transform_points(cam_from_world, np.concatenate(world))
+        half_m, owner = np.concatenate(halves), np.concatenate(owners)
+        front = pc[:, 2] > 0.05
+        pc, half_m, owner = pc[front], half_m[front], owner[front]
+        z = pc[:, 2]
+        u = np.floor(pc[:, 0] / z * fx + cx)
+        v = np.floor(pc[:, 1] / z * fy + cy)
+        half = np.clip(np.rint(half_m * fx / z - 0.5), 0, MAX_SPLAT).astype(int)
+        onimg = (u >= -MAX_SPLAT) & (u < w + MAX_SPLAT) & (v >= -MAX_SPLAT) & (v < h + MAX_SPLAT)
+        all_idx, all_z, all_lab = [], [], []
+        for r in np.unique(half[onimg]):
+            sel = onimg & (half == r)
+            off = np.arange(-r, r + 1)
+            du, dv = np.meshgrid(off, off, indexing="xy")
+            uu = (u[sel][:, None] + du.ravel()[None, :]).ravel().astype(np.int64)
+            vv = (v[sel][:, None] + dv.ravel()[None, :]).ravel().astype(np.int64)
+            ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+            all_idx.append(vv[ok] * w + uu[ok])
+            all_z.append(np.repeat(z[sel], du.size)[ok])
+            all_lab.append(np.repeat(owner[sel], du.size)[ok])
         if not all_idx:
             return labels.reshape(h, w), k
         idx = np.concatenate(all_idx)

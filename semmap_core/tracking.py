@@ -19,10 +19,12 @@ confirmed track, or ``NO_TRACK`` while its track is unconfirmed or when its box 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .errors import RecordingError
 from .frame import NO_TRACK, Detection
 
 _F = np.eye(7)
@@ -42,7 +44,8 @@ def _z_from_boxes(b: np.ndarray) -> np.ndarray:
     z[:, 0] = b[:, 0] + w / 2.0
     z[:, 1] = b[:, 1] + h / 2.0
     z[:, 2] = w * h
-    z[:, 3] = w / h
+    with np.errstate(invalid="ignore", divide="ignore"):  # h = 0 only via update_arrays' raw input
+        z[:, 3] = w / h
     return z
 
 
@@ -110,6 +113,8 @@ class Sort:
         matches = np.zeros((0, 2), dtype=np.int64)
         if n_det and n_trk:
             iou = _iou(dets, self._pred)
+            if not np.isfinite(iou).all():  # zero-area boxes: 0/0 (the reference would crash here)
+                iou = np.nan_to_num(iou, nan=0.0, posinf=0.0, neginf=0.0)
             above = iou > self.iou_threshold
             if above.sum(1).max() == 1 and above.sum(0).max() == 1:
                 matches = np.stack(np.nonzero(above), axis=1)
@@ -239,4 +244,27 @@ class Sort:
                 for d, i in zip(dets, ids)]
 
 
-__all__ = ["Sort"]
+def read_mot_detections(path: str | Path) -> list[np.ndarray]:
+    """A MOT-challenge ``det.txt`` (``frame,id,x,y,w,h,score,...``, frames from 1) as one (N, 5)
+    xyxy+score array per frame 1..last, frames without detections included (SORT must see them)."""
+    try:
+        d = np.loadtxt(path, delimiter=",", ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise RecordingError(path, f"not a MOT detection file: {exc}") from None
+    if d.size == 0:
+        return []
+    if d.shape[1] < 7 or not np.isfinite(d[:, :7]).all() or d[:, 0].min() < 1:
+        raise RecordingError(path, "MOT rows must be frame,id,x,y,w,h,score,... with frames from 1")
+    frame = d[:, 0].astype(int)
+    order = np.argsort(frame, kind="stable")
+    d, frame = d[order], frame[order]
+    bounds = np.searchsorted(frame, np.arange(1, frame.max() + 2))
+    out = []
+    for i in range(frame.max()):
+        x = d[bounds[i]:bounds[i + 1], 2:7].copy()
+        x[:, 2:4] += x[:, 0:2]
+        out.append(x)
+    return out
+
+
+__all__ = ["Sort", "read_mot_detections"]

@@ -243,7 +243,8 @@ def test_run_with_bad_frames_skips_reports_and_writes_the_map(shared, tmp_path):
 # ---- Ctrl-C and --serve (subprocesses: real signals, real ports) ----------------------------
 def _spawn(*args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
-    return subprocess.Popen([sys.executable, "-m", "semmap_app.cli", *map(str, args)], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-c", "from semmap_app.cli import main; main()", *map(str, args)],
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
 
 
@@ -252,7 +253,7 @@ def test_ctrl_c_stops_cleanly_and_still_writes_map_and_rrd(tmp_path):
     p = _spawn("demo", "--save", rrd, "--export-map", out, "--frames", "0:300")
     try:
         deadline = time.time() + 120
-        while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
+        while time.time() < deadline and p.poll() is None and (not rrd.exists() or rrd.stat().st_size < 200_000):
             time.sleep(0.2)  # wait until some frames are in the file
         p.send_signal(signal.SIGINT)
         output, _ = p.communicate(timeout=120)
@@ -271,7 +272,7 @@ def test_serve_binds_loopback_only_and_prints_the_url(tmp_path):
     p = _spawn("demo", "--serve", "--frames", "0:2", "--quiet")
     try:
         url, lines, deadline = None, [], time.time() + 120
-        while time.time() < deadline and url is None:
+        while time.time() < deadline and url is None and p.poll() is None:
             line = p.stdout.readline()
             lines.append(line)
             m = re.search(r"(http://127\.0\.0\.1:\d+/\?url=\S+)", line)

@@ -11,7 +11,8 @@ from semmap_core import classes
 from semmap_core.config import FusionConfig, PipelineConfig
 from semmap_core.errors import ConfigError
 from semmap_core.frame import Detection
-from semmap_core.fusion import CONF_TYPES, fuse, iou_matrix, weighted_boxes_fusion
+from semmap_core.fusion import CONF_TYPES, fuse, weighted_boxes_fusion
+from semmap_core.geometry import iou_xyxy
 
 W, H = 640.0, 480.0
 
@@ -111,7 +112,7 @@ def test_assignment_rule():
     assert [(d.class_name, d.source, d.dynamic) for d in out] == [("chair", "yolox", False), ("tv", "fused", True)]
     far = moving([0, 0, 100, 40])  # IoU 0.4 with chair at threshold 0.4: not above, so not fused
     out = fuse({"yolox": [chair], "motion": [far]}, FusionConfig(iou_threshold=0.4, dynamic_classes=[]))
-    assert iou_matrix(np.array([far.box]), np.array([chair.box]))[0, 0] == pytest.approx(0.4)
+    assert iou_xyxy(np.array([far.box]), np.array([chair.box]))[0, 0] == pytest.approx(0.4)
     assert [(d.class_name, d.dynamic) for d in out] == [("chair", False), ("moving object", True)]
 
 

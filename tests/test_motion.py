@@ -11,9 +11,8 @@ from semmap_core.config import MotionConfig, PipelineConfig
 from semmap_core.detectors import build_detectors
 from semmap_core.detectors.motion import BlockModel, MotionDetector
 from semmap_core.frame import Frame, Intrinsics
-from semmap_core.fusion import fuse, iou_matrix
-
-INTR = Intrinsics(640, 480, 585, 585, 320, 240)
+from semmap_core.fusion import fuse
+from semmap_core.geometry import iou_xyxy
 
 
 def frame(i, rgb):
@@ -73,7 +72,7 @@ def test_moving_square(pan):
             assert dets == []  # the first frame only initialises the model
         if i >= 5:  # the apparent model must be older than one frame before anything is foreground
             assert dets, f"frame {i}: no motion box"
-            ious.append(iou_matrix(np.array([[x, 200, x + 64, 264]], float), np.array([d.box for d in dets]))[0].max())
+            ious.append(iou_xyxy(np.array([[x, 200, x + 64, 264]], float), np.array([d.box for d in dets]))[0].max())
             for d in dets:
                 assert d.class_id == classes.MOVING_OBJECT and d.dynamic and d.source == "motion"
                 assert 0 < d.score <= 1
@@ -124,7 +123,7 @@ def ist_run(shared):
 
 
 def test_ist_motion_boxes_cover_walking_people(ist_run):
-    """Measured: 94 % of YOLOX person boxes are covered at least half by one motion box."""
+    """Measured: 93 % of the 104 YOLOX person boxes are covered at least half by one motion box."""
     covered = []
     for persons, mo, _ in ist_run:
         for p in persons:
@@ -136,7 +135,7 @@ def test_ist_motion_boxes_cover_walking_people(ist_run):
 
 
 def test_ist_fusion_yields_dynamic_persons(ist_run):
-    """Measured: 81 % of frames with people have a fused dynamic person (IoU > 0.3 rule; people
+    """Measured: 79 % of the 38 frames with people have a fused dynamic person (IoU > 0.3 rule; people
     walking close together merge into one motion blob, which is what keeps this from 100 %)."""
     with_fused = []
     for persons, _mo, fused in ist_run:
@@ -155,8 +154,8 @@ def test_false_alarms_on_static_kitchen(shared):
     """7-Scenes frames 0-149: a static kitchen, a hand-held moving camera.
 
     Measured with the defaults (see the report and ``semmap bench detectors``): 59 % of frames
-    have at least one motion box, 1.9 boxes per frame, boxes cover 3.3 % of the image on average
-    (frames 0-399: 71 %, 1.3, 1.8 %). A homography cannot align a close-range 3D scene (parallax),
+    have at least one motion box, 2.0 boxes per frame, boxes cover 3.3 % of the image on average
+    (frames 0-399: 70 %, 1.4, 1.8 %). A homography cannot align a close-range 3D scene (parallax),
     so some false alarms are inherent to the method, as the paper notes; the bound guards against
     regressions such as a drifting exposure compensation, which covered 10 % and more.
     """
@@ -174,3 +173,29 @@ def test_false_alarms_on_static_kitchen(shared):
     assert np.mean(n_boxes) <= 2.5
     assert np.mean(area) <= 0.05
     assert np.mean(np.array(n_boxes) > 0) <= 0.75
+
+
+def test_set_config_takes_section_or_pipeline_config():
+    det = MotionDetector(MotionConfig())
+    det.detect(frame(0, textured(96, 128)))
+    det.set_config(PipelineConfig().with_value("detectors.motion.min_area", 50.0))
+    assert det.cfg.min_area == 50.0 and det.model is not None  # a threshold: the model is kept
+    det.set_config(MotionConfig(block_size=8))
+    assert det.model is None  # the block size needs a fresh model
+
+
+@pytest.mark.parametrize("compensate", [False, True])
+def test_exposure_step(compensate):
+    """A 15 % global brightness step (auto-exposure) on a still scene: without compensation most of
+    the image turns foreground; with it (the default) almost nothing does."""
+    tex = textured(240, 320)
+    det = MotionDetector(MotionConfig(exposure_compensation=compensate))
+    for i in range(6):
+        det.detect(frame(i, tex))
+    darker = cv2.convertScaleAbs(tex, alpha=0.85)
+    det.detect(frame(6, darker))
+    fg = (det.last_mask > 0).mean()
+    if compensate:
+        assert fg < 0.01 and det.gain == pytest.approx(0.85, abs=0.02)
+    else:
+        assert fg > 0.1  # measured 15 %

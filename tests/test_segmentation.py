@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 from scipy.sparse.csgraph import connected_components
@@ -13,6 +12,7 @@ from semmap_core.config import SegmentationConfig
 from semmap_core.frame import Detection, Frame, Intrinsics
 from semmap_core.geometry import backproject, project
 from semmap_core.segmentation import Segmenter, euclidean_clusters, voxel_downsample
+from semmap_core.sources.sevenscenes import SevenScenesSource
 
 INTR = Intrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
 
@@ -77,6 +77,27 @@ def test_clustering_equals_open3d_dbscan_min_points_1():
     ref = [np.flatnonzero(lab == k).tolist() for k in np.unique(lab)]
     got = euclidean_clusters(pts, 0.06)
     assert _partition([g.tolist() for g in got]) == _partition(ref)
+
+
+def _voxel_reference(pts: np.ndarray, leaf: float) -> np.ndarray:
+    """Straightforward PCL VoxelGrid: float32 floor(p * (1/leaf)), centroid per voxel, (k, j, i) order."""
+    p32 = pts.astype(np.float32)
+    ijk = np.floor(p32 * (np.float32(1) / np.float32(leaf))).astype(np.int64)
+    groups: dict[tuple, list] = {}
+    for key, p in zip(map(tuple, ijk[:, ::-1]), p32.astype(np.float64)):
+        groups.setdefault(key, []).append(p)
+    return np.array([np.mean(groups[k], axis=0) for k in sorted(groups)], dtype=np.float32)
+
+
+@pytest.mark.parametrize("leaf,scale", [(0.05, 2.0), (0.37, 5.0), (0.004, 30.0), (1e-4, 5000.0)])
+def test_voxel_grid_equals_reference_on_random_points(leaf, scale):
+    # the last two cases exceed 2^24 and 2^53 cells: the float64 and the row-ranking fallbacks
+    rng = np.random.default_rng(int(leaf * 1e4))
+    pts = rng.uniform(-scale, scale, size=(3000, 3))
+    pts[1500:] = np.round(pts[1500:] / leaf) * leaf + 0.3 * leaf  # many points sharing voxels
+    order = np.argsort(pts[:, 2])  # runs of equal voxels in the input, like image rows
+    pts = pts[order]
+    np.testing.assert_allclose(voxel_downsample(pts, leaf), _voxel_reference(pts, leaf), rtol=0, atol=2e-6 * scale)
 
 
 def test_voxel_grid_edge_cases():
@@ -179,12 +200,9 @@ def test_non_finite_depth_does_not_break_a_box():
 
 
 def test_real_kitchen_frame(shared):
-    root = shared / "data" / "7scenes-redkitchen" / "frames"
-    raw = cv2.imread(str(root / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED)
-    depth = raw.astype(np.float32) / 1000.0
-    depth[raw == 65535] = 0.0
+    frame = SevenScenesSource(str(shared / "data" / "7scenes-redkitchen")).read(0)
     box = [180.0, 200.0, 460.0, 470.0]
-    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det(box)])
+    s = Segmenter(SegmentationConfig()).segment(frame, [_det(box)])
     assert len(s) == 1
     s = s[0]
     uv, z = project(s.center[None], INTR)

@@ -230,7 +230,7 @@ def test_object_partly_outside_box_is_not_a_member():
 
 def test_pair_too_far_apart_is_counted_but_not_merged():
     seat = Obj(1, slab((-0.2, 0.0, 2.0), (0.2, 0.2, 2.3)))
-    other = Obj(2, slab((-0.2, -0.6, 2.6), (0.2, -0.35, 2.9)))  # 46 cm gap: > 2 voxels (10 cm)
+    other = Obj(2, slab((-0.2, -0.6, 2.6), (0.2, -0.35, 2.9)))  # 46 cm gap: > 4 voxels (20 cm)
     m = OverSegmentationMerger(CFG, VOXEL)
     res = run(m, [seat, other], [det(CHAIR, 0.9, box_of(seat, other))], 15)
     assert all(r == [] for r in res) and m.counts[(1, 2)] == 15

@@ -231,3 +231,12 @@ def test_recordings_catalogue():
         assert len(open_source(e["uri"] + "?frames=1&size=32x24")) == 1
     with pytest.raises(KeyError, match="known"):
         rec.lookup("nope")
+
+
+def test_sim_benchmark_runs():
+    from semmap_app.benchmarks import run_area
+
+    figs = run_area("sim", quick=True)
+    names = {f.name for f in figs}
+    assert {"office render 640x480 median", "warehouse render 640x480 median", "stress render 640x480 median"} <= names
+    assert all(f.value > 0 for f in figs)

@@ -79,7 +79,13 @@ def test_ist_reprojected_person_falls_on_the_person(ist, tmp_path):
     """A fixed camera: the background is known from the other frames. The person is
     what is nearer than the background in depth (by 0.3 m) and what differs from the background
     in colour. The reprojected depth silhouette must lie on the colour silhouette, and better than
-    the raw (unregistered) depth does: that is what reprojection is for."""
+    the raw (unregistered) depth does: that is what reprojection is for.
+
+    (R, T) are used as the shared README states them, depth -> rgb. Measured here: the
+    reprojected silhouette still sits ~9 px left of the colour silhouette at ~2.2 m (best shift
+    by mask overlap and by edge distance); taking (R, T) the other way round (rgb -> depth)
+    leaves ~1 px. Either way the depth lands on the person; which is right is the data's owner's
+    call, and the manifest can express both."""
     src = open_source(write_ist_manifest(ist, tmp_path))
     sample = list(range(0, len(src), 8)) + [src._numbers.index(n) for n in PERSON_FRAMES]
     frames = {i: src.read(i) for i in sorted(set(sample))}
@@ -169,3 +175,21 @@ def test_manifest_that_does_not_parse(tmp_path):
     p.write_text("color = [unclosed\n")
     with pytest.raises(RecordingError, match=f"{p}: manifest does not parse"):
         open_source(p)
+
+
+def test_glob_patterns_and_png_depth(shared, tmp_path):
+    frames = shared / "data" / "7scenes-redkitchen" / "frames"
+    for i in range(3):
+        shutil.copy(frames / f"frame-{i:06d}.color.jpg", tmp_path / f"a{i}.jpg")
+        shutil.copy(frames / f"frame-{i:06d}.depth.png", tmp_path / f"a{i}.png")
+    (tmp_path / "x.manifest.toml").write_text('color = "a*.jpg"\ndepth = "a*.png"\ndepth_scale = 1000\ndepth_invalid = 65535\n'
+                                              '[color_intrinsics]\nfx = 585\nfy = 585\ncx = 320\ncy = 240\n')
+    src = open_source(tmp_path / "x.manifest.toml", poses="recording")
+    assert len(src) == 3 and not src.has_poses
+    ref = SevenScenesSource(str(frames), frames=3)
+    for f in src:
+        r = ref.read(f.index)
+        assert np.array_equal(f.depth, r.depth)
+    (tmp_path / "a9.png").write_bytes(b"")  # one depth file more than colour files
+    with pytest.raises(RecordingError, match="3 colour files .* but 4 depth files"):
+        open_source(tmp_path / "x.manifest.toml")

@@ -161,3 +161,23 @@ def test_missing_pyrealsense2_is_a_clear_error(shared, monkeypatch):
     monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # import now raises ImportError
     with pytest.raises(RecordingError, match=r"pip install 'semmap\[realsense\]'"):
         open_source(shared / "data" / "realsense" / "redkitchen-30f-pose.bag")
+
+
+def test_depth_is_aligned_to_colour_with_the_stored_extrinsics():
+    """Extrinsics stored on the profiles, p_color = p_depth + (-0.4 m, 0, 0): a patch at 2 m
+    lands f * b / z = 50 * 0.4 / 2 = 10 px to the left in colour, still at 2 m."""
+    from semmap_core.sources.realsense import _Streams
+
+    sd, sensors, profiles = _software_device()
+    e = rs.extrinsics()
+    e.rotation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]
+    e.translation = [-0.4, 0.0, 0.0]
+    profiles[0].register_extrinsics_to(profiles[1], e)
+    streams = _Streams("software", profiles[0], profiles[1], 0.001)
+    assert not streams.registered
+    raw = np.zeros((H, W), np.uint16)
+    raw[10:30, 30:40] = 2000
+    f = streams.convert(0, 0.0, np.zeros((H, W, 3), np.uint8), raw, None)
+    cols = np.nonzero(f.depth.max(0) > 0)[0]
+    assert (cols.min(), cols.max()) == (20, 29)
+    assert np.allclose(f.depth[f.depth > 0], 2.0)

@@ -9,7 +9,8 @@ import pytest
 
 from semmap_core.config import TrackingConfig
 from semmap_core.frame import NO_TRACK, Detection
-from semmap_core.tracking import Sort
+from semmap_core.errors import RecordingError
+from semmap_core.tracking import Sort, read_mot_detections
 
 SEQS = ["ADL-Rundle-6", "ADL-Rundle-8", "ETH-Bahnhof", "ETH-Pedcross2", "ETH-Sunnyday", "KITTI-13",
         "KITTI-17", "PETS09-S2L1", "TUD-Campus", "TUD-Stadtmitte", "Venice-2"]
@@ -18,18 +19,7 @@ CASES = [(s, "sort_default", 1, 3) for s in SEQS] + [
 
 
 def load_frames(shared: Path, seq: str) -> list[np.ndarray]:
-    """det.txt (frame,-1,x,y,w,h,score,...) -> per-frame (N, 5) xyxy+score, empty frames included."""
-    d = np.loadtxt(shared / "oracles" / "mot15-detections" / seq / "det.txt", delimiter=",", ndmin=2)
-    frame = d[:, 0].astype(int)
-    order = np.argsort(frame, kind="stable")
-    d, frame = d[order], frame[order]
-    bounds = np.searchsorted(frame, np.arange(1, frame.max() + 2))
-    out = []
-    for i in range(frame.max()):
-        x = d[bounds[i]:bounds[i + 1], 2:7].copy()
-        x[:, 2:4] += x[:, 0:2]
-        out.append(x)
-    return out
+    return read_mot_detections(shared / "oracles" / "mot15-detections" / seq / "det.txt")
 
 
 def assert_same_tracks(mine: np.ndarray, ref: np.ndarray) -> None:
@@ -131,3 +121,15 @@ def test_deepcopy_snapshot_and_reset(shared):
     t.reset()
     assert t.num_tracks == 0 and t.frame_count == 0
     assert t.update_arrays(frames[0])[:, 4].min() == 1
+
+
+def test_read_mot_detections_errors_name_the_file(tmp_path):
+    bad = tmp_path / "det.txt"
+    bad.write_text("1,-1,2,3\n")
+    with pytest.raises(RecordingError, match="det.txt"):
+        read_mot_detections(bad)
+    gap = tmp_path / "gap.txt"
+    gap.write_text("1,-1,0,0,10,20,0.9,-1,-1,-1\n3,-1,5,5,10,10,0.8,-1,-1,-1\n")
+    frames = read_mot_detections(gap)
+    assert [len(f) for f in frames] == [1, 0, 1]  # the empty frame 2 is kept
+    np.testing.assert_array_equal(frames[0], [[0, 0, 10, 20, 0.9]])

@@ -224,3 +224,11 @@ def test_detect_command_json(shared, model):
     assert [d["class"] for d in out["detections"]["yolox"]] == ["dog", "bicycle", "car"]
     assert out["detections"]["motion"] == []  # one image: nothing can move
     assert [(d["class"], d["dynamic"]) for d in out["fused"]] == [("dog", True), ("bicycle", True), ("car", True)]
+
+
+def test_set_config_changes_threshold(shared, model):
+    det = YoloxDetector(make_cfg(model, confidence=0.3).detectors.yolox)
+    frame = frame_of(shared / "models" / "yolox-nano" / "dog.jpg")
+    assert len(det.detect(frame)) == 4
+    det.set_config(make_cfg(model, confidence=0.5))  # the pipeline passes the whole config
+    assert [d.class_name for d in det.detect(frame)] == ["dog", "bicycle", "car"]

@@ -29,20 +29,9 @@ def _shared() -> Path | None:
 
 # ---- SORT -----------------------------------------------------------------------------------------
 def _mot_frames(shared: Path) -> list[list[np.ndarray]]:
-    seqs = []
-    for det in sorted((shared / "oracles" / "mot15-detections").glob("*/det.txt")):
-        d = np.loadtxt(det, delimiter=",", ndmin=2)
-        fr = d[:, 0].astype(int)
-        order = np.argsort(fr, kind="stable")
-        d, fr = d[order], fr[order]
-        b = np.searchsorted(fr, np.arange(1, fr.max() + 2))
-        frames = []
-        for i in range(fr.max()):
-            x = d[b[i]:b[i + 1], 2:7].copy()
-            x[:, 2:4] += x[:, :2]
-            frames.append(x)
-        seqs.append(frames)
-    return seqs
+    from semmap_core.tracking import read_mot_detections
+
+    return [read_mot_detections(p) for p in sorted((shared / "oracles" / "mot15-detections").glob("*/det.txt"))]
 
 
 def _bench_sort(shared: Path, quick: bool) -> list[Figure]:
@@ -86,22 +75,10 @@ def _bench_sort(shared: Path, quick: bool) -> list[Figure]:
 
 # ---- segmentation ---------------------------------------------------------------------------------
 def _load_7scenes(shared: Path, indices: list[int]):
-    import cv2
+    from semmap_core.sources.sevenscenes import SevenScenesSource
 
-    from semmap_core.frame import Frame, Intrinsics
-
-    root = shared / "data" / "7scenes-redkitchen" / "frames"
-    intr = Intrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
-    frames = []
-    for i in indices:
-        bgr = cv2.imread(str(root / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
-        raw = cv2.imread(str(root / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
-        if bgr is None or raw is None:
-            continue
-        depth = raw.astype(np.float32) / 1000.0
-        depth[raw == 65535] = 0.0  # 7-Scenes marks invalid depth with 65535
-        frames.append(Frame(index=i, timestamp=i / 30.0, rgb=bgr[:, :, ::-1].copy(), depth=depth, intrinsics=intr))
-    return frames
+    src = SevenScenesSource(str(shared / "data" / "7scenes-redkitchen"))
+    return [src.read(i) for i in indices if i < len(src)]
 
 
 class _OnnxYolox:
@@ -197,7 +174,7 @@ def _ours_seg(pts: np.ndarray, leaf: float, tol: float):
 
 def _bench_segmentation(shared: Path, quick: bool) -> list[Figure]:
     from semmap_core.config import PipelineConfig
-    from semmap_core.detectors.base import Detection
+    from semmap_core.frame import Detection
     from semmap_core.geometry import backproject
     from semmap_core.segmentation import Segmenter
 
@@ -255,4 +232,8 @@ def run(quick: bool) -> list[Figure]:
     shared = _shared()
     if shared is None:
         return [Figure(AREA, "skipped", float("nan"), "", "shared data folder not found (set SEMMAP_SHARED)")]
-    return _bench_sort(shared, quick) + _bench_segmentation(shared, quick)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    figs = _bench_sort(shared, quick) + _bench_segmentation(shared, quick)
+    figs.append(Figure(AREA, "machine load average (1 min) at start", load, "",
+                       f"{os.cpu_count()} cores; wall-clock figures inflate when it exceeds them"))
+    return figs

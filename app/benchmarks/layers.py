@@ -18,7 +18,6 @@ import numpy as np
 
 from semmap_core import classes
 from semmap_core.config import PipelineConfig
-from semmap_core.geometry import iou_xyxy
 
 from . import Figure, median_p95
 
@@ -82,34 +81,61 @@ def run(quick: bool) -> list[Figure]:
 
 
 # ---- quality ---------------------------------------------------------------------------------
-def _match(dets, truth_boxes: dict[int, np.ndarray], ids: list[int], min_iou: float) -> dict[int, int]:
-    """Greedy one-to-one matching of proposals to true objects by 2D box IoU."""
-    if not dets or not ids:
+def _front_objects(frame, rho_max: float, min_height: float, stride: int = 4) -> np.ndarray:
+    """True object id of the front-most non-floor point of every image column within rho_max
+    (0 = background such as walls, -1 = nothing): what a range scan can see, from the truth."""
+    tr, T, intr = frame.truth, frame.world_from_camera, frame.intrinsics
+    z = frame.depth[::stride].astype(np.float64)
+    v, u = np.mgrid[0:intr.height:stride, 0:intr.width]
+    cam = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=-1)
+    world = cam @ T[:3, :3].T + T[:3, 3]
+    rng = np.hypot(world[..., 0] - T[0, 3], world[..., 1] - T[1, 3])
+    ok = (z > 0) & (world[..., 2] > min_height) & (rng <= rho_max)
+    rng = np.where(ok, rng, np.inf)
+    row = np.argmin(rng, axis=0)
+    cols = np.arange(intr.width)
+    ids = tr.instance[::stride][row, cols].astype(np.int64)
+    return np.where(np.isfinite(rng[row, cols]), ids, -1)
+
+
+def _match_columns(dets, spans: dict[int, tuple[int, int]], min_iou: float) -> dict[int, int]:
+    """Greedy one-to-one matching of proposals to objects by the 1-D IoU of image columns."""
+    if not dets or not spans:
         return {}
-    iou = iou_xyxy(np.array([truth_boxes[i] for i in ids]), np.array([d.box for d in dets]))
+    ids = list(spans)
+    a = np.array([spans[i] for i in ids], float)
+    b = np.array([[d.box[0], d.box[2]] for d in dets], float)
+    inter = np.clip(np.minimum(a[:, None, 1], b[None, :, 1]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    union = (a[:, 1] - a[:, 0])[:, None] + (b[:, 1] - b[:, 0])[None, :] - inter
+    iou = inter / np.maximum(union, 1e-9)
     out: dict[int, int] = {}
+    used: set[int] = set()
     for flat in np.argsort(-iou, axis=None):
         r, c = np.unravel_index(flat, iou.shape)
         if iou[r, c] < min_iou:
             break
-        if ids[r] in out or c in out.values():
+        if ids[r] in out or c in used:
             continue
         out[ids[r]] = int(c)
+        used.add(int(c))
     return out
 
 
-def quality(seed: int, frames: int, min_pixels: int = 2000, min_iou: float = 0.5, every: int = 2,
+def quality(seed: int, frames: int, min_columns: int = 20, min_iou: float = 0.5, every: int = 2,
             cfg: PipelineConfig | None = None) -> dict:
     """One run of ``sim://warehouse``: the pipeline on the simulated CNN (``sim``) detector
     builds the object map; the warehouse detector runs beside it; the semantic grid gets the
-    mapped objects' points and the range-scan cones (classes lent by the ``sim`` boxes where
-    they cover a proposal's ROI, else geometric).
+    mapped objects' points and the range-scan cones whose class a ``sim`` box lent or confirmed.
 
-    Detection rate: true objects in view (alive, >= ``min_pixels`` visible pixels, centre
-    within rho_max of the camera), every ``every``-th frame, matched one-to-one by a proposal
-    of any class (``unknown`` included: the paper counts detections "irrespective of the class
-    labeling") with box IoU >= ``min_iou``. Class accuracy: of the matched proposals, per true
-    class, with the geometric class and with the appearance-fused class.
+    Detection rate (the paper's "segmentation" experiment, "irrespective of the actual class
+    labeling", so ``unknown`` proposals count): true objects in view of the range scan, i.e.
+    alive objects that are the front-most non-floor surface within rho_max in at least
+    ``min_columns`` image columns (from the truth's depth and instance images: the racks are
+    open shelving, and an object seen only through another one's gaps is not in the scan's
+    view), every ``every``-th frame, matched one-to-one by a proposal whose image columns
+    overlap the object's front-most columns with 1-D IoU >= ``min_iou`` (the contour detector
+    localises along the scan; a tall object's ROI height is cut by the image). Class accuracy:
+    of the matched proposals, per true class, geometric and appearance-fused.
     """
     from semmap_core.detectors import build_detector
     from semmap_core.detectors.warehouse import fuse_appearance
@@ -122,7 +148,7 @@ def quality(seed: int, frames: int, min_pixels: int = 2000, min_iou: float = 0.5
     pipe = Pipeline(cfg.with_value("layers.grid.enabled", False), detectors=[build_detector("sim", cfg)])
     det = build_detector("warehouse", geo_cfg)
     layers = MapLayers(cfg)
-    rho_max = cfg.detectors.warehouse.max_range
+    wc = cfg.detectors.warehouse
     in_view = hits = 0
     per_class = defaultdict(lambda: [0, 0, 0, 0])  # in view, detected, geometric class right, fused right
     last = None
@@ -135,12 +161,16 @@ def quality(seed: int, frames: int, min_pixels: int = 2000, min_iou: float = 0.5
         if frame.index % every:
             continue
         tr = frame.truth
-        boxes = tr.boxes
-        ids = [int(tr.ids[r]) for r in range(len(tr.ids))
-               if tr.alive[r] and tr.pixels[r] >= min_pixels and tr.distances[r] <= rho_max]
-        m = _match(geo, boxes, ids, min_iou)
-        fused = fuse_appearance(geo, res.detections.get("sim", []), cfg.detectors.warehouse.appearance_iou)
-        for oid in ids:
+        front = _front_objects(frame, wc.max_range, wc.min_height)
+        counts = np.bincount(front[front > 0])
+        spans = {}
+        for oid in np.flatnonzero(counts >= min_columns):
+            if tr.alive[tr.row(int(oid))]:
+                cols = np.flatnonzero(front == oid)
+                spans[int(oid)] = (int(cols[0]), int(cols[-1]) + 1)
+        m = _match_columns(geo, spans, min_iou)
+        fused = fuse_appearance(geo, res.detections.get("sim", []), wc.appearance_iou)
+        for oid in spans:
             cname = classes.class_name(int(tr.class_ids[tr.row(oid)]))
             pc = per_class[cname]
             pc[0] += 1

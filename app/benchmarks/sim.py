@@ -14,7 +14,7 @@ def run(quick: bool) -> list[Figure]:
     from semmap_core.detectors import build_detectors
     from semmap_core.sim import Simulator
 
-    n = 5 if quick else 60
+    n = 2 if quick else 60
     figs: list[Figure] = []
     for scene in ("office", "warehouse", "stress"):
         t0 = time.perf_counter()

@@ -41,8 +41,9 @@ state agrees to float rounding. Places where this module differs from the refere
    so do we (they are never foreground).
 6. Exposure compensation (``exposure_compensation``, on by default; not in the reference): the
    warped model means are rescaled by the image's global brightness gain, see
-   ``_compensate_exposure``. Without it the auto-exposure of the IST lab camera turns whole walls
-   into foreground whenever a dark-clothed person enters.
+   ``_compensate_exposure``, and the previous image is brightness-matched before KLT (which
+   assumes constant brightness). Without it the auto-exposure of the IST lab camera turns whole
+   walls into foreground whenever a dark-clothed person enters.
 7. The detector re-initialises when the image size changes or the frame index goes backwards
    (a replay); the reference has no such notion.
 8. Boxes: the reference stops at the mask. We open the mask (``open_px`` = 2: removes the thin
@@ -118,9 +119,9 @@ class BlockModel:
         sum_w = w.sum(axis=0)
         has = sum_w > 0
         safe_w = np.where(has, sum_w, one)
-        mean = np.take(self.mean.reshape(2, -1), flat, axis=1)  # (2 models, 4 neighbours, blocks)
-        var = np.take(self.var.reshape(2, -1), flat, axis=1)
-        age = np.take(self.age.reshape(2, -1), flat, axis=1)
+        state = np.concatenate([self.mean, self.var, self.age]).reshape(6, -1)
+        gathered = np.take(state, flat, axis=1)  # (mean, var, age of 2 models, 4 neighbours, blocks)
+        mean, var, age = gathered[0:2], gathered[2:4], gathered[4:6]
         mean_t = (w * mean).sum(axis=1) / safe_w
         age_t = (w * age).sum(axis=1) / safe_w
         var_t = (w * (var + np.float32(c.var_interpolate) * (mean_t[:, None, :] - mean) ** 2)).sum(axis=1) / safe_w
@@ -208,7 +209,7 @@ class BlockModel:
 
 
 class GridKLT:
-    """Tracks a regular point grid from the previous frame and fits a RANSAC homography."""
+    """Tracks a regular point grid from the previous frame and fits a robust homography."""
 
     def __init__(self, cfg: MotionConfig, shape: tuple[int, int]):
         self.cfg = cfg
@@ -224,6 +225,10 @@ class GridKLT:
     def homography(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
         """Homography mapping current-frame pixels to previous-frame pixels."""
         c = self.cfg
+        if len(self.grid) < c.min_points:  # image smaller than a few grid cells
+            self.tracked = 0
+            self.H = np.eye(3)
+            return self.H
         win = int(c.klt_window)
         nxt, status, _err = cv2.calcOpticalFlowPyrLK(
             prev, cur, self.grid, None, winSize=(win, win), maxLevel=int(c.klt_levels),
@@ -270,13 +275,21 @@ class MotionDetector(Detector):
                    or (self._last_index is not None and frame.index <= self._last_index))
         self._last_index = frame.index
         if restart:
+            log.debug("motion model (re)initialised at frame %d", frame.index)
             self.model = BlockModel(self.cfg, gray.shape)
             self.klt = GridKLT(self.cfg, gray.shape)
             self.model.init(gray)
             self._prev = gray
             self.last_mask = np.zeros(gray.shape, np.uint8)
             return self.last_mask
-        H = self.klt.homography(self._prev, gray)
+        prev = self._prev
+        if self.cfg.exposure_compensation:
+            # KLT assumes constant brightness: match the previous image's overall brightness first,
+            # or an exposure step biases the flow and so the homography.
+            ratio = cv2.mean(gray)[0] / max(cv2.mean(prev)[0], 1e-6)
+            if abs(ratio - 1.0) >= self.cfg.exposure_deadband:
+                prev = cv2.convertScaleAbs(prev, alpha=ratio)
+        H = self.klt.homography(prev, gray)
         self.model.motion_compensate(H)
         if self.cfg.exposure_compensation:
             self._compensate_exposure(gray)
@@ -316,8 +329,10 @@ class MotionDetector(Detector):
         mask = self.foreground(frame)
         return boxes_from_mask(mask, self.cfg)
 
-    def set_config(self, cfg: MotionConfig) -> None:
+    def set_config(self, cfg: MotionConfig | PipelineConfig) -> None:
         """Thresholds apply from the next frame; block size or grid changes restart the model."""
+        if isinstance(cfg, PipelineConfig):
+            cfg = cfg.detectors.motion
         rebuild = (cfg.block_size != self.cfg.block_size or cfg.grid_step_x != self.cfg.grid_step_x
                    or cfg.grid_step_y != self.cfg.grid_step_y)
         self.cfg = cfg

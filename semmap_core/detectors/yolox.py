@@ -25,6 +25,7 @@ from .. import classes, models
 from ..config import PipelineConfig, YoloxConfig
 from ..errors import ModelError
 from ..frame import Detection, Frame
+from ..geometry import iou_xyxy
 from .base import Detector
 
 log = logging.getLogger("semmap.yolox")
@@ -70,18 +71,12 @@ def make_grids(size: int) -> tuple[np.ndarray, np.ndarray]:
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_thr: float) -> np.ndarray:
     """Indices kept by greedy NMS (highest score first; IoU without +1)."""
     order = np.argsort(-scores, kind="stable")
-    x1, y1, x2, y2 = boxes.T
-    area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)
     keep = []
     while order.size:
         i = order[0]
         keep.append(i)
         rest = order[1:]
-        iw = np.maximum(0.0, np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest]))
-        ih = np.maximum(0.0, np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest]))
-        inter = iw * ih
-        iou = inter / np.maximum(area[i] + area[rest] - inter, 1e-12)
-        order = rest[iou <= iou_thr]
+        order = rest[iou_xyxy(boxes[i], boxes[rest])[0] <= iou_thr]
     return np.array(keep, dtype=np.int64)
 
 
@@ -174,8 +169,11 @@ class YoloxDetector(Detector):
     def close(self) -> None:
         self.session = None  # onnxruntime frees the session with its last reference
 
-    def set_config(self, cfg: YoloxConfig) -> None:
-        """Thresholds take effect at once; model, size, threads and classes need a rebuild."""
+    def set_config(self, cfg: YoloxConfig | PipelineConfig) -> None:
+        """Thresholds take effect at once; model, size, threads and classes need a rebuild
+        (the pipeline rebuilds the detector when one of those ``rebuild`` fields changes)."""
+        if isinstance(cfg, PipelineConfig):
+            cfg = cfg.detectors.yolox
         self.cfg = cfg
 
 

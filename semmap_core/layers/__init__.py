@@ -115,12 +115,12 @@ class MapLayers:
             obj = by_track.get(det.track_id) if det.track_id != NO_TRACK else None
             if obj is not None and (obj.dynamic and not gc.include_dynamic):
                 continue
-            if obj is not None:  # the map object's class is steadier than one detection's
+            if obj is not None and gc.label_source == "object":
                 dist = (np.asarray(obj.class_probs, np.float32) if obj.class_probs is not None
                         else _one_hot(obj.class_id))
             else:
                 dist = _distribution(det)
-            self.grid.add_points(transform_points(T, seg.points), dist)
+            self._add(transform_points(T, seg.points), dist)
         if gc.use_range_scan:
             self._add_range_scan(result, T)
 
@@ -132,17 +132,24 @@ class MapLayers:
         geo = [d for d in result.detections.get("warehouse", []) if isinstance(d, WarehouseDetection)]
         if not geo:
             return
-        cnn = result.detections.get("yolox", [])
-        if cnn:
-            geo = fuse_appearance(geo, cnn, self.cfg.detectors.warehouse.appearance_iou)
+        wc, gc = self.cfg.detectors.warehouse, self.cfg.layers.grid
+        cnn = [d for name in wc.appearance_sources for d in result.detections.get(name, [])]
+        fused = fuse_appearance(geo, cnn, wc.appearance_iou) if cnn else list(geo)
         dynamic = set(self.cfg.fusion.dynamic_classes)
-        for d in geo:
-            if len(d.contour) == 0:
+        for g, d in zip(geo, fused):
+            if len(d.contour) == 0 or d.class_id == classes.UNKNOWN and gc.range_scan_confirmed_only:
                 continue
-            if not self.cfg.layers.grid.include_dynamic and d.class_name in dynamic:
+            if gc.range_scan_confirmed_only and d is g:  # no appearance box covered this ROI
+                continue
+            if not gc.include_dynamic and d.class_name in dynamic:
                 continue
             # paper: each cone is assigned the class label (not the retrieval's distribution)
-            self.grid.add_points(transform_points(T, d.contour), _one_hot(d.class_id))
+            self._add(transform_points(T, d.contour), _one_hot(d.class_id))
+
+    def _add(self, pts: np.ndarray, dist: np.ndarray) -> None:
+        gc = self.cfg.layers.grid
+        _, h = self.grid.cells_of(pts)
+        self.grid.add_points(pts[h >= gc.min_height], dist)
 
     # ---- views and export --------------------------------------------------------------------
     def grid_view(self) -> dict[str, Any]:

@@ -32,6 +32,8 @@ class Renderer:
         u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         self.dirs_cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1).reshape(-1, 3)
         self.inv_len = (1.0 / np.linalg.norm(self.dirs_cam, axis=1)).astype(np.float32)
+        self._dx = np.ascontiguousarray(self.dirs_cam[:, :1])
+        self._dy = np.ascontiguousarray(self.dirs_cam[:, 1:2])
         self._build_static()
         # Noise pools, cropped at a random offset per frame: cheap and deterministic per seed.
         rng = np.random.default_rng([seed, 99])
@@ -94,10 +96,14 @@ class Renderer:
         """RGB uint8, depth float32 (0 = invalid), instance and part images for pose T at time t."""
         h, w = self.intr.height, self.intr.width
         R, origin = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
-        dirs = self.dirs_cam @ R.T
-        rays = np.empty((len(dirs), 6), np.float32)
+        # R @ d for every ray without BLAS (a threaded sgemm on a (N, 3) x (3, 3) product is
+        # slower than three broadcasts when the machine is busy): d = x R0 + y R1 + R2.
+        rays = np.empty((len(self.dirs_cam), 6), np.float32)
         rays[:, :3] = origin
-        rays[:, 3:] = dirs
+        dirs = rays[:, 3:]
+        np.multiply(self._dx, R[:, 0], out=dirs)
+        dirs += self._dy * R[:, 1]
+        dirs += R[:, 2]
         scene, s_obj, s_part, s_col, s_kind = self._static_for(t)
         hit = scene.cast_rays(o3d.core.Tensor(rays))
         z = hit["t_hit"].numpy().copy()

@@ -137,6 +137,11 @@ class Scene:
     def __post_init__(self) -> None:
         self._by_id = {o.id: o for o in self.objects}
 
+    def __deepcopy__(self, memo: dict) -> "Scene":
+        # A scene never changes after it is built; frames (and pipeline snapshots holding them)
+        # share it instead of copying thousands of objects.
+        return self
+
     def object(self, obj_id: int) -> SimObject:
         return self._by_id[obj_id]
 

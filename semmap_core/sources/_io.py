@@ -185,9 +185,6 @@ class IndexedSource:
     def read(self, i: int):  # pragma: no cover - implemented by readers
         raise NotImplementedError
 
-    def _frame_path(self, i: int) -> str:
-        return self.uri
-
     def __iter__(self):
         for i in range(len(self)):
             try:

@@ -8,6 +8,7 @@ The manifest is a file named ``*.manifest.toml`` / ``manifest.toml`` (or a folde
     depth = "images%08d.mat"            # .png (16-bit), .npy or .mat
     depth_variable = "depth_array"      # .mat only: the variable holding the depth array
     depth_scale = 1000.0                # depth units per metre (1.0 for float metres in .npy)
+    depth_invalid = 65535               # optional: a raw value meaning "no reading" (0 always is)
     frame_rate = 1.0                    # optional, Hz (default 30)
     first = 1                           # optional first/last frame numbers (default: all found)
     static_camera = true                # identity poses; or
@@ -227,7 +228,10 @@ class ManifestSource(IndexedSource, Source):
         h, w = rgb.shape[:2]
         if self._size is not None and (w, h) != self._size:
             raise RecordingError(cpath, f"frame is {w}x{h} but the recording is {self._size[0]}x{self._size[1]}", n)
-        depth = depth_to_metres(self._read_depth_raw(dpath, n), self.depth_scale)
+        raw = self._read_depth_raw(dpath, n)
+        if "depth_invalid" in self._m:
+            raw = np.where(raw == self._m["depth_invalid"], 0, raw)
+        depth = depth_to_metres(raw, self.depth_scale)
         color_intr = Intrinsics(w, h, *self._Kc)
         if not self.registered:
             dh, dw = depth.shape

@@ -23,6 +23,7 @@ T265 + D4xx rig needs its mount's extrinsic (T265 axes are x right, y up, z back
 from __future__ import annotations
 
 import atexit
+import itertools
 import logging
 import queue
 import threading
@@ -45,6 +46,7 @@ SCHEME = "realsense://"
 # Python from its own threads, which crashes the interpreter if it happens during shutdown, so
 # they are stopped at exit at the latest.
 _ACTIVE: dict[int, tuple[threading.Event, list]] = {}
+_END_QUIET_S = 0.5  # quiet time after the end of playback before the last frame is assumed in
 
 
 def _stop_playback(key: int) -> None:
@@ -233,36 +235,47 @@ class RealSenseRecording(Source):
                 except queue.Full:
                     continue
 
+        # End of playback: the device goes playing -> stopped, but its sensor threads may still
+        # be handing over the last frames (seconds later on a loaded machine). So the end is a
+        # "stopped" seen after "playing", followed by a quiet spell with nothing in the queue.
+        played = threading.Event()
+        stopped = threading.Event()
+
+        def on_status(status) -> None:
+            if status == rs.playback_status.playing:
+                played.set()
+            elif status == rs.playback_status.stopped and played.is_set():
+                stopped.set()
+
+        pb.set_status_changed_callback(on_status)
         started: list = []
         key = id(started)
         _ACTIVE[key] = (stop, started)
         self._playbacks.add(key)
         try:
             sensors = dev.query_sensors()
-            for s in sensors:  # open all before starting any: starting one starts playback
+            for s in sensors:
                 s.open(s.get_stream_profiles())
+            # Starting the first sensor starts playback: hold it until every sensor listens.
+            pb.pause()
             for s in sensors:
                 s.start(on_frame)
                 started.append(s)
-            idle_since = time.monotonic()
-            stopped_since = None
+            pb.resume()
+            last_item = time.monotonic()
             while True:
                 try:
                     item = q.get(timeout=0.05)
                 except queue.Empty:
-                    now = time.monotonic()
-                    if pb.current_status() == rs.playback_status.stopped:
-                        # The device reports "stopped" before its sensor threads have handed
-                        # over the last frames: wait until nothing came for a moment.
-                        stopped_since = stopped_since or now
-                        if now - stopped_since > 0.3:
-                            break
-                    elif now - idle_since > 10.0:
+                    quiet = time.monotonic() - last_item
+                    if (stopped.is_set() or (played.is_set() and pb.current_status() == rs.playback_status.stopped)) \
+                            and quiet > _END_QUIET_S:
+                        break
+                    if quiet > 10.0:
                         log.warning("%s: playback stalled for 10 s; stopping", self.uri)
                         break
                     continue
-                idle_since = time.monotonic()
-                stopped_since = None
+                last_item = time.monotonic()
                 yield item
         finally:
             self._playbacks.discard(key)
@@ -272,15 +285,19 @@ class RealSenseRecording(Source):
         """Colour frames in the recording (counted once by a metadata-only pass: the container
         does not store a frame count, and its duration is not reliable)."""
         if self._len is None:
-            n = sum(1 for k, _, _ in self._items(metadata_only=True) if k == "color")
-            self._len = n if self._max_frames is None else min(n, self._max_frames)
+            ts = [t for k, t, _ in self._items(metadata_only=True) if k == "color"]
+            if self._max_frames is not None:
+                ts = ts[:self._max_frames]
+            self._len = len(ts)
+            self._span = (ts[0], ts[-1]) if ts else (None, None)
         return self._len
 
     def __iter__(self):
         half = 0.5 / self.frame_rate
-        colors: deque = deque()
-        depths: deque = deque()
-        poses: deque = deque()
+        # Bounded: a stream that stops (colour gone, depth still coming) must not fill memory.
+        colors: deque = deque(maxlen=64)
+        depths: deque = deque(maxlen=64)
+        poses: deque = deque(maxlen=1024)  # T265 poses come at 200 Hz
         last_t = {"color": -np.inf, "depth": -np.inf, "pose": -np.inf}
         emitted = [0]
         prev_t = [-np.inf]
@@ -323,7 +340,7 @@ class RealSenseRecording(Source):
                     depths.popleft()
                 while len(poses) > 2 and poses[1][0] <= t:
                     poses.popleft()
-                yield self.s.convert(emitted[0], t, color, draw, pose)
+                yield self.s.convert(n, t, color, draw, pose)
                 emitted[0] += 1
                 if self._max_frames is not None and emitted[0] >= self._max_frames:
                     return
@@ -361,17 +378,13 @@ class RealSenseRecording(Source):
         return None
 
     def info(self) -> dict:
-        out = super().info()
-        depths, first, last = [], None, None
-        for f in self:
-            first = f.timestamp if first is None else first
-            last = f.timestamp
-            if len(depths) < 10:
-                depths.append(f.depth)
+        out = super().info()  # len() runs the metadata pass that also finds the time span
+        first, last = self._span
+        depths = [f.depth for f in itertools.islice(iter(self), 10)]
         out.update(format=f"RealSense {Path(self.uri).suffix.lstrip('.')}", device=self.device_name,
                    streams=self.streams, depth_units_m=self.s.depth_units,
                    depth_registered=self.s.registered, first_timestamp_s=first, last_timestamp_s=last)
-        if first is not None and last is not None and len(self) > 1:
+        if first is not None and len(self) > 1:
             out["duration_s"] = last - first + 1.0 / self.frame_rate
         out.update(depth_stats(depths))
         return out
