@@ -21,12 +21,13 @@ def default_blueprint() -> rrb.Blueprint:
     timings = rrb.TimeSeriesView(origin=L.TIMINGS, name="Stage timings (ms)")
     counts = rrb.TimeSeriesView(origin=L.COUNTS, name="Counts")
     log = rrb.TextLogView(origin="log", name="Log")
+    grid = rrb.Spatial2DView(origin=L.LAYER_GRID_IMAGE, name="Semantic grid")  # empty unless layers are on
     return rrb.Blueprint(
         rrb.Horizontal(
             map_view,
             rrb.Vertical(
                 camera_view,
-                rrb.Horizontal(depth_view, rrb.Tabs(timings, counts, log)),
+                rrb.Horizontal(depth_view, rrb.Tabs(timings, counts, log, grid)),
                 row_shares=[3, 2],
             ),
             column_shares=[3, 2],

@@ -21,6 +21,8 @@ Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these pat
 - ``world/map/trajectories``             LineStrips3D of the dynamic objects in the map
 - ``world/map/departed/<id>``            LineStrips3D of a deleted dynamic object's path (logged once)
 - ``world/camera_path/<k>``              LineStrips3D of the camera, in pieces of CAMERA_PATH_PIECE
+- ``world/layers/obstacles``, ``world/layers/semantic_grid``, ``layers/semantic_grid``
+                                         optional map layers (TSDF points, grid cells, grid image)
 - ``timings/<stage>``                    Scalars, ms per stage
 - ``counts/<what>``                      Scalars, object and detection counts
 - ``log/warnings``, ``log/events``       TextLog
@@ -54,6 +56,9 @@ OBJECTS = "world/map/objects"
 TRAJECTORIES = "world/map/trajectories"
 DEPARTED = "world/map/departed"
 CAMERA_PATH = "world/camera_path"
+LAYER_OBSTACLES = "world/layers/obstacles"
+LAYER_GRID = "world/layers/semantic_grid"
+LAYER_GRID_IMAGE = "layers/semantic_grid"
 TIMINGS = "timings"
 COUNTS = "counts"
 WARNINGS = "log/warnings"
@@ -165,6 +170,26 @@ class RerunLogger:
         self._log_map(result)
         self._log_series(result, extra_counts or {})
         self._log_warnings(result)
+        if result.layers:
+            self._log_layers(result.layers)
+
+    def _log_layers(self, layers: dict) -> None:
+        """Optional map layers (semmap_core.layers): logged on the frames that carry them;
+        latest-at shows the newest in between."""
+        obs = layers.get("obstacles")
+        if obs is not None and "points" in obs:
+            self.rec.log(LAYER_OBSTACLES, rr.Points3D(np.asarray(obs["points"], np.float32),
+                                                      colors=obs.get("colors"), radii=0.01))
+        grid = layers.get("grid")
+        if grid is not None:
+            if "cell_centers" in grid:
+                self.rec.log(LAYER_GRID, rr.Points3D(np.asarray(grid["cell_centers"], np.float32),
+                                                     colors=grid.get("cell_colors"),
+                                                     radii=float(grid.get("resolution", 0.1)) / 2))
+            if "image" in grid:
+                self.rec.log(LAYER_GRID_IMAGE, rr.Image(np.ascontiguousarray(grid["image"])))
+        for key, ms in (layers.get("timings_ms") or {}).items():
+            self.rec.log(f"{TIMINGS}/{_entity_part('layers.' + key)}", rr.Scalars(float(ms)))
 
     def _log_camera(self, result: FrameResult) -> None:
         f = result.frame
@@ -335,6 +360,23 @@ def _connect_url(addr: str) -> str:
     return f"rerun+http://{addr}/proxy"
 
 
+def _check_listening(url: str, given: str) -> None:
+    """Fail at once, with a message, when nothing listens where --connect points."""
+    import socket
+    from urllib.parse import urlsplit
+
+    from semmap_core.errors import SemmapError
+
+    parts = urlsplit(url.replace("rerun+", "", 1))
+    host, port = parts.hostname or "127.0.0.1", parts.port or 9876
+    try:
+        with socket.create_connection((host, port), timeout=3.0):
+            pass
+    except OSError as exc:
+        raise SemmapError(f"--connect {given}: no Rerun viewer listening at {host}:{port} ({exc.strerror or exc}); "
+                          f"start one with `rerun` or use --spawn / --serve") from None
+
+
 def has_display() -> bool:
     import os
     import sys
@@ -383,7 +425,9 @@ class Viewer:
             self.rec.spawn(port=port, connect=False)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
         if connect:
-            sinks.append(rr.GrpcSink(_connect_url(connect)))
+            url = _connect_url(connect)
+            _check_listening(url, connect)
+            sinks.append(rr.GrpcSink(url))
         self.enabled = bool(sinks)
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=default_blueprint())
@@ -402,14 +446,29 @@ class Viewer:
 
     def close(self) -> None:
         """Flush everything and finalise the sinks (the .rrd footer); stop the web viewer."""
+        from semmap_core.errors import SemmapError
+
         try:
             self.rec.flush(timeout_sec=60.0)
+        except RuntimeError as exc:  # e.g. a viewer that went away
+            raise SemmapError(f"Rerun sink: {exc}") from None
         finally:
             self.rec.disconnect()
             if self._web is not None:
-                self._web.terminate()
-                try:
-                    self._web.wait(timeout=5)
-                except Exception:
-                    self._web.kill()
-                self._web = None
+                self._stop_web_viewer()
+
+    def _stop_web_viewer(self) -> None:
+        import os
+        import signal
+
+        # ``python -m rerun`` runs the viewer binary as its child: stop the whole process group
+        # (its own session, see _start_web_viewer), or the binary outlives semmap.
+        try:
+            os.killpg(self._web.pid, signal.SIGTERM)
+            self._web.wait(timeout=5)
+        except Exception:
+            try:
+                os.killpg(self._web.pid, signal.SIGKILL)
+            except Exception:
+                pass
+        self._web = None

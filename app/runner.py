@@ -16,7 +16,7 @@
   range, replay from frame N) is asked before every frame. Replay restores the nearest
   ``Pipeline.snapshot()`` at or before N (kept every ``snapshot_every`` frames) and re-reads
   frames from there, from a cache of recent frames or by reopening the recording.
-- Ctrl-C (SIGINT) asks the threads to stop after the current frame; the results already made
+- Ctrl-C (SIGINT, also SIGTERM) asks the threads to stop after the current frame; the results already made
   are still logged, so the caller can write the map and close a valid .rrd. A second Ctrl-C
   interrupts hard.
 """
@@ -298,7 +298,7 @@ class Runner:
                  frames: FrameRange | None = None, sinks: list[Callable[[FrameResult], None]] | None = None,
                  text_sink: Callable[[str, str, int, float], None] | None = None,
                  store: Any = None, playback: Any = None, realtime: bool = False, speed: float = 1.0,
-                 snapshot_every: int = 10, max_snapshots: int = 100, cache_frames: int = 0,
+                 snapshot_every: int = 10, max_snapshots: int = 100, cache_frames: int = 60,
                  hold_at_end: bool = False, queue_depth: int = 4, overlap_detection: bool = True):
         self.source = source
         self._reopen = reopen
@@ -321,7 +321,7 @@ class Runner:
         self._results: queue.Queue = queue.Queue(maxsize=queue_depth)
         self._error: BaseException | None = None
         self._snapshots = _Snapshots(snapshot_every, max_snapshots) if playback is not None else None
-        # Recent frames for replays without re-reading; 0 unless a playback controller is used.
+        # Recent frames for replays without re-reading (only with a playback controller).
         self._cache: OrderedDict[int, Frame] = OrderedDict()
         self._cache_size = cache_frames if playback is not None else 0
         self._config_version = store.snapshot()[0] if store is not None else None
@@ -394,7 +394,9 @@ class Runner:
         self._trailing_skips = []
         reader = _Reader(self._frames_from(start), latest=self.realtime or live,
                          pace=self.realtime and not live, speed=self.speed, depth=self.queue_depth)
-        self._reader = _DetectStage(reader, self._detect) if self._detset is not None else reader
+        # Live: hold at most one detected frame, so the pipeline never maps a stale backlog.
+        self._reader = (_DetectStage(reader, self._detect, depth=1 if reader.latest else 2)
+                        if self._detset is not None else reader)
 
     def _detect(self, frame: Frame) -> tuple[dict, dict[str, float], tuple[int, Any] | None]:
         """Detector stage: (detections per detector, ms per detector and "detect", config snapshot)."""
@@ -409,19 +411,22 @@ class Runner:
         return dets, ms, snap
 
     def _configure_detectors(self, old: Any, new: Any) -> None:
-        """A changed ``rebuild`` field of a detector's section rebuilds it; other changes are
-        handed to its ``set_config`` (with its own section, as the detectors expect)."""
+        """Apply a config change to the detectors: a changed ``rebuild`` field of a detector's
+        section, or a changed section of a detector without ``set_config``, rebuilds it; other
+        changes go to its ``set_config`` (with its own section, as the detectors take it)."""
         from semmap_core.detectors import build_detector
         from semmap_core.pipeline import rebuild_paths
 
         changed = rebuild_paths(old, new)
         for det in list(self._detset.detectors):
-            section = "sim" if det.name.startswith("sim") else det.name
-            if any(p.startswith(f"detectors.{section}.") for p in changed):
+            section = det.name.replace("-", "_")  # "sim-motion" reads detectors.sim_motion
+            before, after = getattr(old.detectors, section, None), getattr(new.detectors, section, None)
+            if before == after:
+                continue
+            if any(p.startswith(f"detectors.{section}.") for p in changed) or not hasattr(det, "set_config"):
                 self._detset.replace(det.name, build_detector(det.name, new))
-            elif hasattr(det, "set_config") and hasattr(new.detectors, section):
-                if getattr(old.detectors, section, None) != getattr(new.detectors, section):
-                    det.set_config(getattr(new.detectors, section))
+            else:
+                det.set_config(after)
 
     # ---- the pipeline thread ---------------------------------------------------------------
     def _emit_text(self, message: str, level: str, frame: int, t: float) -> None:
@@ -483,6 +488,7 @@ class Runner:
                 if action == "seek":
                     next_index = self._seek(n)
                     at_end = False
+                    dropped_seen = 0  # the new reader counts from 0
                     continue
             if at_end:  # holding at the end of the recording for a replay
                 time.sleep(0.05)
@@ -595,12 +601,13 @@ class Runner:
         self.stats = RunStats()
         pipe_t = threading.Thread(target=self._pipeline_main, name="semmap-pipeline", daemon=True)
         sink_t = threading.Thread(target=self._sink_main, name="semmap-sinks", daemon=True)
-        old_handler = None
+        old_handlers = {}
         if handle_sigint and threading.current_thread() is threading.main_thread():
-            def on_sigint(signum, frame):  # first Ctrl-C: stop cleanly; second: the default
+            def on_signal(signum, frame):  # first Ctrl-C (or SIGTERM): stop cleanly; second: hard
                 signal.signal(signal.SIGINT, signal.default_int_handler)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
                 self.stop()
-            old_handler = signal.signal(signal.SIGINT, on_sigint)
+            old_handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         if self._overlap and getattr(self.pipeline, "detectors", None) is not None:
             self._detset, self.pipeline.detectors = self.pipeline.detectors, None
         try:
@@ -616,8 +623,8 @@ class Runner:
             self.stop()
             raise
         finally:
-            if old_handler is not None:
-                signal.signal(signal.SIGINT, old_handler)
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
             self.stats.finished = time.perf_counter()
             if self._detset is not None:  # the pipeline owns (and closes) its detectors again
                 self.pipeline.detectors, self._detset = self._detset, None

@@ -284,12 +284,22 @@ class AssociationConfig(Section):
                                          "projection is nearer by more than this", ge=0.0, le=5.0, unit="m",
                                     step=0.05)
     class_rule: Literal["equal", "semantic"] = Field(
-        "equal", description="Class compatibility: 'equal' (paper) or 'semantic' (class-distribution similarity)")
+        "semantic", description="Class compatibility: 'equal' (main paper) or 'semantic' (cosine similarity of class "
+                                "distributions >= semantics.min_similarity; default: with 20 % detector confusion it "
+                                "halves duplicate objects on sim://office, see issue 8)")
     min_visible_fraction: float = param(0.5, "An object is not expected when less than this fraction of its "
                                              "projected 3D box lies inside the image (not in the paper)",
                                         ge=0.0, le=1.0, step=0.05)
-    distance_weight: float = param(0.0, "Association score = IoU of sizes - weight * distance / max_distance "
-                                        "(paper 0: IoU only)", ge=0.0, le=10.0, step=0.05)
+    min_expected_area: float = param(0.004, "An object is not expected when its projected 3D box covers less "
+                                            "than this fraction of the image (too small to be detected; not in "
+                                            "the paper)", ge=0.0, le=1.0, step=0.0005)
+    track_class_check: bool = Field(True, description="Associate by tracking id only when the classes are "
+                                                      "compatible too (paper: id and distance only; SORT's ids "
+                                                      "jump between overlapping boxes of different classes)")
+    distance_weight: float = param(0.5, "Association score = IoU of sizes - weight * distance / max_distance "
+                                        "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
+                                        "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
+                                   ge=0.0, le=10.0, step=0.05)
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)
     box_rule: Literal["evidence", "mean"] = Field(
@@ -398,9 +408,14 @@ class GridConfig(Section):
     label_source: Literal["detection", "object"] = Field(
         "detection", description="Class of a segment's points: its detection's distribution (each frame votes) "
                                  "or its map object's class")
-    use_range_scan: bool = Field(True, description="Also map the labelled range-scan cones of the warehouse detector")
-    range_scan_confirmed_only: bool = Field(
-        True, description="Map only the range-scan segments whose class an appearance detector lent or confirmed")
+    sources: Literal["auto", "segments", "range_scan", "both"] = Field(
+        "auto", description="What falls into the grid: the points of each frame's segments (the mapped objects), "
+                            "the warehouse detector's labelled range-scan cones (the paper), or both; 'auto' = the "
+                            "range scan in frames where the warehouse detector ran, else the segments")
+    unconfirmed_weight: float = param(0.0, "Weight per point of range-scan segments no appearance (CNN) box "
+                                             "covers (the paper labels them unknown); they add the retrieval's class "
+                                             "distribution (0 = leave them out)",
+                                      ge=0.0, le=1.0, step=0.05)
     min_height: float = param(0.05, "Points lower than this over the map's floor (up axis = 0) are floor, not mapped",
                               ge=-10.0, le=10.0, unit="m", step=0.01)
     log_every: int = param(10, "Infer labels and hand out the grid image every n-th frame (0 = never)", ge=0,

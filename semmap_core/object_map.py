@@ -7,7 +7,14 @@ Per frame (also with no detections) ``ObjectMap.update(segments, frame)``:
 3. association: by tracking id + distance, else by class + distance + IoU of sizes;
 4. update positions, sizes, persistence filters; new objects; deletions.
 
-Readings of the paper and improvements on it are commented where they are made. Objects live in
+Readings of the paper and improvements on it are commented where they are made; in short:
+expectation also skips occluded objects, objects mostly outside the image and objects too small
+to be detected; association is one-to-one (greedy by best score = IoU - distance_weight x
+distance / max_distance); the class is the arg-max of the fused class distribution; a static
+object's box (and position, its centre) comes from voxel evidence (``_Evidence``,
+``association.box_rule``, 'mean' = the paper); new static objects are reported after
+``confirm_updates`` associations and dropped silently after ``tentative_misses`` misses before.
+Objects live in
 a uniform grid (``_Grid``) so that expectation and association look only at the cells near the
 camera and the detections: the cost of a frame depends on the objects nearby, not on the map's
 size (5,000 objects cost about what 100 do).
@@ -92,10 +99,15 @@ class _Evidence:
         self.merge(new, np.ones(len(new), np.int64), cap)
 
     def merge(self, keys: np.ndarray, counts: np.ndarray, cap: int) -> None:
-        allk = np.concatenate([self.keys, keys])
-        allc = np.concatenate([self.counts, counts])
-        uk, inv = np.unique(allk, return_inverse=True)
-        self.keys, self.counts = uk, np.bincount(inv.ravel(), weights=allc).astype(np.int64)
+        """Add ``counts`` at sorted unique ``keys`` (a merge of two sorted lists, no re-sort)."""
+        pos = np.searchsorted(self.keys, keys)
+        hit = pos < len(self.keys)
+        hit[hit] = self.keys[pos[hit]] == keys[hit]
+        if hit.any():
+            self.counts[pos[hit]] += counts[hit]
+        if not hit.all():
+            self.keys = np.insert(self.keys, pos[~hit], keys[~hit])
+            self.counts = np.insert(self.counts, pos[~hit], counts[~hit])
         if cap and len(self.keys) > cap:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
@@ -435,7 +447,8 @@ class ObjectMap:
         ``occlusion_margin`` at its projected centre (occluded), or shows no valid depth there
         (segmentation could not produce a detection, so a miss would be no evidence), or (b) less
         than ``min_visible_fraction`` of its projected 3D box lies inside the image (a detector
-        does not report an object cut off at the border)."""
+        does not report an object cut off at the border), or (c) the projected box inside the
+        image covers less than ``min_expected_area`` of it (too small for a detector to report)."""
         if not self._objects:
             return [], []
         a = self.cfg.association
@@ -478,6 +491,8 @@ class ObjectMap:
         area = np.maximum(x1 - x0, 1e-9) * np.maximum(y1 - y0, 1e-9)
         inside = (np.clip(x1, 0, w) - np.clip(x0, 0, w)) * (np.clip(y1, 0, h) - np.clip(y0, 0, h))
         ok &= inside / area >= a.min_visible_fraction
+        # (c) too small to be detected: every detector has a smallest box it reports
+        ok &= inside >= a.min_expected_area * w * h
         # (a) occlusion by the depth image
         if ok.any():
             k = np.nonzero(ok)[0]
@@ -487,11 +502,12 @@ class ObjectMap:
             uu = np.clip(ui[:, None, None] + off[None, None, :], 0, w - 1)
             vv = np.clip(vi[:, None, None] + off[None, :, None], 0, h - 1)
             win = frame.depth[vv, uu].reshape(len(k), -1).astype(np.float64)
-            win[win <= 0] = np.nan
-            has = ~np.all(np.isnan(win), axis=1)
-            med = np.full(len(k), np.nan)
-            if has.any():
-                med[has] = np.nanmedian(win[has], axis=1)
+            nvalid = (win > 0).sum(axis=1)
+            has = nvalid > 0
+            # median of the valid pixels (np.nanmedian is ~10x slower): invalid sort to the end
+            win[win <= 0] = np.inf
+            win.sort(axis=1)
+            med = win[np.arange(len(k)), np.maximum(nvalid - 1, 0) // 2]
             # Depth of the object's near side along the viewing ray: centre depth minus the box's
             # half-extent in the ray direction (support function of the box), so a large object
             # seen face-on is not mistaken for an occluded one.
@@ -506,7 +522,11 @@ class ObjectMap:
     # ------------------------------------------------------------------ (3) association
     def _compatible(self, o: MapObject, det: Detection) -> bool:
         a = self.cfg.association
-        if a.class_rule == "semantic" and o.class_probs is not None:
+        # H7 (semantic hook): the semantic rule compares class distributions; a motion-only box or
+        # an object known only as "moving object" has no class evidence, so those fall through to
+        # the class-id rules below (else the semantic rule would split a person off its motion box).
+        if (a.class_rule == "semantic" and o.class_probs is not None
+                and det.class_id != MOVING_OBJECT and o.class_id != MOVING_OBJECT):
             q = semantics.detection_distribution(det)
             return semantics.class_similarity(o.class_probs, q) >= self.cfg.semantics.min_similarity
         if o.class_id == det.class_id:
@@ -523,7 +543,8 @@ class ObjectMap:
     def _associate(self, dets: list[_Det]) -> dict[int, int]:
         """Detection index -> object id.
 
-        Step 1 (paper): a detection whose tracking id is an object's, within max_distance.
+        Step 1 (paper): a detection whose tracking id is an object's, within max_distance (and,
+        with ``track_class_check``, of a compatible class).
         Step 2 (paper): among the objects not yet associated, class-compatible ones within
         max_distance whose IoU of sizes (detection box moved to the object's centre) exceeds
         min_iou are candidates; the paper associates each detection with its best-IoU candidate.
@@ -545,6 +566,11 @@ class ObjectMap:
                 continue
             o = self._objects.get(oid)
             if o is None or o.track_id != tid:
+                continue
+            # Not in the paper: SORT ignores classes, so its id can jump between overlapping boxes
+            # of different objects (a chair in front of a table); the class must fit here too
+            # (with ``track_class_check``), else a table absorbs its chairs.
+            if a.track_class_check and not self._compatible(o, d.detection):
                 continue
             if np.linalg.norm(o.position - d.position) < md:
                 pairs[i] = oid

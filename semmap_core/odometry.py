@@ -83,11 +83,6 @@ class RGBDOdometry:
                       [0, 0, 1]])
         return self._o3d.core.Tensor(K, self._o3d.core.float64)
 
-    def relative(self, source: Frame, target: Frame, init: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-        """(target_from_source 4x4, fitness) between two frames, without touching the chain."""
-        K = self._intrinsics(target.intrinsics)
-        return self._register(self._image(source), self._image(target), K, init)
-
     def _register(self, src, tgt, K, init) -> tuple[np.ndarray, float]:
         o3d = self._o3d
         res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(

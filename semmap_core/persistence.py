@@ -102,6 +102,7 @@ class PersistenceFilter:
         self.p_false_alarm = float(p_false_alarm)
         self.init_time = float(init_time)
         self.last_time = float(init_time)  # t_N (t_0 = init time, where S = 1)
+        self._log_s_last = 0.0  # log S(t_N), kept so each update evaluates the prior once
         self.updates = 0
         self._log_l = 0.0  # log l_N
         self._log_L = _NEG_INF  # log L_N
@@ -120,22 +121,22 @@ class PersistenceFilter:
         pm = self.p_miss if p_miss is None else float(p_miss)
         pf = self.p_false_alarm if p_false_alarm is None else float(p_false_alarm)
         t = max(float(t), self.last_time)
-        state = self._step(bool(detected), t, pm, pf)
+        log_s_now = self.log_survival(t)
+        state = self._step(bool(detected), log_s_now, pm, pf)
         if state[2] == _NEG_INF:
             # P_M or P_F of exactly 0 or 1 can make this observation impossible under both
             # hypotheses (p(Y) = 0, posterior 0/0). Then we read the probability as "almost": the
             # same update with both clamped into [1e-15, 1 - 1e-15], which keeps everything finite.
-            state = self._step(bool(detected), t, min(max(pm, _CLAMP), 1 - _CLAMP),
+            state = self._step(bool(detected), log_s_now, min(max(pm, _CLAMP), 1 - _CLAMP),
                                min(max(pf, _CLAMP), 1 - _CLAMP))
         self._log_l, self._log_L, self._log_evidence = state
         self.last_time = t
+        self._log_s_last = log_s_now
         self.updates += 1
 
-    def _step(self, y: bool, t: float, pm: float, pf: float) -> tuple[float, float, float]:
-        log_s_prev = self.log_survival(self.last_time)
-        log_s_now = self.log_survival(t)
+    def _step(self, y: bool, log_s_now: float, pm: float, pf: float) -> tuple[float, float, float]:
         # Mass of "vanished between t_{N-1} and t_N": l_{N-1} (S(t_{N-1}) - S(t_N)).
-        vanished = self._log_l + _logdiff(log_s_prev, log_s_now)
+        vanished = self._log_l + _logdiff(self._log_s_last, log_s_now)
         log_L = _logsum(self._log_L, vanished) + (_log(pf) if y else _log1m(pf))
         log_l = self._log_l + (_log1m(pm) if y else _log(pm))
         log_evidence = _logsum(log_L, log_l + log_s_now)
@@ -154,8 +155,9 @@ def make_filter(cfg, dynamic: bool, t: float) -> PersistenceFilter:
     """The filter of a new map object created at time t, from the ``persistence`` config section.
 
     Exponential prior: the paper's per-type rates (static_rate / dynamic_rate). Log-uniform prior:
-    the rate range is [rate / 100, rate * 100] around the type's rate, so the type still sets the
-    expected lifetime but the filter stays open to much shorter and much longer ones.
+    the rates range over [rate / span, rate * span] (``log_uniform_span``, default 100) around the
+    type's rate, so the type still sets the expected lifetime but the filter stays open to much
+    shorter and much longer ones (Rosen et al.'s general-purpose prior; the paper uses exponentials).
     """
     rate = cfg.dynamic_rate if dynamic else cfg.static_rate
     if cfg.prior == "log_uniform":

@@ -26,7 +26,7 @@ from .results import DeletedObject, FrameResult
 log = logging.getLogger("semmap.pipeline")
 
 # Which detector names read which ``detectors.<section>`` of the config.
-_DETECTOR_SECTION = {"yolox": "yolox", "motion": "motion", "sim": "sim", "sim-motion": "sim",
+_DETECTOR_SECTION = {"yolox": "yolox", "motion": "motion", "sim": "sim", "sim-motion": "sim_motion",
                      "warehouse": "warehouse"}
 
 

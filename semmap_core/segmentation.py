@@ -81,11 +81,17 @@ def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarra
     m = int(new_voxel[-1]) + 1
     counts = np.bincount(run_voxel, weights=run_len, minlength=m)
     cent = np.empty((m, 3))
-    for a in range(3):
-        # runs are short (pixels of one row in one voxel): float32 run sums lose nothing PCL's
-        # float32 accumulation keeps; the per-voxel totals are accumulated in float64
-        run_sum = np.add.reduceat(cols[a], starts)
-        cent[:, a] = np.bincount(run_voxel, weights=run_sum, minlength=m)
+    if 4 * len(starts) > cols.shape[1]:
+        # short runs (noisy or unordered points): summing per point is faster than per run
+        point_voxel = np.repeat(run_voxel, run_len)
+        for a in range(3):
+            cent[:, a] = np.bincount(point_voxel, weights=cols[a], minlength=m)
+    else:
+        for a in range(3):
+            # runs are short (one image row inside one voxel): float32 run sums lose nothing that
+            # PCL's float32 accumulation keeps; the per-voxel totals are accumulated in float64
+            run_sum = np.add.reduceat(cols[a], starts)
+            cent[:, a] = np.bincount(run_voxel, weights=run_sum, minlength=m)
     cent /= counts[:, None]
     return cent.astype(np.float32), counts.astype(np.int64), run_voxel, run_len
 
@@ -126,7 +132,9 @@ def _cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
     n = len(points)
     if n < 2:
         return np.zeros(n, dtype=np.int64)
-    pairs = cKDTree(points).query_pairs(tolerance * _STRICT, output_type="ndarray")
+    # an unbalanced, non-compacted tree builds ~2x faster here and answers the query as fast
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    pairs = tree.query_pairs(tolerance * _STRICT, output_type="ndarray")
     return _components(pairs, n)
 
 
@@ -179,7 +187,11 @@ class Segmenter:
       clustered cloud); its box encloses the cluster's raw points (the voxel centroids would
       shrink the box by up to a voxel on every side); ``points`` are its voxel centroids.
     - "Beyond max_range": the paper uses only segmented detections within a 5 m *radius* of the
-      camera, so the chosen cluster's centre distance is tested after segmentation.
+      camera (the sensor is noisy farther away). We apply the radius to the points, before the
+      voxel grid: a detection with no valid point within it is dropped, and every segment is then
+      within range (its centre is a mean of points in the ball). Testing only the chosen cluster
+      afterwards would let a far background win eq. 1 over a near object and then drop the
+      detection; it would also cluster thousands of far voxels for nothing.
     """
 
     def __init__(self, cfg) -> None:
@@ -203,17 +215,19 @@ class Segmenter:
         box = np.asarray(det.box, dtype=float)
         if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
             return "empty or invalid box"
+        r = cfg.max_range
         with np.errstate(invalid="ignore"):  # an inf depth gives nan, filtered below
-            pts, _ = backproject(frame.depth, frame.intrinsics, box)
+            pts, _ = backproject(frame.depth, frame.intrinsics, box, max_range=r)  # z <= r first
         if len(pts) == 0:
-            return "no valid depth in the box"
+            return f"no valid depth within max_range ({r} m) in the box"
         # (3, N) copy: numpy's reductions over (N, 3) columns are several times slower than this
         cols = np.ascontiguousarray(pts.T)
-        finite = np.isfinite(cols).all(axis=0)
-        if not finite.all():  # readers give finite depth; a bad value must not break the grid
-            cols = np.ascontiguousarray(cols[:, finite])
+        with np.errstate(invalid="ignore"):
+            keep = (cols * cols).sum(axis=0) <= r * r  # the radius; False for nan (bad depth values)
+        if not keep.all():
+            cols = np.compress(keep, cols, axis=1)
             if cols.shape[1] == 0:
-                return "no valid depth in the box"
+                return f"no valid depth within max_range ({r} m) in the box"
             pts = cols.T
         cent, counts, run_voxel, run_len = _voxelize_cols(cols, cfg.voxel_size)
         clusters = _order_clusters(_cluster_labels(cent, cfg.cluster_tolerance),
@@ -238,9 +252,6 @@ class Segmenter:
         scores = w * q_l / float(len(pts)) + (1.0 - w) * closeness
         best = int(np.argmax(scores))
         centre = centres[best]
-        dist = float(np.linalg.norm(centre))
-        if dist > cfg.max_range:
-            return f"beyond max_range ({dist:.2f} m > {cfg.max_range} m)"
         in_best = np.repeat(cluster_of[run_voxel] == best, run_len)
         raw = np.compress(in_best, cols, axis=1)  # C-contiguous, unlike cols[:, in_best]
         return Segment(detection=det, center=centre, box_min=raw.min(axis=1).astype(np.float64),
@@ -248,18 +259,19 @@ class Segmenter:
                        clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best)
 
     def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray:
-        """Mean of the valid points in the window of ``center_window`` x the box size (at least
-        2 x 2 px) around the 2D box centre; the window doubles until it holds depth (the box has
-        some, so this ends at the box at the latest)."""
+        """Mean of the box cloud's points (valid, within max_range) in the window of
+        ``center_window`` x the box size (at least 2 x 2 px) around the 2D box centre; the window
+        doubles until it holds some (the box does, so this ends at the box at the latest)."""
         cu, cv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
         hu = max(1.0, self.cfg.center_window * (box[2] - box[0]) / 2.0)
         hv = max(1.0, self.cfg.center_window * (box[3] - box[1]) / 2.0)
+        r = self.cfg.max_range
         while True:
             window = np.array([max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
                                min(box[3], cv + hv)])
             with np.errstate(invalid="ignore"):
-                pts, _ = backproject(frame.depth, frame.intrinsics, window)
-            pts = pts[np.isfinite(pts).all(axis=1)]
+                pts, _ = backproject(frame.depth, frame.intrinsics, window, max_range=r)
+                pts = pts[(pts * pts).sum(axis=1) <= r * r]  # the same points as the box's cloud
             if len(pts):
                 return pts.astype(np.float64).sum(axis=0) / len(pts)
             if hu >= box[2] - box[0] and hv >= box[3] - box[1]:

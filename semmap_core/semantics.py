@@ -175,6 +175,8 @@ RENDER_WIDTH = 160
 # An object needs this many visible label pixels to be judged "inside a box": a sliver at the
 # image border is 100 % inside any box touching the border, which says nothing.
 MIN_PIXELS = 6
+# Points rendered per object at most (an object holds up to association.max_points).
+RENDER_MAX_POINTS = 400
 # Largest splat half-width (label pixels) of one stored point.
 MAX_SPLAT = 4
 
@@ -237,6 +239,11 @@ class OverSegmentationMerger:
             if pts is not None and len(pts):
                 pw = np.asarray(pts, dtype=float).reshape(-1, 3)
                 half_m = 0.5 * self.voxel_size
+                if len(pw) > RENDER_MAX_POINTS:
+                    # An even stride keeps the footprint's shape; eq. 6 is a ratio of pixel counts,
+                    # so thinning both sides alike barely moves it, and it bounds the cost.
+                    pw = pw[np.linspace(0, len(pw) - 1, RENDER_MAX_POINTS).astype(int)]
+                    half_m *= 1.5  # fewer points: splat each a little wider to keep the cover
             else:
                 # No stored points: the box's footprint, as a grid of points over its volume.
                 pos = np.asarray(obj.position, dtype=float)

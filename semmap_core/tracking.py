@@ -34,6 +34,7 @@ _Q = np.diag([1.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.0001])
 _R = np.diag([1.0, 1.0, 10.0, 10.0])
 _P0 = np.diag([10.0, 10.0, 10.0, 10.0, 10000.0, 10000.0, 10000.0])
 _I7 = np.eye(7)
+_ID, _TSU, _STREAK = range(3)  # columns of Sort._m
 
 
 def _z_from_boxes(b: np.ndarray) -> np.ndarray:
@@ -54,11 +55,12 @@ def _boxes_from_x(x: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.sqrt(x[:, 2] * x[:, 3])
         h = x[:, 2] / w
+    half = np.empty((len(x), 2))
+    half[:, 0] = w / 2.0
+    half[:, 1] = h / 2.0
     out = np.empty((len(x), 4))
-    out[:, 0] = x[:, 0] - w / 2.0
-    out[:, 1] = x[:, 1] - h / 2.0
-    out[:, 2] = x[:, 0] + w / 2.0
-    out[:, 3] = x[:, 1] + h / 2.0
+    np.subtract(x[:, :2], half, out=out[:, :2])
+    np.add(x[:, :2], half, out=out[:, 2:])
     return out
 
 
@@ -89,14 +91,13 @@ class Sort:
         self._next_id = 1  # ids start at 1 (MOT convention, as the reference outputs)
         self._x = np.zeros((0, 7))
         self._P = np.zeros((0, 7, 7))
-        self._ids = np.zeros(0, dtype=np.int64)
-        self._tsu = np.zeros(0, dtype=np.int64)  # frames since the last update
-        self._streak = np.zeros(0, dtype=np.int64)  # consecutive updates
-        self._hits = np.zeros(0, dtype=np.int64)
+        # per-track counters in one array (one fancy-index / concatenate instead of three):
+        # columns _ID, _TSU (frames since the last update), _STREAK (consecutive updates)
+        self._m = np.zeros((0, 3), dtype=np.int64)
 
     @property
     def num_tracks(self) -> int:
-        return len(self._ids)
+        return len(self._m)
 
     # ---- one frame ------------------------------------------------------------------------------
     def _step(self, dets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,9 +107,9 @@ class Sort:
         """
         self.frame_count += 1
         n_det = len(dets)
-        if len(self._ids):
+        if len(self._m):
             self._predict()
-        n_trk = len(self._ids)
+        n_trk = len(self._m)
 
         matches = np.zeros((0, 2), dtype=np.int64)
         if n_det and n_trk:
@@ -142,34 +143,31 @@ class Sort:
         if len(new):
             track_of_det[new] = self._birth(dets[new])
 
-        updated = self._tsu < 1
-        confirmed_trk = updated & ((self._streak >= self.min_hits) | (self.frame_count <= self.min_hits))
+        updated = self._m[:, _TSU] < 1
+        confirmed_trk = updated & ((self._m[:, _STREAK] >= self.min_hits) | (self.frame_count <= self.min_hits))
         confirmed = confirmed_trk[track_of_det] if n_det else np.zeros(0, dtype=bool)
         self._confirmed_trk = confirmed_trk
         return track_of_det, confirmed
 
-    def _cull(self) -> np.ndarray:
-        """Drop tracks unseen for more than max_age frames; returns the old index of each kept one."""
-        keep = np.nonzero(self._tsu <= self.max_age)[0]
-        if len(keep) != len(self._ids):
+    def _cull(self) -> None:
+        """Drop tracks unseen for more than max_age frames."""
+        keep = np.nonzero(self._m[:, _TSU] <= self.max_age)[0]
+        if len(keep) != len(self._m):
             self._take(keep)
-        return keep
 
     def _take(self, idx: np.ndarray) -> None:
         self._x = self._x[idx]
         self._P = self._P[idx]
-        self._ids = self._ids[idx]
-        self._tsu = self._tsu[idx]
-        self._streak = self._streak[idx]
-        self._hits = self._hits[idx]
+        self._m = self._m[idx]
 
     def _predict(self) -> None:
         x = self._x
         x[(x[:, 6] + x[:, 2]) <= 0, 6] = 0.0  # never predict a negative area
         self._x = x @ _FT
         self._P = _F @ self._P @ _FT + _Q
-        self._streak[self._tsu > 0] = 0
-        self._tsu += 1
+        m = self._m
+        m[m[:, _TSU] > 0, _STREAK] = 0
+        m[:, _TSU] += 1
         pred = _boxes_from_x(self._x)
         ok = np.isfinite(pred).all(axis=1)
         if not ok.all():
@@ -188,22 +186,20 @@ class Sort:
         I_KH = np.broadcast_to(_I7, P.shape).copy()
         I_KH[:, :, :4] -= K
         self._P[trk] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ _R @ K.transpose(0, 2, 1)
-        self._tsu[trk] = 0
-        self._hits[trk] += 1
-        self._streak[trk] += 1
+        self._m[trk, _TSU] = 0
+        self._m[trk, _STREAK] += 1
 
     def _birth(self, boxes: np.ndarray) -> np.ndarray:
         n = len(boxes)
         x = np.zeros((n, 7))
         x[:, :4] = _z_from_boxes(boxes)
-        first = len(self._ids)
+        first = len(self._m)
         self._x = np.concatenate([self._x, x])
         self._P = np.concatenate([self._P, np.broadcast_to(_P0, (n, 7, 7))])
-        self._ids = np.concatenate([self._ids, np.arange(self._next_id, self._next_id + n)])
+        m = np.zeros((n, 3), dtype=np.int64)
+        m[:, _ID] = np.arange(self._next_id, self._next_id + n)
         self._next_id += n
-        self._tsu = np.concatenate([self._tsu, np.zeros(n, dtype=np.int64)])
-        self._streak = np.concatenate([self._streak, np.zeros(n, dtype=np.int64)])
-        self._hits = np.concatenate([self._hits, np.zeros(n, dtype=np.int64)])
+        self._m = np.concatenate([self._m, m])
         return np.arange(first, first + n)
 
     # ---- public entry points --------------------------------------------------------------------
@@ -221,7 +217,7 @@ class Sort:
         out = np.empty((len(out_idx), 5))
         if len(out_idx):
             out[:, :4] = _boxes_from_x(self._x[out_idx])
-            out[:, 4] = self._ids[out_idx]
+            out[:, 4] = self._m[out_idx, _ID]
         self._cull()
         return out
 
@@ -238,7 +234,7 @@ class Sort:
         track_of_det, confirmed = self._step(boxes[ok_idx])
         ids = np.full(len(dets), NO_TRACK, dtype=np.int64)
         if len(ok_idx):
-            ids[ok_idx] = np.where(confirmed, self._ids[track_of_det], NO_TRACK)
+            ids[ok_idx] = np.where(confirmed, self._m[track_of_det, _ID], NO_TRACK)
         self._cull()
         return [dataclasses.replace(d, box=np.array(d.box, dtype=float), track_id=int(i))
                 for d, i in zip(dets, ids)]

@@ -196,3 +196,23 @@ def test_blueprint_has_map_camera_depth_and_timings():
     depth = [v for v in views.values() if v.name == "Depth"][0]
     assert depth.contents == [f"+ /{L.DEPTH}"]
     assert bp.time_panel.timeline is not None
+
+
+def test_map_layers_are_logged_when_present(tmp_path):
+    rr.set_strict_mode(True)
+    path = tmp_path / "layers.rrd"
+    rec = rr.RecordingStream("semmap", recording_id="layers")
+    rec.save(path)
+    res = _result(0)
+    res.layers = {"obstacles": {"points": np.zeros((5, 3), np.float32), "colors": np.zeros((5, 3), np.uint8)},
+                  "grid": {"image": np.zeros((4, 6, 3), np.uint8), "cell_centers": np.zeros((3, 3)),
+                           "cell_colors": np.zeros((3, 3), np.uint8), "resolution": 0.2},
+                  "timings_ms": {"obstacles": 3.0}}
+    L.RerunLogger(rec).log(res)
+    rec.flush()
+    rec.disconnect()
+    rows = read_rrd(path)
+    assert len(at_frame(rows, L.LAYER_OBSTACLES, "Points3D:positions", 0)) == 5
+    assert len(at_frame(rows, L.LAYER_GRID, "Points3D:positions", 0)) == 3
+    assert at_frame(rows, L.LAYER_GRID_IMAGE, "Image:format", 0) is not None
+    assert at_frame(rows, "timings/layers.obstacles", "Scalars:scalars", 0) == [3.0]

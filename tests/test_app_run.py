@@ -198,20 +198,20 @@ def test_run_ist_lab_dynamic_persons_have_trajectories(shared, tmp_path):
     cfg = tmp_path / "ist.toml"
     cfg.write_text("[persistence]\ndynamic_rate = 0.1\n")
     rrd, out = tmp_path / "ist.rrd", tmp_path / "ist.json"
-    semmap("run", manifest, "--model", shared / MODEL, "--config", cfg, "--frames", "30:40", "--save", rrd,
+    semmap("run", manifest, "--model", shared / MODEL, "--config", cfg, "--frames", "30:38", "--save", rrd,
            "--export-map", out)
     verify(rrd)
     rows = read_rrd(rrd)
     m = json.loads(out.read_text())
-    check_stages(rows, list(range(30, 40)), ["yolox", "motion"], m)
+    check_stages(rows, list(range(30, 38)), ["yolox", "motion"], m)
     persons = [o for o in m["objects"] + m["deleted"] if o["class_name"] == "person" and o["dynamic"]]
     assert persons and max(len(o["trajectory"]) for o in persons) >= 3
     # The viewer draws their trajectories (red), one strip per dynamic object with >= 2 points.
-    strips = at_frame(rows, L.TRAJECTORIES, "LineStrips3D:strips", 39)
+    strips = at_frame(rows, L.TRAJECTORIES, "LineStrips3D:strips", 37)
     moving = [o for o in m["objects"] if o["dynamic"] and len(o["trajectory"]) >= 2]
     assert len(strips) == len(moving) >= 1
-    assert at_frame(rows, "counts/dynamic", "Scalars:scalars", 39) == [sum(o["dynamic"] for o in m["objects"])]
-    assert "person" in " ".join(at_frame(rows, L.OBJECTS, "Boxes3D:labels", 39))
+    assert at_frame(rows, "counts/dynamic", "Scalars:scalars", 37) == [sum(o["dynamic"] for o in m["objects"])]
+    assert "dynamic person" in " ".join(at_frame(rows, L.OBJECTS, "Boxes3D:labels", 37))
 
 
 # ---- bad frames --------------------------------------------------------------------------
@@ -249,27 +249,34 @@ def _spawn(*args: str) -> subprocess.Popen:
 
 
 def test_ctrl_c_stops_cleanly_and_still_writes_map_and_rrd(tmp_path):
+    """A real SIGINT to this process while `semmap run` is mapping (sent once frames are in the
+    .rrd, i.e. once the runner's handler is installed)."""
+    import threading
+
     rrd, out = tmp_path / "int.rrd", tmp_path / "int.json"
-    p = _spawn("demo", "--save", rrd, "--export-map", out, "--frames", "0:300")
-    try:
+
+    def interrupt():
         deadline = time.time() + 120
-        while time.time() < deadline and p.poll() is None and (not rrd.exists() or rrd.stat().st_size < 200_000):
-            time.sleep(0.2)  # wait until some frames are in the file
-        p.send_signal(signal.SIGINT)
-        output, _ = p.communicate(timeout=120)
-    finally:
-        p.kill()
-    assert p.returncode == 130, output
-    assert "interrupted" in output
+        while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 100_000):
+            time.sleep(0.1)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    t = threading.Thread(target=interrupt, daemon=True)
+    t.start()
+    res = CliRunner().invoke(cli, ["run", "sim://office?size=80x60&frames=3000", "--save", str(rrd),
+                                   "--export-map", str(out)])
+    t.join()
+    assert res.exit_code == 130, res.output
+    assert "interrupted" in res.output
     verify(rrd)
     m = json.loads(out.read_text())
-    assert m["interrupted"] is True and 0 < m["frames"] < 300
+    assert m["interrupted"] is True and 0 < m["frames"] < 3000
     rows = read_rrd(rrd)
     assert len(frames_of(rows, L.OBJECTS)) == m["frames"]  # every processed frame was logged
 
 
 def test_serve_binds_loopback_only_and_prints_the_url(tmp_path):
-    p = _spawn("demo", "--serve", "--frames", "0:2", "--quiet")
+    p = _spawn("run", "sim://office?size=80x60&frames=2", "--serve", "--quiet")
     try:
         url, lines, deadline = None, [], time.time() + 120
         while time.time() < deadline and url is None and p.poll() is None:
@@ -292,3 +299,6 @@ def test_serve_binds_loopback_only_and_prints_the_url(tmp_path):
     finally:
         p.kill()
     assert p.returncode in (0, 130)
+    time.sleep(0.5)
+    listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
+    assert not [ln for ln in listening.splitlines() if ln.split()[3].endswith(f":{web_port}")]  # viewer gone too

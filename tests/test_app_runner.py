@@ -203,3 +203,46 @@ def test_a_failing_sink_stops_the_run_with_its_error():
 
     with pytest.raises(RuntimeError, match="disk full"):
         Runner(ScriptedSource(100), ScriptedPipeline(), sinks=[bad_sink]).run(handle_sigint=False)
+
+
+def test_detector_config_change_applies_from_the_logged_frame():
+    """Real pipeline and simulated detectors: switching the sim detector off (miss rate 1, no
+    false boxes) mid-run takes effect on one frame for the detector stage and is logged there."""
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors import build_detectors
+    from semmap_core.pipeline import Pipeline
+    from semmap_core.sources import open_source
+
+    cfg = PipelineConfig().with_value("detectors.sim.miss_rate", 0.0)
+    store = ParamStore(cfg)
+    src = open_source("sim://office?frames=10&size=80x60&persons=0")
+
+    class Switching:  # flips the config while the reader yields frame 4 (the reader runs ahead)
+        uri, is_live, skipped = src.uri, False, src.skipped
+
+        def __len__(self):
+            return len(src)
+
+        def __iter__(self):
+            for f in src:
+                if f.index == 4:
+                    store.set("detectors.sim.false_positives", 0.0)
+                    store.set("detectors.sim.miss_rate", 1.0)
+                yield f
+
+        def close(self):
+            src.close()
+
+    got, texts = [], []
+    pipe = Pipeline(cfg, build_detectors("sim", cfg))
+    try:
+        Runner(Switching(), pipe, sinks=[got.append], store=store,
+               text_sink=lambda m, lvl, f, t: texts.append((m, f))).run(handle_sigint=False)
+    finally:
+        pipe.close()
+    counts = [len(r.detections["sim"]) for r in got]
+    first_off = [f for m, f in texts if m.startswith("config detectors.sim.miss_rate")]
+    assert len(first_off) == 1 and 1 <= first_off[0] <= 4
+    k = [r.frame.index for r in got].index(first_off[0])
+    assert all(c > 0 for c in counts[:k]) and all(c == 0 for c in counts[k:]), (counts, first_off)
+    assert pipe.detectors is not None  # handed back to the pipeline after the run

@@ -115,7 +115,6 @@ _INTR = Simulator("office", frames=1, width=160, height=120).intrinsics
 def test_streaming_dynamic_metrics_and_lost_objects(truths):
     ev = Evaluator(min_observed_frames=1)
     person_rows = None
-    switched = False
     for tr in truths:
         i = tr.index
         objs = true_map(tr)
@@ -123,14 +122,17 @@ def test_streaming_dynamic_metrics_and_lost_objects(truths):
             person_rows = np.flatnonzero(tr.dynamic)
         for r in person_rows:
             if tr.alive[r] and tr.pixels[r] > 0:  # persons are in the map while in view
-                pid = 9000 + int(tr.ids[r]) + (100 if i >= 450 and not switched else 0)
+                pid = 9000 + int(tr.ids[r]) + (100 if i >= 450 else 0)  # new map ids from frame 450
                 objs.append(view(pid, PERSON, tr.centers[r] + [0.1, 0, 0], tr.sizes[r], dynamic=True))
         ev.add(_result(tr, objs))
     s = ev.summary()
     assert s["dynamic_coverage"] == 1.0
     assert s["trajectory_error_m"] == pytest.approx(0.1, abs=1e-6)
-    persons_seen_after = s["dynamic_objects_seen"]
-    assert 1 <= s["id_switches"] <= persons_seen_after * 2  # the id change at frame 450, once per person in view
+    def seen(r, before):
+        return any(t.alive[r] and t.pixels[r] > 0 for t in truths if (t.index < 450) == before)
+
+    expected = sum(seen(r, True) and seen(r, False) for r in person_rows)
+    assert expected >= 1 and s["id_switches"] == expected  # one per person in view before and after frame 450
     assert s["precision"] == 1.0 and s["recall"] == 1.0 and s["static_lost"] == 0 and s["ghosts"] == 0
     # a map that loses a present object and never shows persons
     ev2 = Evaluator(min_observed_frames=1)

@@ -134,9 +134,10 @@ def test_tsdf_obstacles_and_dynamic_pixels_left_out(tmp_path):
     boxes = [(np.array(c) - np.array(s) / 2, np.array(c) + np.array(s) / 2) for c, s in SCENE]
     on_surface = (np.abs(pts[:, 2]) < 0.06) | np.any([inside(pts, b, 0.06) for b in boxes], axis=0)
     assert on_surface.mean() > 0.98
-    assert not inside(pts, (lo, hi), 0.02).any()  # the dynamic person is not in the map
+    above = lo + [0, 0, 0.1]  # the floor under the person's footprint edge is fine
+    assert not inside(pts, (above, hi), 0.02).any()  # the dynamic person is not in the map
     _, kept = run(exclude=False)
-    assert inside(kept["obstacles"]["points"], (lo, hi), 0.02).sum() > 50
+    assert inside(kept["obstacles"]["points"], (above, hi), 0.02).sum() > 50
     ply = layers.export_mesh(tmp_path / "obstacles.ply")
     mesh = o3d.io.read_triangle_mesh(str(ply))
     assert len(mesh.triangles) > 500
@@ -146,7 +147,8 @@ def test_tsdf_obstacles_and_dynamic_pixels_left_out(tmp_path):
 
 def test_map_layers_grid_from_segments_and_range_scan(tmp_path):
     cfg = PipelineConfig().with_value("layers.grid.enabled", True).with_value("layers.grid.log_every", 1)
-    cfg = cfg.with_value("layers.grid.resolution", 0.1)
+    cfg = cfg.with_value("layers.grid.resolution", 0.1).with_value("layers.grid.unconfirmed_weight", 1.0)
+    cfg = cfg.with_value("layers.grid.sources", "both")
     layers = MapLayers(cfg)
     det_geo = build_detector("warehouse", cfg)
     T = camera_pose([0, 0, 0.5], 0.0)
@@ -188,3 +190,22 @@ def test_layers_need_poses_and_say_when_off(tmp_path):
     assert out["stats"]["skipped_no_pose"] == 1 and out["stats"]["grid_cells"] == 0
     with pytest.raises(SemmapError, match="obstacle layer is off"):
         layers.export_mesh(tmp_path / "m.ply")
+
+
+def test_range_scan_confirmed_only_takes_the_appearance_class():
+    cfg = PipelineConfig().with_value("layers.grid.enabled", True).with_value("layers.grid.resolution", 0.1)
+    cfg = cfg.with_value("layers.grid.unconfirmed_weight", 0.0)
+    T = camera_pose([0, 0, 0.5], 0.0)
+    frame, inst = make_frame(SCENE, T)
+    geo = build_detector("warehouse", cfg).detect(frame)
+    box = next(d for d in geo if d.class_name == "cardboard box")
+    # a CNN box on the cardboard box's ROI calling it a pallet: only that segment is mapped, as pallet
+    cnn = Detection(box=box.box + [1, -2, 1, 2], score=0.9, class_id=PALLET, source="sim")
+    layers = MapLayers(cfg)
+    layers.update(_result(frame, detections={"warehouse": geo, "sim": [cnn]}))
+    labels = layers.grid.labels()
+    assert labels and set(labels.values()) == {PALLET}
+    assert all(37 <= i <= 38 and -3 <= j <= 2 for i, j in labels)  # the box's front face x = 3.75, |y| <= 0.25
+    off = MapLayers(cfg.with_value("layers.grid.sources", "segments"))
+    off.update(_result(frame, detections={"warehouse": geo, "sim": [cnn]}))
+    assert len(off.grid) == 0

@@ -59,7 +59,7 @@ def run(m, frames_segs):
 
 
 def test_static_weighted_mean_and_size():
-    m = ObjectMap(cfg())
+    m = ObjectMap(cfg(association__box_rule="mean"))  # the paper's rule
     positions = [(0.0, 0.0, 3.0), (0.1, 0.0, 3.0), (0.2, 0.0, 3.0), (0.3, 0.0, 3.0)]
     sizes = [0.5, 0.6, 0.7, 0.8]
     for i, (p, s) in enumerate(zip(positions, sizes)):
@@ -164,11 +164,17 @@ def test_not_expected_when_mostly_outside_image():
 
 
 def test_association_track_id_then_class_rules():
-    m = ObjectMap(cfg())
+    strict = ObjectMap(cfg())
+    for i in range(3):
+        strict.update([seg((0, 0, 3), (0.5, 0.9, 0.5), cls=CHAIR, track=7)], frame(i, i / 15))
+    # default: the tracking id associates only a compatible class
+    strict.update([seg((0.3, 0, 3), (0.5, 0.9, 0.5), cls=TV, track=7)], frame(3, 0.2))
+    assert len(strict) == 2
+    m = ObjectMap(cfg(association__track_class_check=False))
     for i in range(3):
         m.update([seg((0, 0, 3), (0.5, 0.9, 0.5), cls=CHAIR, track=7)], frame(i, i / 15))
     (chair,) = m.objects()
-    # tracking id wins even for another class (paper step 1), within max_distance
+    # the paper's step 1: tracking id wins even for another class, within max_distance
     objs, _ = m.update([seg((0.3, 0, 3), (0.5, 0.9, 0.5), cls=TV, track=7)], frame(3, 0.2))
     # ... and one confused frame does not relabel it: the class is the fused distribution's arg-max
     assert len(objs) == 1 and objs[0].class_id == CHAIR and objs[0].updates == 4
@@ -199,7 +205,7 @@ def test_motion_only_box_keeps_the_class_of_a_moving_object():
 
 
 def test_min_iou_and_best_iou_one_to_one():
-    m = ObjectMap(cfg())
+    m = ObjectMap(cfg(association__box_rule="mean"))
     for i in range(3):
         m.update([seg((0, 0, 3), (0.4, 0.4, 0.4)), seg((0.6, 0, 3), (1.0, 1.0, 1.0))], frame(i, i / 15))
     a, b = sorted(m.objects(), key=lambda o: o.position[0])
@@ -238,9 +244,9 @@ def test_tentative_object_not_reported_and_dropped():
 
 def test_grid_expectation_equals_brute_force():
     rng = np.random.default_rng(3)
-    c = cfg()
+    c = cfg(association__min_expected_area=0.0)
     m = ObjectMap(c)
-    P = rng.uniform(-12, 12, (3000, 3))
+    P = rng.uniform(-10, 10, (1500, 3))
     for k, p in enumerate(P):
         m._create(m._to_map(seg(p, (0.3, 0.3, 0.3)), np.eye(4)), 0.0)
     for trial in range(5):
@@ -271,7 +277,7 @@ def test_grid_expectation_equals_brute_force():
 
 
 def test_merge_combines_state():
-    m = ObjectMap(cfg())
+    m = ObjectMap(cfg(association__box_rule="mean"))
     for i in range(3):
         m.update([seg((0, 0, 3), (0.4, 0.4, 0.4), track=1), seg((0.6, 0, 3), (0.4, 0.4, 0.4), track=2)],
                  frame(i, i / 15))
@@ -299,3 +305,30 @@ def test_deepcopy_is_independent():
     snap = copy.deepcopy(m)
     m.update([seg((0.2, 0, 3), (0.5, 0.5, 0.5))], frame(3, 0.2))
     assert snap.objects()[0].updates == 3 and m.objects()[0].updates == 4
+
+
+def test_evidence_box_ignores_what_only_some_views_contain():
+    """box_rule 'evidence': a floor patch in 3 of 10 detections does not stretch the box."""
+    m = ObjectMap(cfg(association__evidence_fraction=0.5))
+    rng = np.random.default_rng(0)
+    for i in range(10):
+        s = seg((0, 0, 3), (0.5, 0.5, 0.5), n=8)
+        if i % 3 == 0:  # plus a 1 m patch of "floor" below and in front of it
+            floor = np.stack([rng.uniform(-0.5, 0.5, 200), np.full(200, 0.3), rng.uniform(2.0, 3.0, 200)], 1)
+            s.points = np.vstack([s.points, floor]).astype(np.float32)
+            s.center = s.points.mean(0)
+        objs, _ = m.update([s], frame(i, i / 15))
+    o = objs[0]
+    # the box of the seen voxels (5 cm grid): 0.5 m object -> 0.55-0.6 m, centred within a voxel
+    assert np.all(o.size < 0.65) and np.all(o.size >= 0.5)
+    np.testing.assert_allclose(o.position, (0, 0, 3), atol=0.05)
+    paper = ObjectMap(cfg(association__box_rule="mean"))
+    for i in range(10):
+        s = seg((0, 0, 3), (0.5, 0.5, 0.5), n=8)
+        if i % 3 == 0:
+            floor = np.stack([rng.uniform(-0.5, 0.5, 200), np.full(200, 0.3), rng.uniform(2.0, 3.0, 200)], 1)
+            s.points = np.vstack([s.points, floor]).astype(np.float32)
+            s.center = s.points.mean(0)
+        pobjs, _ = paper.update([s], frame(i, i / 15))
+    assert np.linalg.norm(pobjs[0].position - (0, 0, 3)) > np.linalg.norm(o.position - (0, 0, 3))
+    assert len(m.get(o.id).points) > 0

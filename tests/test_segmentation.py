@@ -100,6 +100,14 @@ def test_voxel_grid_equals_reference_on_random_points(leaf, scale):
     np.testing.assert_allclose(voxel_downsample(pts, leaf), _voxel_reference(pts, leaf), rtol=0, atol=2e-6 * scale)
 
 
+def test_voxel_grid_equals_reference_on_image_ordered_points():
+    # a slanted wall seen by the camera: rows of ~15 consecutive pixels share a voxel (long runs)
+    v, u = np.mgrid[0:480, 0:640]
+    depth = (2.0 + 0.002 * u + 0.001 * v).astype(np.float32)
+    pts, _ = backproject(depth, INTR, np.array([100.0, 100.0, 400.0, 250.0]))
+    np.testing.assert_allclose(voxel_downsample(pts, 0.05), _voxel_reference(pts, 0.05), rtol=0, atol=2e-6)
+
+
 def test_voxel_grid_edge_cases():
     assert voxel_downsample(np.zeros((0, 3)), 0.1).shape == (0, 3)
     pts = np.array([[0.05, 0.05, 0.05], [np.nan, 0, 0], [0.06, 0.04, 0.05], [-0.01, 0.0, 0.0]])
@@ -182,6 +190,19 @@ def test_drops_boxes_without_depth_or_beyond_range():
     assert len(reasons) == 3
     assert any("max_range" in r for r in reasons) and any("no valid depth" in r for r in reasons)
     assert seg.segment(_frame(depth), []) == []
+
+
+def test_far_background_cannot_outvote_a_near_object():
+    depth = np.full((480, 640), 6.0, np.float32)  # wall beyond the 5 m radius fills most of the box
+    depth[230:250, 310:330] = 2.0  # small object at the box centre
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([250, 180, 390, 300])])
+    assert len(s) == 1 and abs(s[0].center[2] - 2.0) < 1e-3 and len(s[0].clusters) == 1
+    # points are cut by the radius, not by depth alone: at 4.9 m depth the box corner is > 5 m away
+    depth = np.full((480, 640), 4.9, np.float32)
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([0, 0, 640, 480])])[0]
+    lateral = np.sqrt(5.0**2 - 4.9**2)  # 0.995 m, where the full image reaches 2.7 m
+    assert -lateral - 1e-4 <= s.box_min[0] < -0.9 and 0.9 < s.box_max[0] <= lateral + 1e-4
+    assert np.linalg.norm(s.points, axis=1).max() <= 5.0 + 1e-5
 
 
 def test_center_window_falls_back_when_centre_has_no_depth():

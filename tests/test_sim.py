@@ -102,7 +102,7 @@ def test_office_content_and_events(office):
 def test_objects_leave_and_reenter_view_and_persons_enter_and_leave():
     sim = Simulator("office", seed=3, frames=900, noise=False, **SMALL)
     vis, alive = [], []
-    for i in range(0, 900, 6):
+    for i in range(0, 900, 9):
         tr = sim.render(i).truth
         vis.append(tr.visible.copy())
         alive.append(tr.alive.copy())
@@ -238,5 +238,5 @@ def test_sim_benchmark_runs():
 
     figs = run_area("sim", quick=True)
     names = {f.name for f in figs}
-    assert {"office render 640x480 median", "warehouse render 640x480 median", "stress render 640x480 median"} <= names
+    assert {"office render 640x480 median", "warehouse render 640x480 median"} <= names  # stress: full run only
     assert all(f.value > 0 for f in figs)

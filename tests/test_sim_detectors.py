@@ -18,7 +18,7 @@ from semmap_core.sim import Simulator
 def frames500():
     # The detectors read only the truth; a small noise-free rendering gives the same truth
     # (areas are fractions of the image) at a sixteenth of the cost.
-    sim = Simulator("office", seed=7, frames=500, width=160, height=120, noise=False)
+    sim = Simulator("office", seed=7, frames=500, width=96, height=72, noise=False)
     return [sim.render(i) for i in range(500)]
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import gc
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -85,16 +84,16 @@ def _images(n):
             [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(n)])
 
 
-def test_db3_recorded_with_software_device_reads_back(tmp_path):
-    path = tmp_path / "sw.db3"
+def _record(path, n, depth_only=False):
+    """Record n software-device frames to path with rs.recorder; returns the images pushed."""
     sd, sensors, profiles = _software_device()
     rec = rs.recorder(str(path), sd)
-    rec_sensors = rec.query_sensors()
+    rec_sensors = rec.query_sensors()[:1] if depth_only else rec.query_sensors()
     for s in rec_sensors:
         s.open(s.get_stream_profiles())
         s.start(lambda f: None)
-    depths, colors = _images(5)
-    for i in range(5):
+    depths, colors = _images(n)
+    for i in range(n):
         _push(sensors, profiles, i, depths[i], colors[i])
         time.sleep(0.01)
     time.sleep(0.2)
@@ -103,6 +102,12 @@ def test_db3_recorded_with_software_device_reads_back(tmp_path):
         s.close()
     del rec, rec_sensors
     gc.collect()  # the recorder writes the file when released
+    return depths, colors
+
+
+def test_db3_recorded_with_software_device_reads_back(tmp_path):
+    path = tmp_path / "sw.db3"
+    depths, colors = _record(path, 5)
 
     src = open_source(path, poses="recording")
     assert not src.has_poses and src.intrinsics.fx == 50.0 and src.intrinsics.fy == 51.0
@@ -141,6 +146,13 @@ def test_live_frame_conversion_with_software_device():
     assert frame.index == 7 and frame.intrinsics.fx == 50.0
     assert np.array_equal(frame.depth, depths[i].astype(np.float32) / 1000)
     assert np.array_equal(frame.rgb, colors[i][:, :, ::-1])  # BGR -> RGB
+
+
+def test_recording_without_colour(tmp_path):
+    path = tmp_path / "depth-only.db3"
+    _record(path, 2, depth_only=True)
+    with pytest.raises(RecordingError, match=r"depth-only\.db3: not a RealSense recording with colour and depth"):
+        open_source(path)
 
 
 def test_not_a_realsense_bag(tmp_path):

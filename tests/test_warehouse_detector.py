@@ -65,9 +65,10 @@ def make_frame(boxes, T, index=0, floor=True):
 
 
 # pallet (1.2 x 0.8 x 0.144) seen along its long side, a person-sized box, a cardboard box
-SCENE = [((3.0, 0.9, 0.072), (0.8, 1.2, 0.144)),
-         ((3.5, -1.0, 0.875), (0.5, 0.5, 1.75)),
-         ((4.0, 0.0, 0.25), (0.5, 0.5, 0.5))]
+# (faces kept 2 cm off multiples of 0.1 m so that no face lies on a grid cell boundary)
+SCENE = [((3.02, 0.92, 0.072), (0.8, 1.2, 0.144)),
+         ((3.52, -0.98, 0.875), (0.5, 0.5, 1.75)),
+         ((4.02, 0.02, 0.25), (0.5, 0.5, 0.5))]
 SCENE_CLASSES = ["pallet", "person", "cardboard box"]
 
 
@@ -93,10 +94,10 @@ def test_detects_and_classifies_objects_of_a_rendered_scene():
     person = next(d for d in out if d.class_name == "person")
     assert abs(person.height_m - 1.75) < 0.05
     box = next(d for d in out if d.class_name == "cardboard box")
-    assert abs(box.width_m - 0.5) < 0.05 and abs(box.range_m - 3.75) < 0.05
+    assert abs(box.width_m - 0.5) < 0.05 and abs(box.range_m - 3.77) < 0.05
     # contour points lie on the cardboard box's front face, in the camera frame
     world = box.contour @ T[:3, :3].T + T[:3, 3]
-    assert np.all(np.abs(world[:, 0] - 3.75) < 0.05) and np.all(np.abs(world[:, 1]) <= 0.26)
+    assert np.all(np.abs(world[:, 0] - 3.77) < 0.03) and np.all(np.abs(world[:, 1] - 0.02) <= 0.26)
 
 
 def test_ground_plane_of_a_tilted_camera_and_height_scan():

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import numpy as np
 
@@ -42,7 +42,7 @@ def run(quick: bool) -> list[Figure]:
     from semmap_core.layers import MapLayers
     from semmap_core.pipeline import Pipeline
 
-    n = 30 if quick else 200
+    n = 8 if quick else 200
     cfg = _layers_config(PipelineConfig(), obstacles=True, grid=True)
     pipe = Pipeline(cfg.with_value("layers.obstacles.enabled", False).with_value("layers.grid.enabled", False),
                     detectors=[build_detector("sim", cfg)])
@@ -151,6 +151,7 @@ def quality(seed: int, frames: int, min_columns: int = 20, min_iou: float = 0.5,
     wc = cfg.detectors.warehouse
     in_view = hits = 0
     per_class = defaultdict(lambda: [0, 0, 0, 0])  # in view, detected, geometric class right, fused right
+    confused = defaultdict(Counter)  # true class -> geometric classes given
     last = None
     for frame in _frames(seed, frames):
         geo = det.detect(frame)
@@ -179,6 +180,7 @@ def quality(seed: int, frames: int, min_columns: int = 20, min_iou: float = 0.5,
                 hits += 1
                 pc[1] += 1
                 pc[2] += int(classes.class_name(geo[m[oid]].class_id) == cname)
+                confused[cname][classes.class_name(geo[m[oid]].class_id)] += 1
                 pc[3] += int(classes.class_name(fused[m[oid]].class_id) == cname)
     truth = last.truth.grid_labels(cfg.layers.grid.resolution)
     before = label_accuracy(layers.grid.labels(use_inference=False), truth)
@@ -190,7 +192,8 @@ def quality(seed: int, frames: int, min_columns: int = 20, min_iou: float = 0.5,
         "detection_rate": hits / in_view if in_view else float("nan"), "objects_in_view": in_view,
         "per_class": {k: {"in_view": v[0], "detected": v[1],
                           "class_acc_geometric": v[2] / v[1] if v[1] else float("nan"),
-                          "class_acc_fused": v[3] / v[1] if v[1] else float("nan")} for k, v in sorted(per_class.items())},
+                          "class_acc_fused": v[3] / v[1] if v[1] else float("nan"),
+                          "geometric_classes": dict(confused[k].most_common(4))} for k, v in sorted(per_class.items())},
         "detector_stats": det.stats,
     }
 
@@ -200,13 +203,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--speed", action="store_true", help="print the speed figures instead")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override, e.g. --set layers.grid.sources=segments (value parsed as JSON if it can be)")
     a = ap.parse_args(argv)
+    cfg = PipelineConfig()
+    for item in a.set:
+        key, _, val = item.partition("=")
+        try:
+            val = json.loads(val)
+        except json.JSONDecodeError:
+            pass
+        cfg = cfg.with_value(key, val)
     if a.speed:
         for f in run(quick=False):
             print(f"{f.name:40s} {f.value:8.2f} {f.unit}  {f.note}")
         return
     for s in a.seeds:
-        print(json.dumps(quality(s, a.frames), indent=1))
+        print(json.dumps(quality(s, a.frames, cfg=cfg), indent=1))
 
 
 if __name__ == "__main__":

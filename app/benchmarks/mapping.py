@@ -56,7 +56,9 @@ def _core_stages(quick: bool) -> list[Figure]:
     frames = _frames(f"sim://office?seed=11&frames={n}", n)
     fused = _detect_all(frames, cfg)
     sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
-    tr, sg, mp, tot, ndet = [], [], [], [], []
+    nomerge_cfg = cfg.with_value("semantics.merge_enabled", False)
+    omap2 = ObjectMap(nomerge_cfg)
+    tr, sg, mp, mp2, tot, ndet = [], [], [], [], [], []
     for f, dets in zip(frames, fused):
         t0 = time.perf_counter()
         tracked = sort.update(dets)
@@ -65,15 +67,19 @@ def _core_stages(quick: bool) -> list[Figure]:
         t2 = time.perf_counter()
         omap.update(segs, f)
         t3 = time.perf_counter()
+        omap2.update(segs, f)  # the same map without the over-segmentation merge (semantics.py)
+        t4 = time.perf_counter()
         tr.append((t1 - t0) * 1e3)
         sg.append((t2 - t1) * 1e3)
         mp.append((t3 - t2) * 1e3)
+        mp2.append((t4 - t3) * 1e3)
         tot.append((t3 - t0) * 1e3)
         ndet.append(len(dets))
     note = (f"sim://office seed 11, {len(frames)} frames {frames[0].intrinsics.width}x{frames[0].intrinsics.height}, "
             f"median {np.median(ndet):.0f} (max {max(ndet)}) detections/frame")
     figs = median_p95(AREA, "tracking", tr, note) + median_p95(AREA, "segmentation", sg, note)
     figs += median_p95(AREA, "map update", mp, note)
+    figs += median_p95(AREA, "map update without merge", mp2, note + "; semantics.merge_enabled = false")
     figs += median_p95(AREA, "tracking+segmentation+map", tot, note + "; target median <= 5 ms")
     return figs
 

@@ -145,11 +145,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
             print_summary(console, summary, opts)
         if viewer.url and opts.wait and not runner.stats.interrupted:
             console.print(f"serving the web viewer at {viewer.url} — Ctrl-C to stop", highlight=False)
-            try:
-                while True:
-                    time.sleep(0.5)
-            except KeyboardInterrupt:
-                pass
+            _wait_for_interrupt()
         return RunOutcome(runner.stats, runner, viewer, summary)
     finally:
         if viewer is not None:
@@ -157,6 +153,23 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         if pipeline is not None:
             pipeline.close()
         source.close()
+
+
+def _wait_for_interrupt() -> None:
+    """Until Ctrl-C or SIGTERM (both end in the caller's cleanup, which stops the web viewer)."""
+    import signal
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def make_summary(runner: Any) -> dict:

@@ -141,14 +141,20 @@ class BlockModel:
         self.age_t = np.where(border, np.float32(0.0), age_t).astype(np.float32)
         self.mean_t = mean_t.astype(np.float32)
 
-    def update(self, gray: np.ndarray) -> np.ndarray:
-        """Update with the current image; returns the foreground mask (uint8 0/255, image size)."""
+    def block_means(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(float32 image cropped to whole blocks, per-block mean). INTER_AREA with an integer
+        factor is the exact bxb average."""
+        b = self.block
+        gf = gray[:self.mh * b, :self.mw * b].astype(np.float32)
+        return gf, cv2.resize(gf, (self.mw, self.mh), interpolation=cv2.INTER_AREA)
+
+    def update(self, gray: np.ndarray, means: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Update with the current image; returns the foreground mask (uint8 0/255, image size).
+        ``means``: ``block_means(gray)`` when the caller already has it."""
         c, b, mh, mw = self.cfg, self.block, self.mh, self.mw
         H, W = gray.shape
         g8 = gray[:mh * b, :mw * b]
-        gf = g8.astype(np.float32)
-        # Block means: INTER_AREA with an integer factor is the exact 4x4 average.
-        cur = cv2.resize(gf, (mw, mh), interpolation=cv2.INTER_AREA)
+        gf, cur = means if means is not None else self.block_means(gray)
         # Block max / min: a bxb dilation / erosion anchored at the block's top-left pixel.
         kernel = np.ones((b, b), np.uint8)
         bmax = cv2.dilate(g8, kernel, anchor=(0, 0))[::b, ::b].astype(np.float32)
@@ -291,14 +297,15 @@ class MotionDetector(Detector):
                 prev = cv2.convertScaleAbs(prev, alpha=ratio)
         H = self.klt.homography(prev, gray)
         self.model.motion_compensate(H)
+        means = self.model.block_means(gray)
         if self.cfg.exposure_compensation:
-            self._compensate_exposure(gray)
-        mask = self.model.update(gray)
+            self._compensate_exposure(means[1])
+        mask = self.model.update(gray, means)
         self._prev = gray
         self.last_mask = mask
         return mask
 
-    def _compensate_exposure(self, gray: np.ndarray) -> None:
+    def _compensate_exposure(self, cur: np.ndarray) -> None:
         """Rescale the warped background means by the image's global brightness gain.
 
         Not in the reference: auto-exposure cameras (the IST lab recording, most webcams) change
@@ -309,9 +316,7 @@ class MotionDetector(Detector):
         the gain back, and gains within ``exposure_deadband`` of 1 are ignored so noise cannot
         accumulate into a drift.
         """
-        m, b = self.model, self.model.block
-        cur = cv2.resize(gray[:m.mh * b, :m.mw * b].astype(np.float32), (m.mw, m.mh),
-                         interpolation=cv2.INTER_AREA)
+        m = self.model  # cur: the current image's block means
         older = m.age_t[1] >= m.age_t[0]
         mu = np.where(older, m.mean_t[1], m.mean_t[0])
         age = np.maximum(m.age_t[0], m.age_t[1])

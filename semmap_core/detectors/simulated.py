@@ -48,7 +48,8 @@ def need_truth(frame: Frame, name: str):
 
 def eligible(truth, cfg_min_area: float, max_range: float, image_area: int) -> np.ndarray:
     """Rows of the objects a detector can see in this frame."""
-    return np.flatnonzero(truth.alive & (truth.pixels >= cfg_min_area * image_area) & (truth.distances <= max_range))
+    return np.flatnonzero(truth.alive & (truth.pixels > 0) & (truth.pixels >= cfg_min_area * image_area)
+                          & (truth.distances <= max_range))
 
 
 class SimDetector(Detector):

@@ -439,11 +439,12 @@ class WarehouseDetector(Detector):
 
     @staticmethod
     def _contour(filled: np.ndarray, sc: RangeScan, R: _Rays, plane: GroundPlane) -> np.ndarray:
-        """Camera-frame points of the cones' contour, at the top and near the bottom."""
+        """Camera-frame points of the cones' contour, at the top and 0.1 m over the ground."""
         th, s = R.cone_theta[filled], sc.s[filled].astype(float)
         fwd, left = s * np.cos(th), s * np.sin(th)
         pts = []
-        for hh in (sc.height[filled].astype(float), np.full(len(filled), 0.05)):
+        top = sc.height[filled].astype(float)
+        for hh in (top, np.minimum(top, 0.1)):
             g = np.stack([fwd, left, hh - plane.d], 1)  # ground-frame axes, origin at the camera
             pts.append(g @ R.basis)
         return np.concatenate(pts).astype(np.float32)

@@ -27,7 +27,7 @@ from ..config import PipelineConfig
 from ..frame import NO_TRACK, Detection
 from ..geometry import transform_points
 from .obstacles import ObstacleLayer, dynamic_mask
-from .semantic_grid import SemanticGrid, label_accuracy
+from .semantic_grid import SemanticGrid, label_accuracy, label_colors
 
 __all__ = ["MapLayers", "ObstacleLayer", "SemanticGrid", "label_accuracy", "dynamic_mask"]
 
@@ -107,6 +107,13 @@ class MapLayers:
         if T is None:
             self.skipped_no_pose += 1
             return
+        src = gc.sources
+        if src == "auto":
+            src = "range_scan" if "warehouse" in result.detections else "segments"
+        if src in ("range_scan", "both"):
+            self._add_range_scan(result, T)
+        if src == "range_scan":
+            return
         by_track = {o.track_id: o for o in result.objects if o.track_id != NO_TRACK}
         for seg in result.segments:
             det = seg.detection
@@ -121,8 +128,6 @@ class MapLayers:
             else:
                 dist = _distribution(det)
             self._add(transform_points(T, seg.points), dist)
-        if gc.use_range_scan:
-            self._add_range_scan(result, T)
 
     def _add_range_scan(self, result: Any, T: np.ndarray) -> None:
         """The labelled range-scan cones of the warehouse detector (paper: "range scan
@@ -137,19 +142,20 @@ class MapLayers:
         fused = fuse_appearance(geo, cnn, wc.appearance_iou) if cnn else list(geo)
         dynamic = set(self.cfg.fusion.dynamic_classes)
         for g, d in zip(geo, fused):
-            if len(d.contour) == 0 or d.class_id == classes.UNKNOWN and gc.range_scan_confirmed_only:
-                continue
-            if gc.range_scan_confirmed_only and d is g:  # no appearance box covered this ROI
+            if len(d.contour) == 0 or d.class_id == classes.UNKNOWN:
                 continue
             if not gc.include_dynamic and d.class_name in dynamic:
                 continue
-            # paper: each cone is assigned the class label (not the retrieval's distribution)
-            self._add(transform_points(T, d.contour), _one_hot(d.class_id))
+            pts = transform_points(T, d.contour)
+            if d is not g:  # an appearance box lent or confirmed the class: the cone's label (paper)
+                self._add(pts, _one_hot(d.class_id))
+            elif gc.unconfirmed_weight > 0:  # geometry only: its retrieval distribution, down-weighted
+                self._add(pts, _distribution(d), gc.unconfirmed_weight)
 
-    def _add(self, pts: np.ndarray, dist: np.ndarray) -> None:
+    def _add(self, pts: np.ndarray, dist: np.ndarray, weight: float = 1.0) -> None:
         gc = self.cfg.layers.grid
         _, h = self.grid.cells_of(pts)
-        self.grid.add_points(pts[h >= gc.min_height], dist)
+        self.grid.add_points(pts[h >= gc.min_height], dist, weight)
 
     # ---- views and export --------------------------------------------------------------------
     def grid_view(self) -> dict[str, Any]:
@@ -158,15 +164,10 @@ class MapLayers:
         inf = g.infer()
         img, lo = g.image(inf)
         res = g.resolution
-        a, b, up, sign = {"z": (0, 1, 2, 1), "-z": (0, 1, 2, -1), "y": (0, 2, 1, 1), "-y": (0, 2, 1, -1)}[g.cfg.up_axis]
-        centers = np.zeros((len(inf["label"]), 3), np.float32)
-        centers[:, a] = (inf["ij"][:, 0] + 0.5) * res
-        centers[:, b] = (inf["ij"][:, 1] + 0.5) * res
-        lut = np.array([classes.class_color(c) for c in range(classes.NUM_CLASSES)], np.uint8)
-        lut[classes.UNKNOWN] = (90, 90, 90)
+        lut = label_colors()
         present = sorted({int(c) for c in inf["label"]})
         return {"image": img, "origin": lo.astype(float) * res, "resolution": res, "up_axis": g.cfg.up_axis,
-                "cell_centers": centers, "cell_colors": lut[inf["label"]], "labels": inf["label"],
+                "cell_centers": g.centers(inf["ij"]), "cell_colors": lut[inf["label"]], "labels": inf["label"],
                 "entropy": inf["entropy"].astype(np.float32),
                 "legend": {classes.class_name(c): tuple(int(x) for x in lut[c]) for c in present},
                 "cells": len(inf["label"]), "unknown": int(np.sum(inf["label"] == classes.UNKNOWN))}

@@ -38,6 +38,13 @@ _AXES = {"z": (0, 1, 2, 1.0), "-z": (0, 1, 2, -1.0), "y": (0, 2, 1, 1.0), "-y": 
 _UNKNOWN_RGB = (90, 90, 90)
 
 
+def label_colors() -> np.ndarray:
+    """(NUM_CLASSES, 3) uint8 colour of each label; "unknown" is grey."""
+    lut = np.array([classes.class_color(c) for c in range(classes.NUM_CLASSES)], np.uint8)
+    lut[classes.UNKNOWN] = _UNKNOWN_RGB
+    return lut
+
+
 def normalised_entropy(p: np.ndarray) -> np.ndarray:
     """Shannon entropy (eq. 24) of each row of p divided by log K."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -74,6 +81,14 @@ class SemanticGrid:
         self._zmin = np.resize(self._zmin, new)
         self._zmax = np.resize(self._zmax, new)
 
+    def centers(self, ij: np.ndarray) -> np.ndarray:
+        """Map-frame centres (N, 3) of cells, at height 0."""
+        a, b, _, _ = self._ax
+        out = np.zeros((len(ij), 3), np.float32)
+        out[:, a] = (ij[:, 0] + 0.5) * self.resolution
+        out[:, b] = (ij[:, 1] + 0.5) * self.resolution
+        return out
+
     def cells_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cell indices (N, 2) (eq. 22 with the grid anchored at the map origin) and heights (N,)."""
         a, b, up, sign = self._ax
@@ -88,20 +103,22 @@ class SemanticGrid:
             return
         dist = np.asarray(distribution, dtype=np.float32)
         ij, h = self.cells_of(points)
-        uniq, inv, cnt = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
+        key = ij[:, 0] * (1 << 32) + ij[:, 1]  # one int64 per cell: 1-D unique is much faster
+        _, first, inv, cnt = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
+        uniq = ij[first]
         inv = inv.ravel()
         hmin = np.full(len(uniq), np.inf, np.float32)
         hmax = np.full(len(uniq), -np.inf, np.float32)
         np.minimum.at(hmin, inv, h)
         np.maximum.at(hmax, inv, h)
         rows = np.empty(len(uniq), np.int64)
-        for k, key in enumerate(map(tuple, uniq.tolist())):
-            r = self._row.get(key)
+        for k, cell in enumerate(map(tuple, uniq.tolist())):
+            r = self._row.get(cell)
             if r is None:
                 r = self._n
                 self._grow(r + 1)
-                self._row[key] = r
-                self._ij[r] = key
+                self._row[cell] = r
+                self._ij[r] = cell
                 self._zmin[r], self._zmax[r] = np.inf, -np.inf
                 self._n += 1
             rows[k] = r
@@ -173,9 +190,7 @@ class SemanticGrid:
         ij = inf["ij"]
         lo, hi = ij.min(axis=0), ij.max(axis=0)
         img = np.zeros((hi[1] - lo[1] + 1, hi[0] - lo[0] + 1, 3), np.uint8)
-        lut = np.array([classes.class_color(c) for c in range(classes.NUM_CLASSES)], np.uint8)
-        lut[classes.UNKNOWN] = _UNKNOWN_RGB
-        img[hi[1] - ij[:, 1], ij[:, 0] - lo[0]] = lut[inf["label"]]
+        img[hi[1] - ij[:, 1], ij[:, 0] - lo[0]] = label_colors()[inf["label"]]
         return img, lo
 
     def export(self, path: str | Path) -> tuple[Path, Path]:
@@ -195,8 +210,8 @@ class SemanticGrid:
             raise SemmapError(f"{png}: cannot write the grid image")
         tmp.replace(png)
         present = sorted({int(c) for c in inf["label"]})
-        legend = {classes.class_name(c): list(_UNKNOWN_RGB if c == classes.UNKNOWN else classes.class_color(c))
-                  for c in present}
+        lut = label_colors()
+        legend = {classes.class_name(c): [int(x) for x in lut[c]] for c in present}
         doc = {
             "resolution": self.resolution, "up_axis": self.cfg.up_axis,
             "image": png.name,

@@ -10,9 +10,8 @@ def look_pose(position: np.ndarray, yaw: float, pitch: float, roll: float = 0.0)
     """world_from_camera for a camera at ``position`` looking along heading ``yaw`` (rad, from
     world +x towards +y), tilted up by ``pitch`` and rolled by ``roll`` about the optical axis."""
     f = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
-    r = np.cross(f, [0.0, 0.0, 1.0])
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
+    r = np.array([f[1], -f[0], 0.0]) / np.hypot(f[0], f[1])  # f x up (np.cross is slow for 3-vectors)
+    d = np.array([f[1] * r[2] - f[2] * r[1], f[2] * r[0] - f[0] * r[2], f[0] * r[1] - f[1] * r[0]])  # f x r
     if roll:
         c, s = np.cos(roll), np.sin(roll)
         r, d = c * r + s * d, -s * r + c * d

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import RecordingError
 from ..frame import Intrinsics
-from ..geometry import is_rigid, quaternion_to_matrix
+from ..geometry import backproject, is_rigid, project, quaternion_to_matrix, transform_points
 
 
 def _read_bytes(path: Path, frame: int | None) -> bytes:
@@ -133,23 +133,18 @@ def reproject_depth(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intri
     Forward splatting leaves no depth where the colour camera sees what the depth camera did not
     (occlusion shadows) — those pixels stay 0 (invalid) rather than being filled by guesses.
     """
-    h, w = depth.shape
-    vs, us = np.nonzero(depth > 0)
-    z = depth[vs, us].astype(np.float64)
-    x = (us - depth_intr.cx) / depth_intr.fx * z
-    y = (vs - depth_intr.cy) / depth_intr.fy * z
-    pts = np.stack([x, y, z], axis=1) @ color_from_depth[:3, :3].T + color_from_depth[:3, 3]
-    zc = pts[:, 2]
-    ok = zc > 1e-6
-    pts, zc = pts[ok], zc[ok]
-    uc = np.rint(pts[:, 0] / zc * color_intr.fx + color_intr.cx).astype(np.int64)
-    vc = np.rint(pts[:, 1] / zc * color_intr.fy + color_intr.cy).astype(np.int64)
-    inside = (uc >= 0) & (uc < color_intr.width) & (vc >= 0) & (vc < color_intr.height)
-    uc, vc, zc = uc[inside], vc[inside], zc[inside]
-    out = np.full(color_intr.height * color_intr.width, np.inf)
-    np.minimum.at(out, vc * color_intr.width + uc, zc)
+    pts, _ = backproject(depth, depth_intr)
+    uv, z = project(transform_points(color_from_depth, pts.astype(np.float64)), color_intr)
+    ok = z > 1e-6
+    u = np.rint(uv[ok, 0]).astype(np.int64)
+    v = np.rint(uv[ok, 1]).astype(np.int64)
+    z = z[ok]
+    w, h = color_intr.width, color_intr.height
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(h * w, np.inf)
+    np.minimum.at(out, v[inside] * w + u[inside], z[inside])
     out[~np.isfinite(out)] = 0.0
-    return out.reshape(color_intr.height, color_intr.width).astype(np.float32)
+    return out.reshape(h, w).astype(np.float32)
 
 
 def sample_indices(n: int, k: int = 10) -> list[int]:
@@ -194,18 +189,30 @@ class IndexedSource:
                 continue
             yield frame
 
-    def _first_readable(self, probe: int = 3):
-        """The first readable frame among the first ``probe``; if none reads, the recording is
-        refused with the first frame's error (a bad frame 0 alone is just skipped later)."""
+    def _open_first(self, probe: int = 3) -> None:
+        """Set ``intrinsics`` (and the recording's size) from the first readable frame among the
+        first ``probe``; if none reads, the recording is refused with the first frame's error
+        (a bad frame 0 alone is just skipped later)."""
+        self._size: tuple[int, int] | None = None
         first_err = None
         for i in range(min(probe, len(self))):
             try:
-                return self.read(i)
+                frame = self.read(i)
             except RecordingError as exc:
                 first_err = first_err or exc
+                continue
+            self.intrinsics = frame.intrinsics
+            self._size = (frame.intrinsics.width, frame.intrinsics.height)
+            return
         if first_err is None:
             raise RecordingError(self.uri, "recording has no frames")
         raise first_err
+
+    def _check_size(self, w: int, h: int, path, frame: int) -> None:
+        """Every frame must have the first frame's size."""
+        if self._size is not None and (w, h) != self._size:
+            raise RecordingError(path, f"frame is {w}x{h} but the recording is {self._size[0]}x{self._size[1]}",
+                                 frame)
 
     def _sampled_depth_info(self) -> dict:
         depths = []

@@ -129,10 +129,7 @@ class ManifestSource(IndexedSource, Source):
         else:
             self.pose_source = "none"
         self.has_poses = self.pose_source != "none"
-        self._size: tuple[int, int] | None = None
-        first = self._first_readable()
-        self.intrinsics = first.intrinsics
-        self._size = (first.intrinsics.width, first.intrinsics.height)
+        self._open_first()
 
     @staticmethod
     def _extrinsics(m: dict, mp: Path) -> np.ndarray:
@@ -226,8 +223,7 @@ class ManifestSource(IndexedSource, Source):
         cpath, dpath = self._pairs[i]
         rgb = read_color(cpath, n)
         h, w = rgb.shape[:2]
-        if self._size is not None and (w, h) != self._size:
-            raise RecordingError(cpath, f"frame is {w}x{h} but the recording is {self._size[0]}x{self._size[1]}", n)
+        self._check_size(w, h, cpath, n)
         raw = self._read_depth_raw(dpath, n)
         if "depth_invalid" in self._m:
             raw = np.where(raw == self._m["depth_invalid"], 0, raw)

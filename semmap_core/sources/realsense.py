@@ -6,7 +6,8 @@ Playback does not use ``rs.pipeline``: its syncer drops the first frameset of a 
 hands out the pose that arrived *before* each image (one frame stale). Instead every sensor of
 the playback device gets a callback that copies the frame into a bounded queue; with real-time
 playback off, librealsense waits for the callback, so the queue throttles reading and nothing is
-dropped. Frames are then paired by device timestamp: colour is the reference, the nearest depth
+dropped (playback is paused while the sensors start, or the first sensor's start plays frames
+the others miss). Frames are then paired by device timestamp: colour is the reference, the nearest depth
 within half a frame period joins it, and the pose stream is interpolated at the colour timestamp.
 
 Depth is aligned to colour with the depth->colour extrinsics of the stream profiles (our own
@@ -147,8 +148,6 @@ class _Streams:
 def frame_data(f) -> tuple[str, float, np.ndarray | tuple]:
     """(stream name, device timestamp in s, copied data) of one rs.frame: pixels for video,
     (tx, ty, tz, qx, qy, qz, qw) for pose frames. Copies, so the frame can go back to its pool."""
-    import pyrealsense2 as rs
-
     stream = str(f.get_profile().stream_type()).split(".")[-1]
     t = f.get_timestamp() / 1000.0
     if f.is_pose_frame():
@@ -204,7 +203,7 @@ class RealSenseRecording(Source):
                 elif kind == "color" and color_p is None:
                     color_p = p
         if depth_p is None or color_p is None:
-            raise RecordingError(self.uri, "the recording needs a colour and a depth stream; found: "
+            raise RecordingError(self.uri, "not a RealSense recording with colour and depth streams; found: "
                                            + (", ".join(self.streams) or "no streams"))
         self.s = _Streams(self.uri, depth_p, color_p, units)
         self.intrinsics = self.s.color_intr

@@ -71,10 +71,7 @@ class SevenScenesSource(IndexedSource, Source):
         # Poses are present when the first frame has a pose file; a later frame missing one is skipped.
         self.has_poses = self._pose_path(0).is_file()
         self.pose_source = "file" if self.has_poses else "none"
-        self._size: tuple[int, int] | None = None  # (w, h) of the first readable frame
-        first = self._first_readable()
-        self.intrinsics = first.intrinsics
-        self._size = (first.intrinsics.width, first.intrinsics.height)
+        self._open_first()
 
     def __len__(self) -> int:
         return len(self._colors)
@@ -92,9 +89,7 @@ class SevenScenesSource(IndexedSource, Source):
         raw = read_depth_image(depth_path, n)
         check_sizes(rgb, raw, depth_path, n)
         h, w = raw.shape
-        if self._size is not None and (w, h) != self._size:
-            raise RecordingError(depth_path, f"frame is {w}x{h} but the recording is "
-                                             f"{self._size[0]}x{self._size[1]}", n)
+        self._check_size(w, h, depth_path, n)
         depth = depth_to_metres(raw, DEPTH_UNITS_PER_M)
         depth[raw == _NO_READING] = 0.0
         pose = read_pose_matrix(self._pose_path(i), n) if self.has_poses else None

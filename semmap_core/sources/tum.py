@@ -124,10 +124,7 @@ class TumSource(IndexedSource, Source):
         else:
             self.camera, K = "given", tuple(float(v) for v in intrinsics)
         self._K = K
-        self._size: tuple[int, int] | None = None
-        first = self._first_readable()
-        self.intrinsics = first.intrinsics
-        self._size = (first.intrinsics.width, first.intrinsics.height)
+        self._open_first()
 
     @staticmethod
     def _read_groundtruth(path: Path):
@@ -171,8 +168,7 @@ class TumSource(IndexedSource, Source):
         raw = read_depth_image(dpath, i)
         check_sizes(rgb, raw, dpath, i)
         h, w = raw.shape
-        if self._size is not None and (w, h) != self._size:
-            raise RecordingError(dpath, f"frame is {w}x{h} but the recording is {self._size[0]}x{self._size[1]}", i)
+        self._check_size(w, h, dpath, i)
         pose = None
         if self.has_poses:
             pose = self.pose_at(tc)

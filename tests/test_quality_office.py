@@ -1,0 +1,93 @@
+"""Quality bars of issue 4 on a short simulated office run (sim + sim-motion detectors, default noise).
+
+A short version of the full check (``semmap eval sim://office?seed=N``): 300 frames (10 s; the chair
+is removed at 4 s and another moved at 6 s) of seed 7 at 160x120 so that rendering stays cheap
+(the detectors' and the evaluation's thresholds are fractions of the image). Asserted: recall,
+no ghosts, no static object lost, dynamic coverage, and the removed object's (and the moved
+object's old place's) map object deleted within 3 s of the camera seeing the empty place.
+Precision >= 0.90 and position error <= 0.10 m are NOT met yet (see the closing note of issue 4);
+they are asserted here only at the levels reached, so that a regression still fails.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semmap_core.config import PipelineConfig
+from semmap_core.detectors import build_detectors
+from semmap_core.evaluation import Evaluator
+from semmap_core.pipeline import Pipeline
+from semmap_core.sources import open_source
+
+URI = "sim://office?seed=7&frames=300&size=160x120"
+
+
+@pytest.fixture(scope="module")
+def run():
+    cfg = PipelineConfig()
+    src = open_source(URI)
+    pipe = Pipeline(cfg, build_detectors("sim,sim-motion", cfg))
+    ev = Evaluator()
+    frames = []
+    for frame in src:
+        r = pipe.process(frame)
+        ev.add(r)
+        statics = {o.id: o.position.copy() for o in r.objects if not o.dynamic}
+        frames.append((frame.timestamp, frame.world_from_camera, frame.depth, frame.intrinsics, statics))
+    pipe.close()
+    src.close()
+    return ev, frames
+
+
+def _first_seen(center, t_event, frames):
+    """First time at or after t_event when ``center`` projects into the image within 5 m, unoccluded."""
+    for t, T, depth, intr, _ in frames:
+        if t < t_event:
+            continue
+        pc = T[:3, :3].T @ (center - T[:3, 3])
+        if pc[2] <= 0 or np.linalg.norm(pc) > 5.0:
+            continue
+        u, v = pc[0] / pc[2] * intr.fx + intr.cx, pc[1] / pc[2] * intr.fy + intr.cy
+        if not (0 <= u < intr.width and 0 <= v < intr.height):
+            continue
+        d = float(depth[int(v), int(u)])
+        if d > 0 and d < pc[2] - 0.5:
+            continue
+        return t
+    return None
+
+
+def test_static_map_bars(run):
+    ev, _ = run
+    s = ev.summary()
+    assert s["recall"] >= 0.90, s
+    assert s["static_lost"] == 0, s
+    assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
+    # Levels reached, not the issue's bars (0.90 and 0.10 m): regression guards only.
+    assert s["precision"] >= 0.45, s
+    assert s["position_error_m"] <= 0.30, s
+
+
+def test_walking_persons_are_dynamic_in_the_map(run):
+    ev, _ = run
+    s = ev.summary()
+    assert s["dynamic_objects_seen"] >= 1
+    assert s["dynamic_coverage"] >= 0.90, s
+
+
+def test_removed_and_moved_objects_deleted_within_3_s_of_seeing_the_place(run):
+    ev, frames = run
+    assert len(ev.events) >= 2  # the removed chair and the moved chair's old place
+    for e in ev.events:
+        # The map objects standing for the object when it went: static ones within 0.5 m.
+        before = [f for f in frames if f[0] < e.time][-1][4]
+        owners = [i for i, p in before.items() if np.linalg.norm(p - e.center) < 0.5]
+        assert owners, f"the map had no object at {e.center} before t={e.time}"
+        t_seen = _first_seen(e.center, e.time, frames)
+        assert t_seen is not None
+        late = [f for f in frames if f[0] >= t_seen + 3.0]
+        if not late:
+            continue
+        remaining = [i for i in owners if i in late[0][4]
+                     and np.linalg.norm(late[0][4][i] - e.center) < 0.5]
+        assert not remaining, f"objects {remaining} still at {e.center} 3 s after the place was seen at {t_seen}"
