@@ -389,13 +389,14 @@ class Viewer:
     (``serve``), the native viewer (``spawn``) and/or a running viewer (``connect``).
 
     ``close()`` flushes and disconnects, which writes the .rrd footer: call it also after an
-    interruption so the file stays valid. ``url`` is the web viewer's address when serving.
+    interruption so the file stays valid. ``write_footer=False`` keeps memory flat on endless
+    runs; such a file still plays in the viewer (``rerun rrd optimize`` adds the footer later). ``url`` is the web viewer's address when serving.
     """
 
     def __init__(self, *, save: str | None = None, serve: bool = False, spawn: bool = False,
                  connect: str | None = None, web_port: int = 0, grpc_port: int = 0,
                  server_memory_limit: str = "1GiB", recording_id: str | None = None,
-                 application_id: str = "semmap"):
+                 application_id: str = "semmap", write_footer: bool = True):
         import os
         import uuid
 
@@ -405,13 +406,21 @@ class Viewer:
 
         if spawn and os.environ.get("SEMMAP_NO_VIEWER"):
             raise SemmapError("--spawn: starting a viewer is disabled here (SEMMAP_NO_VIEWER is set)")
-        self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
+        live = bool(serve or spawn or connect)
+        # The .rrd footer (a manifest that `rerun rrd verify` and random access need) keeps one
+        # entry per chunk in memory until the file is closed: measured 45 MB per 1,000 frames
+        # with Rerun's default 200 ms batches. With no live viewer to feed, batches of 2 s
+        # (16 MiB at most) make 5x fewer chunks (9.6 MB / 1,000 frames); ``write_footer=False``
+        # (live cameras, very long recordings) makes it flat.
+        batcher = None if live else rr.ChunkBatcherConfig(flush_tick=2.0, flush_num_bytes=16 << 20)
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()),
+                                      batcher_config=batcher)
         self.url: str | None = None
         self.grpc_url: str | None = None
         self._web = None
         sinks: list = []
         if save:
-            sinks.append(rr.FileSink(str(save)))
+            sinks.append(rr.FileSink(str(save), write_footer=write_footer))
         if serve:
             # The SDK's own serve_web_viewer binds 0.0.0.0; the gRPC server is hosted here on the
             # loopback address and the web viewer assets by the rerun CLI with --bind 127.0.0.1.

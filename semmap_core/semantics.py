@@ -175,6 +175,9 @@ RENDER_WIDTH = 160
 # An object needs this many visible label pixels to be judged "inside a box": a sliver at the
 # image border is 100 % inside any box touching the border, which says nothing.
 MIN_PIXELS = 6
+# Pair counts of an object not passed to ``step`` for this many calls are forgotten (30 s at
+# 30 Hz: long enough to look away and back, short enough to bound the table).
+FORGET_STEPS = 900
 # Points rendered per object at most (an object holds up to association.max_points).
 RENDER_MAX_POINTS = 400
 # Largest splat half-width (label pixels) of one stored point.
@@ -201,13 +204,17 @@ class OverSegmentationMerger:
     - With ``merge_class_check`` both objects' class distributions must be similar
       (``min_similarity``) to the box's: a box around a table contains the cup on it, and
       the cup touches the table, but it is not a piece of the table.
-    - Counts of pairs whose objects left the map are forgotten.
+    - Counts survive frames in which an object is out of view (``objects`` may be just the
+      objects near the camera); they are forgotten FORGET_STEPS calls after an object was last
+      passed (it was deleted or merged, or is far away for long).
     """
 
     def __init__(self, cfg: Any, voxel_size: float):
         self.cfg = cfg
         self.voxel_size = float(voxel_size)
         self.counts: dict[tuple[int, int], int] = {}
+        self._last_step: dict[int, int] = {}  # object id -> the last step it was passed in
+        self._steps = 0
         self.last_label_image: np.ndarray | None = None  # (h, w) int64 object ids, -1 = none (debug/tests)
 
     @property
@@ -216,6 +223,7 @@ class OverSegmentationMerger:
 
     def reset(self) -> None:
         self.counts.clear()
+        self._last_step.clear()
 
     # -- rendering ------------------------------------------------------------------------------
     def render(self, objects: Sequence[Any], frame: Frame) -> tuple[np.ndarray, int]:
@@ -419,11 +427,21 @@ class OverSegmentationMerger:
         if not getattr(self.cfg, "merge_enabled", True):
             return []
         present = {int(o.id): o for o in objects}
-        # Forget pairs whose objects are gone (deleted or merged by someone else).
-        self.counts = {p: c for p, c in self.counts.items() if p[0] in present and p[1] in present}
+        # ``objects`` may be only those near the camera (the object map passes those in front
+        # within range), so a pair whose object is absent now is kept; it is forgotten once one
+        # of its objects has been absent for FORGET_STEPS calls (deleted, merged, or long gone).
+        self._steps += 1
+        for oid in present:
+            self._last_step[oid] = self._steps
+        stale = {i for i, s in self._last_step.items() if self._steps - s > FORGET_STEPS}
+        if stale:
+            for i in stale:
+                del self._last_step[i]
+            self.counts = {p: c for p, c in self.counts.items() if p[0] not in stale and p[1] not in stale}
         for pair in self.pairs_in_boxes(objects, detections, frame):
             self.counts[pair] = self.counts.get(pair, 0) + 1
-        ready = sorted((p for p, c in self.counts.items() if c > self.cfg.sigma_merge),
+        ready = sorted((p for p, c in self.counts.items()
+                        if c > self.cfg.sigma_merge and p[0] in present and p[1] in present),
                        key=lambda p: (-self.counts[p], p))
         keeper: dict[int, int] = {}  # dropped id -> the id it went into
 

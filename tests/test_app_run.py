@@ -302,3 +302,16 @@ def test_serve_binds_loopback_only_and_prints_the_url(tmp_path):
     time.sleep(0.5)
     listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
     assert not [ln for ln in listening.splitlines() if ln.split()[3].endswith(f":{web_port}")]  # viewer gone too
+
+
+def test_bad_options_are_clear_errors(shared, tmp_path):
+    from semmap_core.errors import SemmapError
+
+    kitchen = str(shared / "data" / "7scenes-redkitchen")
+    for args, message in ((["--frames", "9:3"], "--frames '9:3'"),
+                          (["--connect", "127.0.0.1:1"], "no Rerun viewer listening at 127.0.0.1:1"),
+                          (["--model", str(tmp_path / "none.onnx")], "none.onnx: no such file")):
+        res = CliRunner().invoke(cli, ["run", kitchen, "--detectors", "motion", *args])
+        assert isinstance(res.exception, SemmapError) and message in str(res.exception), (args, res.output)
+    res = CliRunner().invoke(cli, ["run", str(tmp_path / "missing")])
+    assert isinstance(res.exception, SemmapError) and "missing" in str(res.exception)

@@ -10,7 +10,7 @@ import pytest
 from semmap_core.classes import MOVING_OBJECT, NUM_CLASSES, class_id
 from semmap_core.config import PipelineConfig, SemanticsConfig
 from semmap_core.frame import Detection, Frame, Intrinsics
-from semmap_core.semantics import (OverSegmentationMerger, class_similarity, detection_distribution,
+from semmap_core.semantics import (FORGET_STEPS, OverSegmentationMerger, class_similarity, detection_distribution,
                                    fuse_class_probs, merge_class_probs, semantic_state_bytes, top_classes)
 
 CHAIR, BENCH, TV, LAPTOP = (class_id(n) for n in ("chair", "bench", "tv", "laptop"))
@@ -288,7 +288,10 @@ def test_merger_forgets_deleted_objects_and_deep_copies():
     run(m, [seat, back], [det(CHAIR, 0.9, box_of(seat, back))], 5)
     snap = copy.deepcopy(m)
     assert m.counts == {(1, 2): 5}
-    m.step([seat], [], frame())
+    for _ in range(FORGET_STEPS):  # back out of view for a while: the count is kept
+        m.step([seat], [], frame())
+    assert m.counts == {(1, 2): 5}
+    m.step([seat], [], frame())  # ... and forgotten once the object has been absent too long
     assert m.counts == {} and snap.counts == {(1, 2): 5}
 
 

@@ -202,6 +202,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--every", type=int, default=2, help="score the detector every n-th frame")
     ap.add_argument("--speed", action="store_true", help="print the speed figures instead")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override, e.g. --set layers.grid.sources=segments (value parsed as JSON if it can be)")
@@ -219,7 +220,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{f.name:40s} {f.value:8.2f} {f.unit}  {f.note}")
         return
     for s in a.seeds:
-        print(json.dumps(quality(s, a.frames, cfg=cfg), indent=1))
+        print(json.dumps(quality(s, a.frames, every=a.every, cfg=cfg), indent=1))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from semmap_core.errors import SemmapError
 
 log = logging.getLogger("semmap.run")
 DEMO_RECORDING = "sim://office"
+FOOTER_MAX_FRAMES = 30_000  # about 17 min at 30 Hz: ~300 MB of .rrd-footer bookkeeping at most
 
 
 def default_detectors(uri: str) -> str:
@@ -88,8 +89,16 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     viewer = None
     try:
         pipeline = Pipeline(cfg, build_detectors(names, cfg))
+        n_frames = len(source)
+        # The .rrd footer costs memory per chunk until the file closes (see Viewer): left out
+        # for live cameras and very long recordings, where memory must stay flat.
+        footer = not (getattr(source, "is_live", False) or n_frames == 0 or n_frames > FOOTER_MAX_FRAMES)
         viewer = Viewer(save=str(opts.save) if opts.save else None, serve=opts.serve, spawn=opts.spawn,
-                        connect=opts.connect, web_port=opts.web_port, grpc_port=opts.grpc_port)
+                        connect=opts.connect, web_port=opts.web_port, grpc_port=opts.grpc_port,
+                        write_footer=footer)
+        if opts.save and not footer and not opts.quiet:
+            console.print(f"{opts.save}: written without a footer (live or > {FOOTER_MAX_FRAMES} frames) to keep "
+                          f"memory flat; `rerun rrd optimize` adds one", style="dim", highlight=False)
         logger = RerunLogger(viewer.rec, images=opts.images) if viewer.enabled else None
         if viewer.url:
             console.print(f"[bold]web viewer:[/] {viewer.url}", highlight=False, soft_wrap=True)
