@@ -114,7 +114,7 @@ class RerunLogger:
 
     ``images``: log colour and depth (off for light-weight recordings). ``jpeg_quality`` of the
     colour image. Depth is logged as a 16-bit PNG in millimetres, lossless at the sensors'
-    resolution and about 5x smaller than raw float32.
+    resolution and 3-10x smaller than raw float32 (noisy simulated depth compresses least).
     """
 
     def __init__(self, rec: rr.RecordingStream, *, images: bool = True, jpeg_quality: int = 80,
@@ -132,17 +132,17 @@ class RerunLogger:
 
     # ---- static ----------------------------------------------------------------------------
     def log_static(self) -> None:
-        """The class annotation context and series styles: once, as static data."""
-        rec = self.rec
-        rec.log("world", annotation_context(), static=True)
-        rec.log(CAMERA_PATH, rr.LineStrips3D([], colors=[CAMERA_PATH_COLOR]), static=True)
+        """The class annotation context (COCO + semmap classes): once, as static data."""
+        self.rec.log("world", annotation_context(), static=True)
         self._static_done = True
 
     # ---- time ------------------------------------------------------------------------------
-    def set_time(self, frame: int, time_s: float) -> None:
+    def set_time(self, frame: int, time_s: float | None) -> None:
         self.rec.set_time("frame", sequence=int(frame))
         # Recording time: seconds since the start for files and the simulator; an absolute Unix
         # time (RealSense devices stamp frames so) shows as a date instead of 56 years.
+        if time_s is None:
+            return  # unknown (a message about a frame never read): the frame index only
         if time_s > 1e8:
             self.rec.set_time("time", timestamp=float(time_s))
         else:
@@ -152,7 +152,7 @@ class RerunLogger:
              time_s: float | None = None, entity: str | None = None) -> None:
         """A text-log line (warnings, dropped frames, config changes) at the given frame."""
         if frame is not None:
-            self.set_time(frame, time_s if time_s is not None else 0.0)
+            self.set_time(frame, time_s)
         self.rec.log(entity or (WARNINGS if level in ("WARN", "ERROR") else EVENTS),
                      rr.TextLog(message, level=level))
 
@@ -224,7 +224,9 @@ class RerunLogger:
             self.rec.log(RGB, rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
         if self.depth:
             mm = np.clip(np.rint(np.nan_to_num(f.depth) * 1000.0), 0, 65535).astype(np.uint16)
-            ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            # zlib's RLE strategy: on Kinect depth 7 ms and 106 KB against 10 ms and 120 KB at level 1.
+            ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                                                cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
             if ok:
                 self.rec.log(DEPTH, rr.EncodedDepthImage(blob=png.tobytes(), media_type="image/png",
                                                          meter=1000.0))

@@ -1,12 +1,12 @@
-"""Moves frames source -> pipeline -> sinks, in three threads with bounded queues.
+"""Moves frames source -> detectors -> pipeline -> sinks, in four threads with bounded queues.
 
-    reader thread ──frames──▶ pipeline thread ──results──▶ sink thread (Rerun logger, callbacks)
+    reader ──frames──▶ detector stage ──+detections──▶ pipeline ──results──▶ sinks (Rerun logger, ...)
 
-- The reader decodes (or renders, or receives) the next frames while the pipeline works on the
-  current one; the sink thread encodes and logs the previous result meanwhile. Inside the
-  pipeline, the detectors run in parallel threads (``DetectorSet``). Every queue is bounded, so
-  memory stays flat however long the recording is, and a slow sink slows the pipeline down
-  instead of piling up results.
+- The reader decodes (or renders, or receives) the next frames while the detector stage runs
+  the detectors (each in its own thread, ``DetectorSet``) on frame i+1 and the pipeline thread
+  fuses, tracks, segments and maps frame i; the sink thread encodes and logs the previous result
+  meanwhile. Every queue is bounded, so memory stays flat however long the recording is, and a
+  slow sink slows the pipeline down instead of piling up results.
 - Live cameras and ``realtime`` playback do not queue frames: the reader keeps only the newest
   frame in a one-slot mailbox and counts the ones the pipeline was too slow to take (dropped).
 - The pipeline thread reads ONE config snapshot per frame from a thread-safe store
@@ -296,10 +296,10 @@ class Runner:
 
     def __init__(self, source: Any, pipeline: PipelineLike, *, reopen: Callable[[], Any] | None = None,
                  frames: FrameRange | None = None, sinks: list[Callable[[FrameResult], None]] | None = None,
-                 text_sink: Callable[[str, str, int, float], None] | None = None,
+                 text_sink: Callable[[str, str, int, float | None], None] | None = None,
                  store: Any = None, playback: Any = None, realtime: bool = False, speed: float = 1.0,
                  snapshot_every: int = 10, max_snapshots: int = 100, cache_frames: int = 60,
-                 hold_at_end: bool = False, queue_depth: int = 4, overlap_detection: bool = True):
+                 hold_at_end: bool = False, queue_depth: int = 4, overlap_detection: bool | None = None):
         self.source = source
         self._reopen = reopen
         self._source_used = False
@@ -329,7 +329,9 @@ class Runner:
         # With overlap, the runner runs the pipeline's detectors in their own stage thread and
         # hands the detections to ``Pipeline.process(frame, detections)``; it then also applies
         # config changes to the detectors (from the same per-frame snapshot as the pipeline).
-        self._overlap = overlap_detection
+        # Overlap is off by default under a playback controller (live tuning): detection running
+        # one frame ahead would see a change one frame late, and the user asked for "the next frame".
+        self._overlap = overlap_detection if overlap_detection is not None else playback is None
         self._detset: Any = None
         self._det_snap = store.snapshot() if store is not None else None
 
@@ -429,7 +431,7 @@ class Runner:
                 det.set_config(after)
 
     # ---- the pipeline thread ---------------------------------------------------------------
-    def _emit_text(self, message: str, level: str, frame: int, t: float) -> None:
+    def _emit_text(self, message: str, level: str, frame: int, t: float | None) -> None:
         self._put_result(("text", message, level, frame, t))
 
     def _put_result(self, item: Any) -> None:
@@ -467,7 +469,7 @@ class Runner:
             self._snapshots.drop_after(start)
             if self.store is not None:  # restore brought the snapshot's config back: re-run with today's
                 self.pipeline.set_config(self.store.snapshot()[1])
-        self._emit_text(f"replay from frame {start} (asked {n})", "INFO", start, 0.0)
+        self._emit_text(f"replay from frame {start} (asked {n})", "INFO", start, None)
         self._start_reader(start)
         return start
 
@@ -502,7 +504,7 @@ class Runner:
                 for s in self._trailing_skips:
                     self.stats.skipped.append(s)
                     self._emit_text(f"skipped frame {s.frame} ({s.path}): {s.reason}", "WARN",
-                                    s.frame, 0.0)
+                                    s.frame, None)
                 if self.playback is not None and self.hold_at_end:
                     at_end = True
                     continue
@@ -576,10 +578,10 @@ class Runner:
                     continue
                 result = item[1]
                 self.stats.add(result)
+                self._update_status(result)
                 for sink in self.sinks:
                     sink(result)
                 self.last_result = result
-                self._update_status(result)
             except BaseException as exc:  # a failing sink stops the run (it would fail every frame)
                 if self._error is None:
                     self._error = exc

@@ -251,9 +251,14 @@ class TuningPanel:
         if self.control is None:
             return
         s = self.control.status
-        stages = " · ".join(f"{k} {v:.1f}" for k, v in s.stage_ms.items())
+        stages = " · ".join(f"{k} {v:.1f}" for k, v in s.stage_ms.items() if "." not in k)
         self.status.content = (f"**frame {s.frame}** · {s.fps:.1f} frames/s · {s.objects} objects"
                                + (" · paused" if self.control.paused else "") + (f"  \nms: {stages}" if stages else ""))
+
+    def attach(self, runner) -> None:
+        """Refresh the panel's status line after each frame (pass as ``execute(on_start=...)``);
+        the runner fills ``control.status`` before it calls its sinks."""
+        runner.sinks.append(lambda _result: self.update_status())
 
     def close(self) -> None:
         self.server.stop()

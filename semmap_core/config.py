@@ -81,8 +81,8 @@ class MotionConfig(Section):
     ransac_threshold: float = param(1.0, "RANSAC reprojection threshold of the homography", ge=0.1, le=20.0,
                                     unit="px", step=0.1)
     homography_method: Literal["usac", "ransac"] = Field(
-        "usac", description="Robust homography fit: OpenCV's USAC (LO-RANSAC: more inliers, faster) or the "
-                            "reference's plain RANSAC")
+        "usac", description="Robust homography fit: OpenCV's USAC_FAST (LO-RANSAC: more inliers, far faster) "
+                            "or the reference's plain RANSAC")
     block_size: int = param(4, "Side of the square pixel blocks of the background model", ge=1, le=32,
                             unit="px", step=1, rebuild=True)
     match_threshold: float = param(2.0, "A block matches a model when (mean - mu)^2 < this x sigma^2",

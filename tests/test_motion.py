@@ -154,8 +154,8 @@ def test_false_alarms_on_static_kitchen(shared):
     """7-Scenes frames 0-149: a static kitchen, a hand-held moving camera.
 
     Measured with the defaults (see the report and ``semmap bench detectors``): 59 % of frames
-    have at least one motion box, 2.0 boxes per frame, boxes cover 3.3 % of the image on average
-    (frames 0-399: 70 %, 1.4, 1.8 %). A homography cannot align a close-range 3D scene (parallax),
+    have at least one motion box, 2.1 boxes per frame, boxes cover 3.4 % of the image on average
+    (frames 0-399: 69 %, 1.35, 1.8 %). A homography cannot align a close-range 3D scene (parallax),
     so some false alarms are inherent to the method, as the paper notes; the bound guards against
     regressions such as a drifting exposure compensation, which covered 10 % and more.
     """

@@ -230,3 +230,13 @@ def test_real_kitchen_frame(shared):
     assert box[0] <= uv[0, 0] <= box[2] and box[1] <= uv[0, 1] <= box[3] and 0.3 < z[0] < 5.0
     assert np.all(s.box_min <= s.center + 1e-6) and np.all(s.center <= s.box_max + 1e-6)
     assert np.all(np.diff(s.points, axis=0).any(axis=1))  # voxel centroids, no duplicates
+
+
+def test_core_stages_benchmark_runs_quick(shared):
+    from semmap_app.benchmarks import run_area
+
+    figs = {f.name: f for f in run_area("core_stages", quick=True)}
+    ratio = figs["segmentation speed-up vs Open3D (ratio of medians)"]
+    assert np.isfinite(ratio.value) and ratio.value > 0
+    assert figs["sort update_arrays per frame (first pass) median"].value > 0
+    assert "7-Scenes" in figs["segmentation voxel+cluster per box (ours, PCL semantics) median"].note

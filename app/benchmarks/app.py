@@ -70,18 +70,29 @@ def _fps_figures(quick: bool) -> list[Figure]:
     if not kitchen.is_dir() or model is None:
         return [Figure(AREA, "run 7-Scenes fps", float("nan"), "frames/s", "skipped: 7-Scenes or YOLOX model not found")]
     n = 10 if quick else 120
-    figs, fps = [], {}
+    rounds = 1 if quick else 2  # variants alternate, best of the rounds: machine-load swings hit all alike
+    variants = (("no sink", False, True), ("--save", True, True), ("no sink, detection not overlapped", False, False))
+    best: dict[str, tuple[float, object]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, save in (("no sink", None), ("--save", Path(tmp) / "bench.rrd")):
-            out = execute(RunOptions(str(kitchen), model=model, frames=f"0:{n}", save=save, quiet=True))
-            fps[label] = out.stats.fps
-            med = out.summary["stage_ms"]
-            note = (f"{out.stats.frames} frames, yolox+motion+map, detection overlapped with mapping; per frame "
-                    f"median ms: detect {med['detect']['median']:.0f}, segmentation {med['segmentation']['median']:.0f}, "
-                    f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}")
-            figs.append(Figure(AREA, f"run 7-Scenes fps ({label})", fps[label], "frames/s", note))
+        for _ in range(rounds):
+            for label, save, overlap in variants:
+                out = execute(RunOptions(str(kitchen), model=model, frames=f"0:{n}", quiet=True,
+                                         save=Path(tmp) / "bench.rrd" if save else None),
+                              runner_options={"overlap_detection": overlap})
+                if label not in best or out.stats.fps > best[label][0]:
+                    best[label] = (out.stats.fps, out)
+    figs, fps = [], {}
+    for label, (value, out) in best.items():
+        fps[label] = value
+        med = out.summary["stage_ms"]
+        note = (f"{out.stats.frames} frames, yolox+motion+map, best of {rounds}; per frame median ms: detect "
+                f"{med['detect']['median']:.0f}, segmentation {med['segmentation']['median']:.0f}, "
+                f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}")
+        figs.append(Figure(AREA, f"run 7-Scenes fps ({label})", value, "frames/s", note))
     figs.append(Figure(AREA, "run 7-Scenes fps ratio --save / no sink", fps["--save"] / fps["no sink"], "x",
-                       "same run, same frames"))
+                       "same frames"))
+    figs.append(Figure(AREA, "run 7-Scenes fps ratio overlapped / sequential detection",
+                       fps["no sink"] / fps["no sink, detection not overlapped"], "x", "same frames, no sink"))
     return figs
 
 

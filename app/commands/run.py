@@ -107,7 +107,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
                           style="dim")
         sinks = [logger.log] if logger else []
 
-        def text(message: str, level: str, frame: int, t: float) -> None:
+        def text(message: str, level: str, frame: int, t: float | None) -> None:
             if level in ("WARN", "ERROR"):
                 log.warning(message)
             if logger:
@@ -230,6 +230,7 @@ def _finish(outcome: RunOutcome) -> None:
 
 
 _SINKS = "Viewer sinks"
+_TUNING = "Live tuning"
 
 
 @cli.command(rich_help_panel="Map")
@@ -250,13 +251,33 @@ def run(
     realtime: bool = typer.Option(False, "--realtime", help="Play at recording speed; drop frames (keeping the newest) when behind"),
     images: bool = typer.Option(True, "--images/--no-images", help="Log colour and depth images to Rerun"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
+    tune: bool = typer.Option(False, "--tune", help="Serve the viser tuning panel on 127.0.0.1 (URL printed); "
+                              "the run then waits at the end for replays until Ctrl-C", rich_help_panel=_TUNING),
+    port: int = typer.Option(8080, "--port", min=0, max=65535, help="Port of the tuning panel (0: a free one)",
+                             rich_help_panel=_TUNING),
+    tuned_config: Path = typer.Option(Path("semmap-tuned.toml"), "--tuned-config",
+                                      help="Default file the panel saves parameters to", rich_help_panel=_TUNING),
 ) -> None:
     """Run detectors, fusion, tracking, segmentation and the object map on a recording, streaming every stage to Rerun."""
     console = Console()
     opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
                       realtime, images, web_port, quiet=quiet)
     _sink_default(opts, console, demo=False)
-    _finish(execute(opts, console=console))
+    if not tune:
+        _finish(execute(opts, console=console))
+        return
+    from semmap_app.param_store import ParamStore
+    from semmap_app.playback import PlaybackControl
+    from semmap_app.tuning_panel import TuningPanel
+
+    store, control = ParamStore(load_config(opts)), PlaybackControl(realtime=realtime)
+    panel = TuningPanel(store, control, port=port, save_path=tuned_config)
+    console.print(f"[bold]tuning panel:[/] {panel.url}", highlight=False)
+    try:
+        _finish(execute(opts, console=console, store=store, playback=control, hold_at_end=True,
+                        on_start=panel.attach))
+    finally:
+        panel.close()
 
 
 @cli.command(rich_help_panel="Map")

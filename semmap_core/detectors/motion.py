@@ -27,9 +27,10 @@ state agrees to float rounding. Places where this module differs from the refere
 2. Tracked points: the reference tracks ``(W/32)*(H/24)`` points of which only
    ``(W/32-1)*(H/24-1)`` are grid points (the rest are stale entries of its buffer); we track
    exactly the grid points, at the same positions (cell centres of a 32x24 grid).
-3. Homography fit: OpenCV's USAC (LO-RANSAC) by default instead of plain RANSAC, same 1 px
-   threshold: on 7-Scenes it finds more inliers (54 % vs 47 % on a sample pair) in about half
-   the time; ``homography_method = "ransac"`` restores the reference. Like the reference, fewer
+3. Homography fit: OpenCV's USAC (``USAC_FAST``, a LO-RANSAC) by default instead of plain
+   RANSAC, same 1 px threshold: on 7-Scenes frames 60-99 it leaves 49 % of the tracks within
+   1 px against RANSAC's 45 %, in 0.6 ms instead of 8.7 ms of CPU per frame pair;
+   ``homography_method = "ransac"`` restores the reference. Like the reference, fewer
    than 10 tracked points give the identity and a failed fit keeps the previous homography.
 4. Vectorised over blocks (numpy + OpenCV, float32 state like the reference). C++ promotes
    ``pow(float, int)`` to double; a float32 square is the same correctly rounded value, so only
@@ -49,9 +50,9 @@ state agrees to float rounding. Places where this module differs from the refere
 8. Boxes: the reference stops at the mask. We open the mask (``open_px`` = 2: removes the thin
    lines of misaligned edges and the speckle that otherwise chains separate movers into one
    box), optionally close it (``close_px``, off by default: closing merged nearby people), then
-   take 8-connected components. "Enclosing more than 1000 pixels" (paper, section 5) is read as
-   the box area w*h > min_area. The score is the fraction of foreground pixels in the box
-   (the reference has no confidence; fusion weights boxes by score).
+   take the boxes of 8-connected blobs (outer contours). "Enclosing more than 1000 pixels"
+   (paper, section 5) is read as the box area w*h > min_area. The score is the fraction of
+   foreground pixels in the box (the reference has no confidence; fusion weights boxes by score).
 """
 from __future__ import annotations
 
@@ -244,7 +245,7 @@ class GridKLT:
         if self.tracked < c.min_points:
             self.H = np.eye(3)  # too few tracks: assume no motion (as the reference)
             return self.H
-        method = cv2.USAC_DEFAULT if c.homography_method == "usac" else cv2.RANSAC
+        method = cv2.USAC_FAST if c.homography_method == "usac" else cv2.RANSAC
         H, _inl = cv2.findHomography(nxt[ok], self.grid[ok], method, float(c.ransac_threshold))
         if H is not None and np.all(np.isfinite(H)):
             self.H = H
@@ -349,8 +350,8 @@ class MotionDetector(Detector):
 
 
 def boxes_from_mask(mask: np.ndarray, cfg: MotionConfig) -> list[Detection]:
-    """Connected components of the foreground mask -> "moving object" boxes above min_area."""
-    if not mask.any():
+    """8-connected foreground blobs -> "moving object" boxes larger than min_area."""
+    if not cv2.countNonZero(mask):
         return []
     work = mask
     # Opening first removes thin lines and speckles (edges a homography cannot align, sensor
@@ -360,16 +361,18 @@ def boxes_from_mask(mask: np.ndarray, cfg: MotionConfig) -> list[Detection]:
         if radius > 0:
             kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius + 1, 2 * radius + 1))
             work = cv2.morphologyEx(work, op, kernel)
-    n, _labels, stats, _c = cv2.connectedComponentsWithStats(work, connectivity=8)
-    fg = mask > 0
+    # Outer contours give the 8-connected components' boxes ten times faster than a labelling
+    # (a blob inside another's hole gets no box of its own: it lies inside that box anyway).
+    contours, _ = cv2.findContours(work, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     out = []
-    for i in range(1, n):
-        x, y, w, h, _area = (int(v) for v in stats[i])
+    for cnt in contours:
+        x, y, w, h = cv2.boundingRect(cnt)
         if w * h <= cfg.min_area:
             continue
-        fill = float(fg[y:y + h, x:x + w].mean())
+        fill = cv2.countNonZero(mask[y:y + h, x:x + w]) / float(w * h)
         out.append(Detection(box=np.array([x, y, x + w, y + h], dtype=np.float64), score=fill,
                              class_id=classes.MOVING_OBJECT, source="motion", dynamic=True))
+    out.sort(key=lambda d: (d.box[1], d.box[0]))  # stable, image order
     return out
 
 

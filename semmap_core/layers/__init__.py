@@ -131,7 +131,8 @@ class MapLayers:
 
     def _add_range_scan(self, result: Any, T: np.ndarray) -> None:
         """The labelled range-scan cones of the warehouse detector (paper: "range scan
-        annotation"), with a YOLOX class where a YOLOX box covers the segment's ROI."""
+        annotation"), with the class of an appearance detector's box (``appearance_sources``)
+        where one covers the segment's ROI; the others only if ``unconfirmed_weight`` > 0."""
         from ..detectors.warehouse import WarehouseDetection, fuse_appearance
 
         geo = [d for d in result.detections.get("warehouse", []) if isinstance(d, WarehouseDetection)]
