@@ -271,6 +271,19 @@ class SegmentationConfig(Section):
                              ge=0.1, le=50.0, unit="m", step=0.1)
     center_window: float = param(0.1, "Window around the 2D box centre, as a fraction of the box size, "
                                       "whose points give the box's 3D centre", ge=0.01, le=1.0, step=0.01)
+    ground_removal: bool = Field(True, description="Remove the supporting (floor) plane, fitted once per frame by "
+                                                   "RANSAC, from every box before clustering (not in the paper: floor "
+                                                   "pixels in a box link to the legs and win eq. 1 on size)")
+    ground_axis: Literal["camera", "+x", "-x", "+y", "-y", "+z", "-z"] = Field(
+        "camera", description="Which way is up for the floor plane: 'camera' = the camera's image-up axis (any world "
+                              "frame; the camera must be roughly upright), or the world axis that points up when the "
+                              "recording's world frame is gravity-aligned (simulator: +z)")
+    ground_max_tilt: float = param(35.0, "Largest angle between the floor plane's normal and the up direction",
+                                   ge=0.0, le=90.0, unit="deg", step=1.0)
+    ground_distance: float = param(0.04, "Floor plane inlier distance; points this close to the floor (or below) "
+                                         "are removed", ge=0.001, le=0.5, unit="m", step=0.005)
+    ground_min_fraction: float = param(0.05, "Smallest fraction of the frame's depth samples on the floor plane for "
+                                             "it to be used", ge=0.0, le=1.0, step=0.01)
 
 
 class AssociationConfig(Section):

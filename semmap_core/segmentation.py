@@ -167,6 +167,59 @@ def euclidean_clusters(points: np.ndarray, tolerance: float, min_size: int = 1,
     return _order_clusters(_cluster_labels(pts, tolerance), min_size, max_size)
 
 
+# ---- supporting plane ---------------------------------------------------------------------------
+def _axis_vector(name: str) -> np.ndarray:
+    v = np.zeros(3)
+    v["xyz".index(name[1])] = 1.0 if name[0] == "+" else -1.0
+    return v
+
+
+def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, distance: float,
+                     min_fraction: float, iterations: int = 96, seed: int = 0) -> tuple[np.ndarray, float] | None:
+    """The supporting (ground) plane among ``points`` (N, 3), camera frame: ``(n, c)`` with unit
+    normal ``n`` pointing *down* (n . down > 0) and offset c, so that n . p - c is a point's height
+    *below* the plane (points above it have n . p < c), or None when no such plane has the support.
+
+    RANSAC over plane hypotheses whose normal is within ``max_tilt_deg`` of ``down``; a hypothesis'
+    support is its inliers within ``distance``. The floor is not always the best-supported
+    horizontal plane (a table top seen from close by can hold more pixels), but it is the *lowest*
+    one: among the hypotheses with at least a quarter of the best support (and ``min_fraction`` of
+    the points) the lowest is taken, then refitted to its inliers by least squares."""
+    n_pts = len(points)
+    if n_pts < 20:
+        return None
+    rng = np.random.default_rng(seed)
+    P = np.asarray(points, dtype=np.float64)
+    tri = P[rng.integers(0, n_pts, size=(iterations, 3))]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-9
+    nrm, tri = nrm[ok] / ln[ok, None], tri[ok]
+    nrm *= np.sign(nrm @ down)[:, None]
+    ok = nrm @ down >= np.cos(np.radians(max_tilt_deg))
+    if not ok.any():
+        return None
+    nrm, tri = nrm[ok], tri[ok]
+    c = (nrm * tri[:, 0]).sum(axis=1)
+    support = (np.abs(P @ nrm.T - c) < distance).sum(axis=0)
+    good = (support >= 0.25 * support.max()) & (support >= min_fraction * n_pts)
+    if not good.any():
+        return None
+    k = np.flatnonzero(good)[np.argmax(c[good])]  # the lowest well-supported plane
+    n, off = nrm[k], c[k]
+    for _ in range(2):  # least-squares refit to the inliers (normal = least-variance direction)
+        inl = P[np.abs(P @ n - off) < distance]
+        if len(inl) < 3:
+            return None
+        mu = inl.mean(axis=0)
+        n2 = np.linalg.svd(inl - mu, full_matrices=False)[2][2]
+        n2 = n2 * np.sign(n2 @ down)
+        if n2 @ down < np.cos(np.radians(max_tilt_deg)):
+            break
+        n, off = n2, float(n2 @ mu)
+    return n, float(off)
+
+
 # ---- the stage ----------------------------------------------------------------------------------
 class Segmenter:
     """Turns 2D detections into camera-frame 3D segments (``cfg`` is a ``SegmentationConfig``).
@@ -197,20 +250,65 @@ class Segmenter:
     def __init__(self, cfg) -> None:
         self.cfg = cfg
         self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
+        self.ground: tuple[np.ndarray, float] | None = None  # the last call's supporting plane
 
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
         self.dropped = []
         out = []
+        self.ground = self.ground_plane(frame) if dets else None
         for det in dets:
-            seg = self.segment_one(frame, det)
+            seg = self.segment_one(frame, det, self.ground)
             if isinstance(seg, str):
                 self.dropped.append((det, seg))
             else:
                 out.append(seg)
         return out
 
-    def segment_one(self, frame: Frame, det: Detection) -> Segment | str:
-        """The segment of one detection, or a string saying why there is none."""
+    def ground_plane(self, frame: Frame) -> tuple[np.ndarray, float] | None:
+        """The frame's supporting plane (camera frame, see ``fit_ground_plane``) or None.
+
+        Why (not in the paper): a box around a table, chair or plant holds floor pixels, and at the
+        paper's 0.1 m tolerance the floor links to the legs into one large cluster that wins eq. 1
+        on size (in the simulator single segments sat 0.31 m, median, from the true box centre;
+        many map objects were 2-4 m chunks of floor). The floor is one plane across the whole
+        image, so it is found once per frame on a sparse grid of the depth image and its points
+        are removed from every box before clustering.
+        Which way is down: a recording's world frame is arbitrary (z-up, y-up, or the first camera
+        pose), so by default (``ground_axis`` "camera") down is the camera's image-down axis (+y of
+        the optical frame) and the plane's normal may tilt ``ground_max_tilt`` from it (a hand-held
+        or robot camera is roughly upright, pitched down to look at the floor); when the world
+        frame's up axis is known (the simulator: "+z") down comes from the pose instead, which
+        also holds for a camera rolled or pitched steeply."""
+        cfg = self.cfg
+        if not cfg.ground_removal:
+            return None
+        if cfg.ground_axis == "camera" or frame.world_from_camera is None:
+            down = np.array([0.0, 1.0, 0.0])
+        else:
+            R = np.asarray(frame.world_from_camera, dtype=float)[:3, :3]
+            down = -(R.T @ _axis_vector(cfg.ground_axis))
+            if not np.all(np.isfinite(down)) or np.linalg.norm(down) < 0.5:
+                down = np.array([0.0, 1.0, 0.0])
+            down /= np.linalg.norm(down)
+        depth = frame.depth
+        h, w = depth.shape[:2]
+        step = max(1, int(np.sqrt(h * w / 2500.0)))  # ~2,500 samples whatever the resolution
+        vv, uu = np.mgrid[step // 2:h:step, step // 2:w:step]
+        z = depth[vv, uu].astype(np.float64)
+        ok = np.isfinite(z) & (z > 0) & (z <= cfg.max_range)
+        if ok.sum() < 20:
+            return None
+        intr = frame.intrinsics
+        z, uu, vv = z[ok], uu[ok], vv[ok]
+        pts = np.stack([(uu - intr.cx) / intr.fx * z, (vv - intr.cy) / intr.fy * z, z], axis=1)
+        return fit_ground_plane(pts, down, cfg.ground_max_tilt, cfg.ground_distance, cfg.ground_min_fraction,
+                                seed=int(frame.index) & 0xFFFF)
+
+    def segment_one(self, frame: Frame, det: Detection,
+                    ground: tuple[np.ndarray, float] | None = None) -> Segment | str:
+        """The segment of one detection, or a string saying why there is none. ``ground`` (from
+        ``ground_plane``): points within ``ground_distance`` of that plane, or below it, are
+        removed before clustering."""
         cfg = self.cfg
         box = np.asarray(det.box, dtype=float)
         if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
@@ -229,6 +327,14 @@ class Segmenter:
             if cols.shape[1] == 0:
                 return f"no valid depth within max_range ({r} m) in the box"
             pts = cols.T
+        if ground is not None:
+            n, off = ground
+            above = n @ cols < off - self.cfg.ground_distance
+            if not above.all():
+                if not above.any():
+                    return "only supporting-plane points in the box"
+                cols = np.compress(above, cols, axis=1)
+                pts = cols.T
         cent, counts, run_voxel, run_len = _voxelize_cols(cols, cfg.voxel_size)
         clusters = _order_clusters(_cluster_labels(cent, cfg.cluster_tolerance),
                                    cfg.min_cluster_size, cfg.max_cluster_size)
@@ -284,4 +390,4 @@ def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:
     return Segmenter(cfg).segment(frame, dets)
 
 
-__all__ = ["voxel_downsample", "euclidean_clusters", "Segmenter", "segment"]
+__all__ = ["voxel_downsample", "euclidean_clusters", "fit_ground_plane", "Segmenter", "segment"]

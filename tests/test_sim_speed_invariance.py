@@ -89,3 +89,27 @@ def test_fast_renderer_matches_where_rays_miss():
         for i in (30, 300, 650):
             _, depth, inst, _ = _assert_same(r, scene, i, 3)
         assert (depth == 0).mean() > 0.05 and (inst > 0).any()
+
+
+def test_moving_object_rectangles_lose_no_hit(monkeypatch):
+    """Rays outside the projected (near-clipped) boxes of the moving objects are not cast against
+    them; casting every ray instead must give the same frames, also while a person passes beside
+    or behind the camera (the clipped case)."""
+    import semmap_core.sim.render as render
+
+    clipped = []
+    real_clip = render._clip_near
+    monkeypatch.setattr(render, "_clip_near", lambda pc, near: clipped.append(1) or real_clip(pc, near))
+    sim = Simulator("office", seed=0, frames=900, width=96, height=72)
+    everything = Renderer(sim.scene, sim.intrinsics, 0)
+    everything._mark_rect = lambda mask, pc: mask.fill(True)  # every ray a candidate
+    persons = {o.id for o in sim.scene.objects if o.dynamic}
+    seen = 0
+    for i in range(0, 900, 6):
+        t, T = i / FPS, sim.pose(i)
+        a = sim.renderer.render(T, t, np.random.default_rng(i))
+        b = everything.render(T, t, np.random.default_rng(i))
+        for x, y in zip(a, b):
+            assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), i
+        seen += bool(persons & set(np.unique(a[2]).tolist()))
+    assert clipped and seen >= 10

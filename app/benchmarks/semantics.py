@@ -10,6 +10,11 @@ one distribution of the same dtype per occupied voxel of the map; occupied voxel
 the distinct ``segmentation.voxel_size`` voxels hit by any valid depth pixel within
 ``segmentation.max_range`` over the whole run (what a per-voxel semantic map would have to
 allocate). Both figures count array data only, not Python object overhead.
+
+``python -m semmap_app.benchmarks.semantics compare [FRAMES] [SEEDS]`` runs the issue-8 quality
+comparison (not part of ``semmap bench``: minutes per seed): with 20 % class confusion in the
+simulated detector on ``sim://office?parts=1``, the classes-equal rule without merging against
+the semantic rule without and with the over-segmentation merge, every map fed the same frames.
 """
 from __future__ import annotations
 
@@ -86,3 +91,56 @@ def run(quick: bool) -> list[Figure]:
         Figure(AREA, "object / voxel semantic memory", 100.0 * m["map_bytes"] / max(m["voxel_bytes"], 1.0), "%",
                "paper 0.004 %"),
     ]
+
+
+COMPARE_KEYS = ("precision", "recall", "duplicates", "parts_merged", "parts_objects", "map_objects", "true_objects")
+VARIANTS = (("equal", False), ("semantic", False), ("semantic", True))
+
+
+def compare(frames: int = 300, seeds: tuple[int, ...] = (1, 2, 3), confusion: float = 0.2) -> list[dict]:
+    """One row per (seed, class rule, merge): the evaluator's summary keys above + map ms/frame."""
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors import build_detectors
+    from semmap_core.evaluation import Evaluator
+    from semmap_core.pipeline import Pipeline
+    from semmap_core.sources import open_source
+
+    rows = []
+    for seed in seeds:
+        cfgs = []
+        for rule, merge in VARIANTS:
+            c = PipelineConfig().with_value("detectors.sim.confusion", confusion).with_value("detectors.sim.seed", seed)
+            cfgs.append(c.with_value("association.class_rule", rule).with_value("semantics.merge_enabled", merge))
+        pipes = [Pipeline(c, build_detectors("sim,sim-motion", c)) for c in cfgs]
+        evs = [Evaluator() for _ in cfgs]
+        map_ms = [0.0] * len(cfgs)
+        src = open_source(f"sim://office?parts=1&seed={seed}&frames={frames}")
+        n = 0
+        try:
+            for frame in src:  # render once, map three times
+                n += 1
+                for k, (pipe, ev) in enumerate(zip(pipes, evs)):
+                    result = pipe.process(frame)
+                    ev.add(result)
+                    map_ms[k] += result.timings_ms.get("map", 0.0)
+        finally:
+            src.close()
+            for pipe in pipes:
+                pipe.close()
+        for (rule, merge), ev, ms in zip(VARIANTS, evs, map_ms):
+            summ = ev.summary()
+            rows.append({"seed": seed, "class_rule": rule, "merge": merge, **{k: summ.get(k) for k in COMPARE_KEYS},
+                         "map_ms_per_frame": ms / max(n, 1)})
+    return rows
+
+
+if __name__ == "__main__":  # pragma: no cover - a measurement tool
+    import json
+    import sys
+
+    if len(sys.argv) < 2 or sys.argv[1] != "compare":
+        raise SystemExit("usage: python -m semmap_app.benchmarks.semantics compare [FRAMES] [SEEDS e.g. 1,2,3]")
+    n_frames = int(sys.argv[2]) if len(sys.argv) > 2 else 300
+    seed_list = tuple(int(x) for x in sys.argv[3].split(",")) if len(sys.argv) > 3 else (1, 2, 3)
+    for row in compare(n_frames, seed_list):
+        print(json.dumps(row), flush=True)

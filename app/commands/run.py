@@ -40,6 +40,8 @@ class RunOptions:
     spawn: bool = False
     connect: str | None = None
     export_map: Path | None = None
+    export_mesh: Path | None = None
+    export_grid: Path | None = None
     realtime: bool = False
     images: bool = True
     web_port: int = 0
@@ -62,6 +64,11 @@ def load_config(opts: RunOptions) -> PipelineConfig:
         if not Path(opts.model).is_file():
             raise SemmapError(f"--model {opts.model}: no such file")
         cfg = cfg.with_value("detectors.yolox.model", str(opts.model))
+    # Exporting a layer needs that layer built.
+    if opts.export_mesh is not None:
+        cfg = cfg.with_value("layers.obstacles.enabled", True)
+    if opts.export_grid is not None:
+        cfg = cfg.with_value("layers.grid.enabled", True)
     return cfg
 
 
@@ -149,6 +156,11 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
                     "recording": str(opts.recording), "detectors": names,
                     "skipped_frames": [vars(s) for s in runner.stats.skipped],
                     "dropped_frames": runner.stats.dropped, "interrupted": runner.stats.interrupted})
+            layers = getattr(pipeline, "layers", None)
+            if opts.export_mesh is not None and layers is not None:
+                layers.export_mesh(opts.export_mesh)
+            if opts.export_grid is not None and layers is not None:
+                layers.export_grid(opts.export_grid)
         summary = make_summary(runner)
         if not opts.quiet:
             print_summary(console, summary, opts)
@@ -248,6 +260,8 @@ def run(
                                           rich_help_panel=_SINKS),
     web_port: int = typer.Option(0, "--web-port", help="Port of the web viewer with --serve (0: a free one)", rich_help_panel=_SINKS),
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Write the final map (and deleted objects) as JSON"),
+    export_mesh: Optional[Path] = typer.Option(None, "--export-mesh", help="Build the dense obstacle layer and write it as a PLY mesh"),
+    export_grid: Optional[Path] = typer.Option(None, "--export-grid", help="Build the semantic grid map and write it as PNG + JSON legend"),
     realtime: bool = typer.Option(False, "--realtime", help="Play at recording speed; drop frames (keeping the newest) when behind"),
     images: bool = typer.Option(True, "--images/--no-images", help="Log colour and depth images to Rerun"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
@@ -261,7 +275,7 @@ def run(
     """Run detectors, fusion, tracking, segmentation and the object map on a recording, streaming every stage to Rerun."""
     console = Console()
     opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
-                      realtime, images, web_port, quiet=quiet)
+                      export_mesh, export_grid, realtime, images, web_port, quiet=quiet)
     _sink_default(opts, console, demo=False)
     if not tune:
         _finish(execute(opts, console=console))

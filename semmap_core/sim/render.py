@@ -2,11 +2,18 @@
 
 The static geometry is one mesh in one raycasting scene built once. Objects that move, appear
 or disappear are put into a small second scene each frame and only the rays inside their
-projected boxes are cast against it; the nearer hit wins.
+projected boxes are cast against it; the nearer hit wins. (One scene for both would need a BVH
+rebuild every frame, and could break exact static/moving ties differently than "static wins".)
 
 Rays are built as K^-1 [u, v, 1] rotated into the world, i.e. with camera-frame z = 1. Open3D
 returns ``t_hit`` in units of the direction's length, so ``t_hit`` is the depth z directly (with
 unit directions, as ``create_rays_pinhole`` gives, it would be the distance along the ray).
+
+Speed: the static ``cast_rays`` (Open3D/Embree, ~35 ms CPU for 640x480) is most of a frame and is
+left exactly as it is; everything around it avoids (N,3) x (3,3) products, fancy indexing and
+fresh full-image temporaries (page faults), and the per-pixel float32 arithmetic is kept
+operation for operation, so the frames are bit-identical to the plain formulas
+(tests/test_sim_speed_invariance.py).
 """
 from __future__ import annotations
 
