@@ -355,6 +355,14 @@ class ObjectMap:
                 touched.discard(oid)
                 dirty.discard(oid)
 
+        if self.cfg.association.merge_duplicates:
+            for keep, drop in self._duplicates(touched):
+                if keep in self._objects and drop in self._objects:
+                    self._merge_duplicate(keep, drop)
+                    touched.add(keep)
+                    touched.discard(drop)
+                    dirty.discard(drop)
+
         sc = self.cfg.semantics
         if sc.merge_enabled:
             # The merger only needs the objects that can show up in this image: those in front of
@@ -408,6 +416,59 @@ class ObjectMap:
         self._remove(drop_id)
         if a.track_id != NO_TRACK:
             self._by_track[a.track_id] = a.id
+        self._grid.move(a.id, a.position)
+        self._touch_view(a)
+
+    def _duplicates(self, touched: set[int]) -> list[tuple[int, int]]:
+        """(keep, drop) pairs of static objects of one class that are one object twice.
+
+        Not in the paper: a detection that does not associate (its segment took in part of a
+        neighbour in this view, so the IoU of sizes or the distance failed, or another detection
+        took the object in this frame) founds a second object on top of the first, and the
+        paper never joins them again. Two static, class-compatible objects are duplicates when
+        each one's centre lies inside the other's box (shrunk by ``duplicate_shrink``): two
+        distinct neighbours (chairs around a table) are side by side, not inside each other.
+        The one with more updates is kept."""
+        a = self.cfg.association
+        f = 0.5 * a.duplicate_shrink
+        out: list[tuple[int, int]] = []
+        gone: set[int] = set()
+        for oid in sorted(touched):
+            o = self._objects.get(oid)
+            if o is None or o.dynamic or oid in gone:
+                continue
+            half = o.size / 2
+            for j in self._grid.query_box(o.position - half, o.position + half):
+                if j == oid or j in gone:
+                    continue
+                p = self._objects[j]
+                if p.dynamic or p.class_id != o.class_id:
+                    continue
+                dp = np.abs(p.position - o.position)
+                if np.all(dp <= f * o.size) and np.all(dp <= f * p.size):
+                    keep, drop = (oid, j) if (o.updates, -oid) >= (p.updates, -j) else (j, oid)
+                    out.append((keep, drop))
+                    gone.add(drop)
+                    if drop == oid:
+                        break
+        return out
+
+    def _merge_duplicate(self, keep_id: int, drop_id: int) -> None:
+        """Merge two views of one static object: voxel evidence summed (the box then comes from
+        the evidence as for any static object) or, with box_rule 'mean', the update-weighted mean."""
+        a, b = self._objects[keep_id], self._objects[drop_id]
+        n, m = a.updates, b.updates
+        pos = (n * a.position + m * b.position) / (n + m)
+        size = (n * a.size + m * b.size) / (n + m)
+        had_view = drop_id in self._views
+        self.merge(keep_id, drop_id)  # ids, class state, tracks, trajectories, evidence counts
+        a.position, a.size = pos, size
+        if self.cfg.association.box_rule == "evidence" and len(a.evidence):
+            box = a.evidence.box(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
+            if box is not None:
+                a.position, a.size = (box[0] + box[1]) / 2, box[1] - box[0]
+        if had_view and a.id not in self._views:
+            self._views[a.id] = self._view(a)
         self._grid.move(a.id, a.position)
         self._touch_view(a)
 

@@ -40,4 +40,7 @@ def test_semantic_rule_removes_confusion_duplicates():
     eq, sem = evs["equal"].summary(), evs["semantic"].summary()
     assert eq["duplicates"] > 0  # the confusion does produce duplicates under the old rule
     assert sem["duplicates"] < eq["duplicates"], (eq, sem)
-    assert sem["precision"] >= eq["precision"] and sem["recall"] >= eq["recall"] - 0.05, (eq, sem)
+    assert sem["precision"] >= eq["precision"], (eq, sem)
+    # Joining confusable classes may cost a true object that sits right next to a confusable one
+    # (a bench by a chair); over ~11 true objects allow one, not more.
+    assert sem["recall"] >= eq["recall"] - 1.0 / max(eq["true_objects"], 1) - 1e-9, (eq, sem)

@@ -32,10 +32,10 @@ GRAZING_COS = 0.1  # surfaces seen this obliquely return no depth (as on real se
 HOLE_RATE = 0.01  # random invalid pixels
 LIGHT = np.array([0.3, 0.5, 1.0]) / np.linalg.norm([0.3, 0.5, 1.0])
 POOL_PAD = 48
-# Floor shade factor 0.82 + 0.18 checker for checker = 0, 1 (float32, as the per-pixel formula gives).
 CAMERA_MARGIN = 0.05  # m; a moving object this close to the camera makes every ray a candidate
 _UNIT_CORNERS = np.array([[x, y, q] for x in (0, 1) for y in (0, 1) for q in (0, 1)], dtype=float)
 _BOX_EDGES = [(i, i | b) for i in range(8) for b in (1, 2, 4) if not i & b]  # corners differing in one axis
+# Floor shade factor 0.82 + 0.18 checker for checker = 0, 1 (float32, as the per-pixel formula gives).
 _CHECKER = np.float32(0.82) + np.float32(0.18) * np.array([0.0, 1.0], np.float32)
 
 
