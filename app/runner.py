@@ -155,7 +155,30 @@ class _Snapshots:
             del self._snaps[k]
 
 
-class _Reader:
+class _Stage:
+    """A thread feeding a bounded queue; ``_put`` gives up when the stage is stopped."""
+
+    _q: queue.Queue
+    _stop: threading.Event
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def get(self, timeout: float) -> Any:
+        """The next item, _END, or None on timeout."""
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+class _Reader(_Stage):
     """The reader thread: frames (with the skip records since the previous one) into a bounded
     queue, or into a one-slot mailbox that keeps the newest frame (``latest=True``)."""
 
@@ -173,15 +196,6 @@ class _Reader:
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="semmap-reader", daemon=True)
         self._thread.start()
-
-    def _put(self, item: Any) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
 
     def _run(self) -> None:
         t_wall0 = t_rec0 = None
@@ -210,20 +224,13 @@ class _Reader:
             self.error = exc
         self._put(_END)
 
-    def get(self, timeout: float) -> Any:
-        """The next (frame, skips), _END, or None on timeout."""
-        try:
-            return self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
-
     def stop(self) -> None:
         self._stop.set()
         # The thread checks the flag between frames; a frame being decoded finishes first.
         self._thread.join(timeout=10.0)
 
 
-class _DetectStage:
+class _DetectStage(_Stage):
     """The detector thread between the reader and the pipeline: detects on frame i+1 while the
     pipeline thread segments and maps frame i. Same interface as ``_Reader``; items gain a
     third element, ``work(frame)``'s result."""
@@ -245,15 +252,6 @@ class _DetectStage:
     def error(self) -> BaseException | None:
         return self._error or self.upstream.error
 
-    def _put(self, item: Any) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
@@ -268,12 +266,6 @@ class _DetectStage:
         except BaseException as exc:
             self._error = exc
         self._put(_END)
-
-    def get(self, timeout: float) -> Any:
-        try:
-            return self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
 
     def stop(self) -> None:
         self._stop.set()
