@@ -40,6 +40,7 @@ import rerun as rr
 from semmap_core.classes import CLASS_NAMES, class_color
 from semmap_core.frame import NO_TRACK, Detection, Intrinsics
 from semmap_core.results import FrameResult, ObjectView
+from semmap_core.semantics import top_classes
 
 CAMERA = "world/camera"
 IMAGE = "world/camera/image"
@@ -106,7 +107,13 @@ def _det_label(d: Detection) -> str:
 
 
 def object_label(o: ObjectView) -> str:
-    return f"{'dynamic ' if o.dynamic else ''}{o.class_name} #{o.id} p={o.persistence:.2f}"
+    """``chair #12 p=0.93`` plus the runners-up of its fused class distribution (Nakajima & Saito),
+    e.g. ``chair #12 p=0.93 [chair 0.81, bench 0.17]``."""
+    label = f"{'dynamic ' if o.dynamic else ''}{o.class_name} #{o.id} p={o.persistence:.2f}"
+    top = [(name, p) for name, p in top_classes(o.class_probs, 3) if p >= 0.05]
+    if len(top) > 1:
+        label += " [" + ", ".join(f"{name} {p:.2f}" for name, p in top) + "]"
+    return label
 
 
 class RerunLogger:

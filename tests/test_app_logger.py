@@ -216,3 +216,17 @@ def test_map_layers_are_logged_when_present(tmp_path):
     assert len(at_frame(rows, L.LAYER_GRID, "Points3D:positions", 0)) == 3
     assert at_frame(rows, L.LAYER_GRID_IMAGE, "Image:format", 0) is not None
     assert at_frame(rows, "timings/layers.obstacles", "Scalars:scalars", 0) == [3.0]
+
+
+def test_object_label_shows_top_classes_of_the_fused_distribution():
+    from semmap_app.rerun_logger import object_label
+    from semmap_core.classes import NUM_CLASSES, class_id
+    from semmap_core.results import ObjectView
+
+    p = np.zeros(NUM_CLASSES)
+    p[class_id("chair")], p[class_id("bench")], p[class_id("couch")] = 0.78, 0.2, 0.02
+    o = ObjectView(3, class_id("chair"), False, -1, np.zeros(3), np.ones(3), 4, 0.9, 0.0, 1.0,
+                   np.zeros((0, 4)), class_probs=p)
+    assert object_label(o) == "chair #3 p=0.90 [chair 0.78, bench 0.20]"
+    o.class_probs = None
+    assert object_label(o) == "chair #3 p=0.90"
