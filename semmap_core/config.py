@@ -282,8 +282,16 @@ class SegmentationConfig(Section):
                                    ge=0.0, le=90.0, unit="deg", step=1.0)
     ground_distance: float = param(0.04, "Floor plane inlier distance; points this close to the floor (or below) "
                                          "are removed", ge=0.001, le=0.5, unit="m", step=0.005)
-    ground_min_fraction: float = param(0.05, "Smallest fraction of the frame's depth samples on the floor plane for "
-                                             "it to be used", ge=0.0, le=1.0, step=0.01)
+    ground_min_fraction: float = param(0.1, "Smallest fraction of the frame's depth samples on the floor plane for "
+                                            "it to be used (below, RANSAC also finds bands across two planes)",
+                                       ge=0.0, le=1.0, step=0.01)
+    size_prior: bool = Field(False, description="Pass over clusters longer than the detected class can be "
+                                                "(segmentation.MAX_EXTENT) when another cluster fits (not in the paper: "
+                                                "a table top wins eq. 1 in the box of a chair behind it). Off by "
+                                                "default: on sim://office (450 frames, seeds 1, 2) it lowered precision "
+                                                "0.76 -> 0.69 and raised the position error 0.16 -> 0.18-0.21 m")
+    size_prior_scale: float = param(1.0, "size_prior: the class limits are multiplied by this", ge=0.1, le=10.0,
+                                    step=0.05)
 
 
 class AssociationConfig(Section):

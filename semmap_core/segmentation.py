@@ -184,7 +184,8 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
     support is its inliers within ``distance``. The floor is not always the best-supported
     horizontal plane (a table top seen from close by can hold more pixels), but it is the *lowest*
     one: among the hypotheses with at least a quarter of the best support (and ``min_fraction`` of
-    the points) the lowest is taken, then refitted to its inliers by least squares."""
+    the points) the lowest gives the level, the best-supported hypothesis at that level the plane,
+    which is then refitted to its inliers by least squares."""
     n_pts = len(points)
     if n_pts < 20:
         return None
@@ -206,18 +207,56 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
     if not good.any():
         return None
     k = np.flatnonzero(good)[np.argmax(c[good])]  # the lowest well-supported plane
+    # That hypothesis may be tilted a little (lowest by its far end); the best-supported one of
+    # nearly the same plane is the floor itself.
+    same = good & (np.abs(c - c[k]) < 3 * distance) & (nrm @ nrm[k] > np.cos(np.radians(10.0)))
+    k = np.flatnonzero(same)[np.argmax(support[same])]
     n, off = nrm[k], c[k]
     for _ in range(2):  # least-squares refit to the inliers (normal = least-variance direction)
         inl = P[np.abs(P @ n - off) < distance]
         if len(inl) < 3:
             return None
         mu = inl.mean(axis=0)
-        n2 = np.linalg.svd(inl - mu, full_matrices=False)[2][2]
+        _, sv, vt = np.linalg.svd(inl - mu, full_matrices=False)
+        if sv[1] < 0.1 * np.sqrt(len(inl)):
+            return None  # inliers spread < 0.1 m (std) across: a crease of two planes, not a floor
+        n2 = vt[2]
         n2 = n2 * np.sign(n2 @ down)
         if n2 @ down < np.cos(np.radians(max_tilt_deg)):
-            break
+            return None  # the points of a steeper plane (a band across it), not a floor
         n, off = n2, float(n2 @ mu)
     return n, float(off)
+
+
+# ---- class size prior ---------------------------------------------------------------------------
+# Largest plausible extent (longest edge of the object's oriented box, metres) of common indoor
+# COCO classes, generous (an armchair, a large fridge, a long sofa). A cluster longer than this is
+# not the detected object but something it stands against or behind (a table top in a chair's
+# box, a wall, the floor), so ``Segmenter`` passes it over when another cluster fits. Classes
+# not listed are not limited.
+MAX_EXTENT: dict[str, float] = {
+    "person": 2.2, "bench": 2.5, "chair": 1.1, "couch": 3.0, "potted plant": 2.0, "bed": 2.5,
+    "dining table": 3.5, "toilet": 1.0, "tv": 2.0, "laptop": 0.6, "mouse": 0.2, "remote": 0.3,
+    "keyboard": 0.7, "cell phone": 0.25, "microwave": 0.8, "oven": 1.2, "toaster": 0.5, "sink": 1.2,
+    "refrigerator": 2.3, "book": 0.5, "clock": 0.7, "vase": 0.8, "bottle": 0.5, "wine glass": 0.35,
+    "cup": 0.3, "bowl": 0.5, "teddy bear": 1.2, "backpack": 0.8, "handbag": 0.7, "suitcase": 1.0,
+}
+
+
+def _max_extent_by_id() -> dict[int, float]:
+    from .classes import class_id
+    return {class_id(name): v for name, v in MAX_EXTENT.items()}
+
+
+def oriented_extent(points: np.ndarray) -> float:
+    """Longest edge of the points' principal-axes box (rotation invariant, unlike the AABB)."""
+    if len(points) < 2:
+        return 0.0
+    p = np.asarray(points, dtype=np.float64)
+    q = p - p.mean(axis=0)
+    axes = np.linalg.eigh(q.T @ q)[1]
+    proj = q @ axes
+    return float((proj.max(axis=0) - proj.min(axis=0)).max())
 
 
 # ---- the stage ----------------------------------------------------------------------------------
@@ -251,6 +290,7 @@ class Segmenter:
         self.cfg = cfg
         self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
         self.ground: tuple[np.ndarray, float] | None = None  # the last call's supporting plane
+        self._max_extent = _max_extent_by_id()
 
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
         self.dropped = []
@@ -356,6 +396,14 @@ class Segmenter:
             closeness = np.ones(k)
         w = cfg.score_weight
         scores = w * q_l / float(len(pts)) + (1.0 - w) * closeness
+        limit = self._max_extent.get(int(det.class_id)) if cfg.size_prior else None
+        if limit is not None and k > 1:
+            # Not in the paper: a cluster far longer than the class can be (a table top in the box
+            # of a chair behind it) is passed over when another cluster is plausible; if none is,
+            # eq. 1 decides alone (better a poor segment than none).
+            fits = np.array([oriented_extent(cent[c]) <= cfg.size_prior_scale * limit for c in clusters])
+            if fits.any() and not fits.all():
+                scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         best = int(np.argmax(scores))
         centre = centres[best]
         in_best = np.repeat(cluster_of[run_voxel] == best, run_len)

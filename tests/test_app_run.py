@@ -77,7 +77,8 @@ def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: 
     assert len(labels) == len(map_json["objects"])
     for o in map_json["objects"]:
         want = f"{'dynamic ' if o['dynamic'] else ''}{o['class_name']} #{o['id']} p={o['persistence']:.2f}"
-        assert want in labels
+        # the label may go on with the object's top classes: "chair #6 p=1.00 [chair 0.66, bench 0.20]"
+        assert any(lbl == want or lbl.startswith(want + " [") for lbl in labels), (want, labels)
     centers = np.array(at_frame(rows, L.OBJECTS, "Boxes3D:centers", last)).reshape(-1, 3)
     exported = np.array([o["position"] for o in map_json["objects"]]).reshape(-1, 3)
     assert np.allclose(np.sort(centers, axis=0), np.sort(exported, axis=0), atol=1e-4)

@@ -242,7 +242,10 @@ def test_detector_config_change_applies_from_the_logged_frame():
         pipe.close()
     counts = [len(r.detections["sim"]) for r in got]
     first_off = [f for m, f in texts if m.startswith("config detectors.sim.miss_rate")]
-    assert len(first_off) == 1 and 1 <= first_off[0] <= 4
+    # The reader runs ahead by up to the queue depth, so the change may reach the pipeline at
+    # any frame from 0 (nothing processed yet) to 4; what matters is that it applies from one
+    # frame on, consistently, and is logged with that frame.
+    assert len(first_off) == 1 and 0 <= first_off[0] <= 4
     k = [r.frame.index for r in got].index(first_off[0])
     assert all(c > 0 for c in counts[:k]) and all(c == 0 for c in counts[k:]), (counts, first_off)
     assert pipe.detectors is not None  # handed back to the pipeline after the run

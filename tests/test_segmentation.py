@@ -240,3 +240,96 @@ def test_core_stages_benchmark_runs_quick(shared):
     assert np.isfinite(ratio.value) and ratio.value > 0
     assert figs["sort update_arrays per frame (first pass) median"].value > 0
     assert "7-Scenes" in figs["segmentation voxel+cluster per box (ours, PCL semantics) median"].note
+
+
+# ---- supporting-plane removal ------------------------------------------------------------------------
+def _pose(height: float, pitch_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """world_from_camera: world z up, floor z = 0, camera at ``height`` looking along +x, pitched down."""
+    p = np.radians(pitch_deg)
+    z = np.array([np.cos(p), 0.0, -np.sin(p)])
+    x = np.array([0.0, -1.0, 0.0])
+    y = np.cross(z, x)
+    r = np.radians(roll_deg)  # roll about the optical axis
+    x, y = np.cos(r) * x + np.sin(r) * y, -np.sin(r) * x + np.cos(r) * y
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], axis=1)
+    T[:3, 3] = [0.0, 0.0, height]
+    return T
+
+
+def _render(T: np.ndarray, front_x: float = 2.5, half_y: float = 0.3, top: float = 0.8) -> np.ndarray:
+    """Depth of a floor (z = 0) and an object's front face (x = front_x, |y| < half_y, z < top)."""
+    h, w = INTR.height, INTR.width
+    vv, uu = np.mgrid[0:h, 0:w].astype(float)
+    d = np.stack([(uu - INTR.cx) / INTR.fx, (vv - INTR.cy) / INTR.fy, np.ones_like(uu)], axis=-1)  # z = 1
+    dw = d @ T[:3, :3].T
+    o = T[:3, 3]
+    depth = np.zeros((h, w))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_floor = -o[2] / dw[..., 2]
+        t_face = (front_x - o[0]) / dw[..., 0]
+    hit = o + t_face[..., None] * dw
+    face = (t_face > 0) & (np.abs(hit[..., 1]) < half_y) & (hit[..., 2] > 0) & (hit[..., 2] < top)
+    floor = (t_floor > 0) & ~face
+    depth[floor] = t_floor[floor]
+    depth[face] = t_face[face]
+    depth[depth > 8] = 0
+    return depth.astype(np.float32)
+
+
+def _posed_frame(T: np.ndarray) -> Frame:
+    return Frame(index=3, timestamp=0.1, rgb=np.zeros((480, 640, 3), np.uint8), depth=_render(T),
+                 intrinsics=INTR, world_from_camera=T)
+
+
+def _object_box(T: np.ndarray) -> list[float]:
+    """The object's 2D box, grown by 40 px so that it holds floor on three sides."""
+    corners = np.array([[2.5, y, z] for y in (-0.3, 0.3) for z in (0.0, 0.8)])
+    pc = (corners - T[:3, 3]) @ T[:3, :3]
+    uv, _ = project(pc, INTR)
+    return [uv[:, 0].min() - 40, uv[:, 1].min() - 40, uv[:, 0].max() + 40, uv[:, 1].max() + 40]
+
+
+@pytest.mark.parametrize("axis", ["camera", "+z"])
+def test_floor_in_the_box_is_removed_before_clustering(axis):
+    T = _pose(1.2, 20.0)
+    frame = _posed_frame(T)
+    det = _det(_object_box(T))
+    seg = Segmenter(SegmentationConfig(ground_axis=axis))
+    s = seg.segment(frame, [det])[0]
+    n, c = seg.ground
+    assert n @ (T[:3, :3].T @ np.array([0, 0, -1.0])) > 0.999 and c == pytest.approx(1.2, abs=0.01)
+    world = s.points @ T[:3, :3].T + T[:3, 3]
+    assert world[:, 2].min() > 0.03  # no floor left in the chosen cluster
+    assert np.allclose(world[:, 0], 2.5, atol=0.03)  # only the object's face
+    centre = T[:3, :3] @ s.center + T[:3, 3]
+    assert abs(centre[1]) < 0.05 and abs(centre[2] - 0.4) < 0.08
+    # without the removal the floor joins the face into one cluster that reaches the floor
+    off = Segmenter(SegmentationConfig(ground_removal=False)).segment(frame, [det])[0]
+    world_off = off.points @ T[:3, :3].T + T[:3, 3]
+    assert world_off[:, 2].min() < 0.02 and world_off[:, 0].min() < 2.3
+
+
+def test_ground_plane_is_the_lowest_supported_plane_not_the_largest():
+    rng = np.random.default_rng(0)
+    down = np.array([0.0, 1.0, 0.0])  # camera frame, upright camera: y points down
+    floor = np.column_stack([rng.uniform(-2, 2, 300), np.full(300, 1.2), rng.uniform(1, 4, 300)])
+    table = np.column_stack([rng.uniform(-1, 1, 900), np.full(900, 0.45), rng.uniform(1, 2, 900)])
+    wall = np.column_stack([rng.uniform(-2, 2, 600), rng.uniform(-1, 1.2, 600), np.full(600, 4.0)])
+    pts = np.vstack([floor, table, wall]) + rng.normal(0, 0.005, (1800, 3))
+    from semmap_core.segmentation import fit_ground_plane
+    n, c = fit_ground_plane(pts, down, 35.0, 0.04, 0.05, seed=1)
+    assert n @ down > 0.999 and c == pytest.approx(1.2, abs=0.01)
+    # no horizontal plane with enough support: none
+    assert fit_ground_plane(wall, down, 35.0, 0.04, 0.05) is None
+
+
+def test_rolled_camera_needs_the_world_up_axis():
+    # camera rolled by 90 degrees: its image-down axis is horizontal, so "camera" finds no floor
+    # within the tilt limit, while the pose's world up (+z) still gives it
+    T = _pose(1.2, 20.0, roll_deg=90.0)
+    frame = _posed_frame(T)
+    cam = Segmenter(SegmentationConfig(ground_axis="camera"))
+    assert cam.ground_plane(frame) is None
+    n, c = Segmenter(SegmentationConfig(ground_axis="+z")).ground_plane(frame)
+    assert n @ (T[:3, :3].T @ np.array([0, 0, -1.0])) > 0.999 and c == pytest.approx(1.2, abs=0.01)
