@@ -285,6 +285,14 @@ class SegmentationConfig(Section):
     ground_min_fraction: float = param(0.1, "Smallest fraction of the frame's depth samples on the floor plane for "
                                             "it to be used (below, RANSAC also finds bands across two planes)",
                                        ge=0.0, le=1.0, step=0.01)
+    support_split: bool = Field(False, description="When the chosen cluster continues past the box on 3-4 sides (a "
+                                                   "table top under a cup or in front of a chair), remove its "
+                                                   "horizontal plane and cluster again (not in the paper). Off by "
+                                                   "default: on sim://office (900 frames) position error 0.159 -> "
+                                                   "0.137 m (seed 1), 0.211 -> 0.206 m (seed 2), precision 0.585 -> "
+                                                   "0.615 and 0.690 -> 0.667, but segmentation ~3x slower")
+    support_min_fraction: float = param(0.3, "support_split: fraction of the cluster's voxels that must lie in one "
+                                             "horizontal plane", ge=0.0, le=1.0, step=0.05)
     size_prior: bool = Field(False, description="Pass over clusters longer than the detected class can be "
                                                 "(segmentation.MAX_EXTENT) when another cluster fits (not in the paper: "
                                                 "a table top wins eq. 1 in the box of a chair behind it). Off by "

@@ -6,6 +6,9 @@ in float32 as PCL does (voxels anchored at the origin, unlike Open3D which ancho
 min - leaf/2), one centroid per occupied voxel, in PCL's output order (linear voxel index, x fastest).
 ``euclidean_clusters`` has PCL ``EuclideanClusterExtraction`` semantics: single linkage with a
 strict ``distance < tolerance``, clusters outside [min_size, max_size] dropped whole, largest first.
+``Segmenter`` (the stage) removes the frame's floor plane (``fit_ground_plane``, RANSAC once per
+frame) from every box before clustering; optional, off by default: a class size prior
+(``MAX_EXTENT``) and a support-surface split (see ``Segmenter.segment_one``).
 
 Speed (the reason for the shapes below): a box's points come in image scan order, so runs of
 neighbouring pixels fall in the same voxel; each point's voxel becomes one linear index (exact in
@@ -375,13 +378,73 @@ class Segmenter:
                     return "only supporting-plane points in the box"
                 cols = np.compress(above, cols, axis=1)
                 pts = cols.T
+        center3d = self._box_center(frame, box)
+        seg = self._pick(det, cols, center3d)
+        if isinstance(seg, str) or not cfg.support_split:
+            return seg
+        # Not in the paper: a laptop, cup or book on a table, or a chair behind one, links to the
+        # table top at 0.1 m tolerance, and that surface then wins eq. 1 in the object's box. A
+        # detector's box is tight around its object, so a chosen surface that carries on past the
+        # box on (nearly) every side is the object's support or background, not the object: its
+        # dominant horizontal plane (normal = the floor's, else the camera's down) and what lies
+        # below it are removed and the box is clustered again (kept as is when nothing is left).
+        if self._continues_outside(frame, box, seg.points) < 3:
+            return seg
+        n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
+        h = np.asarray(seg.points, dtype=np.float64) @ n
+        bins = np.floor(h / 0.02).astype(np.int64)
+        vals, cnt = np.unique(bins, return_counts=True)
+        top = int(np.argmax(cnt))
+        near = np.abs(bins - vals[top]) <= 1
+        if near.sum() < cfg.support_min_fraction * len(h):
+            return seg  # not a mostly horizontal surface (a wall, a cupboard front): keep it
+        level = float(np.median(h[near]))
+        above = n @ cols < level - cfg.ground_distance
+        if not above.any():
+            return seg
+        again = self._pick(det, np.compress(above, cols, axis=1), center3d, n_box=cols.shape[1])
+        return seg if isinstance(again, str) else again
+
+    def _continues_outside(self, frame: Frame, box: np.ndarray, cluster: np.ndarray) -> int:
+        """Sides of the box (0-4) past which the cluster's surface continues: in a 4 px strip just
+        outside the side, at least 30 % of the valid pixels lie within two voxels of the cluster.
+        A side at the image border counts as continuing (nothing says it ends there)."""
+        h, w = frame.depth.shape[:2]
+        x0, y0, x1, y1 = box
+        m = 4.0
+        strips = [(x0 - m, y0, x0, y1), (x1, y0, x1 + m, y1), (x0, y0 - m, x1, y0), (x0, y1, x1, y1 + m)]
+        tree = None
+        sides = 0
+        for sx0, sy0, sx1, sy1 in strips:
+            sx0, sy0, sx1, sy1 = max(sx0, 0.0), max(sy0, 0.0), min(sx1, float(w)), min(sy1, float(h))
+            if sx1 - sx0 < 1.0 or sy1 - sy0 < 1.0:
+                sides += 1  # at the image border
+                continue
+            with np.errstate(invalid="ignore"):
+                pts, _ = backproject(frame.depth, frame.intrinsics, np.array([sx0, sy0, sx1, sy1]),
+                                     max_range=self.cfg.max_range)
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            if len(pts) == 0:
+                continue
+            if tree is None:
+                tree = cKDTree(np.asarray(cluster, dtype=np.float64))
+            d, _ = tree.query(pts[:: max(1, len(pts) // 200)], k=1, distance_upper_bound=2 * self.cfg.voxel_size)
+            if np.isfinite(d).mean() >= 0.3:
+                sides += 1
+        return sides
+
+    def _pick(self, det: Detection, cols: np.ndarray, center3d: np.ndarray,
+              n_box: int | None = None) -> Segment | str:
+        """Cluster the box's points ``cols`` (3, N) and return the segment of the eq. 1 winner.
+        ``n_box`` is q_P, the box's point count (default N)."""
+        cfg = self.cfg
+        pts = cols.T
         cent, counts, run_voxel, run_len = _voxelize_cols(cols, cfg.voxel_size)
         clusters = _order_clusters(_cluster_labels(cent, cfg.cluster_tolerance),
                                    cfg.min_cluster_size, cfg.max_cluster_size)
         if not clusters:
             return "no cluster within the size limits"
         h_max = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
-        center3d = self._box_center(frame, box)
         k = len(clusters)
         cluster_of = np.full(len(cent), k, dtype=np.int64)  # k = in no kept cluster
         for i, c in enumerate(clusters):
@@ -395,7 +458,7 @@ class Segmenter:
         else:
             closeness = np.ones(k)
         w = cfg.score_weight
-        scores = w * q_l / float(len(pts)) + (1.0 - w) * closeness
+        scores = w * q_l / float(n_box or len(pts)) + (1.0 - w) * closeness
         limit = self._max_extent.get(int(det.class_id)) if cfg.size_prior else None
         if limit is not None and k > 1:
             # Not in the paper: a cluster far longer than the class can be (a table top in the box

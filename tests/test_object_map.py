@@ -332,3 +332,22 @@ def test_evidence_box_ignores_what_only_some_views_contain():
         pobjs, _ = paper.update([s], frame(i, i / 15))
     assert np.linalg.norm(pobjs[0].position - (0, 0, 3)) > np.linalg.norm(o.position - (0, 0, 3))
     assert len(m.get(o.id).points) > 0
+
+
+def test_duplicates_of_one_class_inside_each_other_merge():
+    # two detections of one chair in one frame (one-to-one association) found two objects
+    dup = [seg((0.0, 0, 3), (0.8, 0.8, 0.8)), seg((0.15, 0, 3), (0.6, 0.6, 0.6))]
+    off = ObjectMap(cfg(association__merge_duplicates=False))
+    run(off, [(frame(i, i / 15), dup) for i in range(3)])
+    assert len(off) == 2
+    m = ObjectMap(cfg())
+    run(m, [(frame(i, i / 15), dup) for i in range(3)])
+    assert len(m) == 1
+    (o,) = m.objects()
+    assert o.class_id == CHAIR and -0.1 <= o.position[0] <= 0.25
+    # neighbours side by side (chairs around a table) and objects of other classes stay apart
+    m = ObjectMap(cfg())
+    side = [seg((0.0, 0, 3), (0.45, 0.45, 0.9)), seg((0.6, 0, 3), (0.45, 0.45, 0.9)),
+            seg((0.05, 0, 3), (0.5, 0.5, 0.5), cls=TV)]
+    run(m, [(frame(i, i / 15), side) for i in range(3)])
+    assert len(m) == 3
