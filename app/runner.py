@@ -396,31 +396,13 @@ class Runner:
         """Detector stage: (detections per detector, ms per detector and "detect", config snapshot)."""
         snap = self.store.snapshot() if self.store is not None else None
         if snap is not None and self._det_snap is not None and snap[0] != self._det_snap[0]:
-            self._configure_detectors(self._det_snap[1], snap[1])
+            self._detset.reconfigure(self._det_snap[1], snap[1])
         self._det_snap = snap
         t0 = time.perf_counter()
         dets, per = self._detset.detect(frame)
         ms = {"detect": (time.perf_counter() - t0) * 1e3}
         ms.update({f"detect.{k}": v for k, v in per.items()})
         return dets, ms, snap
-
-    def _configure_detectors(self, old: Any, new: Any) -> None:
-        """Apply a config change to the detectors: a changed ``rebuild`` field of a detector's
-        section, or a changed section of a detector without ``set_config``, rebuilds it; other
-        changes go to its ``set_config`` (with its own section, as the detectors take it)."""
-        from semmap_core.detectors import build_detector
-        from semmap_core.pipeline import rebuild_paths
-
-        changed = rebuild_paths(old, new)
-        for det in list(self._detset.detectors):
-            section = det.name.replace("-", "_")  # "sim-motion" reads detectors.sim_motion
-            before, after = getattr(old.detectors, section, None), getattr(new.detectors, section, None)
-            if before == after:
-                continue
-            if any(p.startswith(f"detectors.{section}.") for p in changed) or not hasattr(det, "set_config"):
-                self._detset.replace(det.name, build_detector(det.name, new))
-            else:
-                det.set_config(after)
 
     # ---- the pipeline thread ---------------------------------------------------------------
     def _emit_text(self, message: str, level: str, frame: int, t: float | None) -> None:

@@ -14,36 +14,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel
-
-from .config import PipelineConfig
-from .detectors import DETECTOR_MODULES, DetectorSet, build_detector
+from .config import PipelineConfig, rebuild_paths
+from .detectors import DetectorSet
 from .detectors.base import Detector
 from .frame import Detection, Frame
 from .object_map import ObjectMap
 from .results import DeletedObject, FrameResult
 
 log = logging.getLogger("semmap.pipeline")
-
-# Which detector names read which ``detectors.<section>`` of the config.
-_DETECTOR_SECTION = {"yolox": "yolox", "motion": "motion", "sim": "sim", "sim-motion": "sim_motion",
-                     "warehouse": "warehouse"}
-
-
-def rebuild_paths(old: BaseModel, new: BaseModel, prefix: str = "") -> set[str]:
-    """Dotted paths of the ``rebuild`` fields whose values differ between two configs."""
-    out: set[str] = set()
-    for name, info in type(new).model_fields.items():
-        a, b = getattr(old, name), getattr(new, name)
-        path = f"{prefix}{name}"
-        if isinstance(b, BaseModel):
-            out |= rebuild_paths(a, b, path + ".")
-            continue
-        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
-        if extra.get("rebuild") and a != b:
-            out.add(path)
-    return out
-
 
 class _Snapshot:
     """Opaque pipeline state for ``restore``."""
@@ -92,15 +70,8 @@ class Pipeline:
         old = self._config
         changed = rebuild_paths(old, new)
         self.rebuilt = []
-        # Detectors: rebuild those whose own section has a changed rebuild field.
         if self.detectors is not None:
-            for det in list(self.detectors.detectors):
-                sec = _DETECTOR_SECTION.get(det.name)
-                if sec and any(p.startswith(f"detectors.{sec}.") for p in changed) and det.name in DETECTOR_MODULES:
-                    self.detectors.replace(det.name, build_detector(det.name, new))
-                    self.rebuilt.append(f"detect.{det.name}")
-                elif hasattr(det, "set_config"):
-                    det.set_config(new)
+            self.rebuilt += [f"detect.{n}" for n in self.detectors.reconfigure(old, new)]
         if any(p.startswith("tracking.") for p in changed):
             from .tracking import Sort
 

@@ -10,7 +10,8 @@ from semmap_core.classes import class_id
 from semmap_core.config import PipelineConfig
 from semmap_core.detectors.base import Detector
 from semmap_core.frame import Detection, Frame, Intrinsics
-from semmap_core.pipeline import Pipeline, rebuild_paths
+from semmap_core.config import rebuild_paths
+from semmap_core.pipeline import Pipeline
 
 INTR = Intrinsics(160, 120, 100.0, 100.0, 80.0, 60.0)
 CHAIR = class_id("chair")

@@ -53,6 +53,27 @@ class DetectorSet:
         ms = {d.name: r[1] for d, r in zip(self.detectors, results)}
         return dets, ms
 
+    def reconfigure(self, old, new) -> list[str]:
+        """Apply a config change (two ``PipelineConfig``s) between frames. A detector whose own
+        section ``detectors.<name>`` changed a ``rebuild`` field, or that has no ``set_config``,
+        is rebuilt; otherwise it gets its new section. Returns the names rebuilt."""
+        from ..config import rebuild_paths
+        from . import build_detector
+
+        changed = rebuild_paths(old, new)
+        rebuilt = []
+        for det in list(self.detectors):
+            section = det.name.replace("-", "_")  # "sim-motion" reads detectors.sim_motion
+            before, after = getattr(old.detectors, section, None), getattr(new.detectors, section, None)
+            if before == after:
+                continue
+            if any(p.startswith(f"detectors.{section}.") for p in changed) or not hasattr(det, "set_config"):
+                self.replace(det.name, build_detector(det.name, new))
+                rebuilt.append(det.name)
+            else:
+                det.set_config(after)
+        return rebuilt
+
     def replace(self, name: str, detector: Detector) -> None:
         """Swap one detector (after a config change that needs a rebuild)."""
         for i, d in enumerate(self.detectors):
