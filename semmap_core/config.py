@@ -291,14 +291,6 @@ class SegmentationConfig(Section):
                                                    "default: on sim://office (900 frames) position error 0.159 -> "
                                                    "0.137 m (seed 1), 0.211 -> 0.206 m (seed 2), precision 0.585 -> "
                                                    "0.615 and 0.690 -> 0.667, but segmentation ~3x slower")
-    extend_to_floor: bool = Field(True, description="When the detection's box reaches down to the floor plane, extend "
-                                                    "the segment's box down to the floor and put its centre at mid-height "
-                                                    "(not in the paper: a table's top is seen, its legs hardly, so its "
-                                                    "centre sat 0.2-0.35 m too high)")
-    floor_band: float = param(0.1, "extend_to_floor: bottom fraction of the box's rows that must hold floor pixels",
-                              ge=0.0, le=1.0, step=0.01)
-    floor_min_pixels: int = param(20, "extend_to_floor: floor pixels needed in that band", ge=1, le=100000,
-                                  unit="px", step=1)
     support_min_fraction: float = param(0.3, "support_split: fraction of the cluster's voxels that must lie in one "
                                              "horizontal plane", ge=0.0, le=1.0, step=0.05)
     size_prior: bool = Field(False, description="Pass over clusters longer than the detected class can be "
