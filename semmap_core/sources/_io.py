@@ -34,14 +34,20 @@ def _check_complete(path: Path, data: bytes, frame: int | None) -> None:
         raise RecordingError(path, "truncated PNG (no IEND chunk)", frame)
 
 
-def read_color(path: str | Path, frame: int | None = None) -> np.ndarray:
-    """RGB uint8 HxWx3 of a colour image file (JPEG, PNG, PPM, ...)."""
-    path = Path(path)
+def _decode(path: Path, frame: int | None, what: str) -> np.ndarray:
+    """Read, check for truncation and decode an image file as stored (no colour conversion)."""
     data = _read_bytes(path, frame)
     _check_complete(path, data, frame)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise RecordingError(path, "not a readable image (corrupt or unknown format)", frame)
+        raise RecordingError(path, f"not a readable {what} (corrupt or unknown format)", frame)
+    return img
+
+
+def read_color(path: str | Path, frame: int | None = None) -> np.ndarray:
+    """RGB uint8 HxWx3 of a colour image file (JPEG, PNG, PPM, ...)."""
+    path = Path(path)
+    img = _decode(path, frame, "image")
     if img.dtype != np.uint8:
         raise RecordingError(path, f"colour image must be 8-bit, got {img.dtype}", frame)
     if img.ndim == 2:
@@ -54,11 +60,7 @@ def read_color(path: str | Path, frame: int | None = None) -> np.ndarray:
 def read_depth_image(path: str | Path, frame: int | None = None) -> np.ndarray:
     """Raw single-channel depth of a 16-bit PNG/PGM (units decided by the reader's scale)."""
     path = Path(path)
-    data = _read_bytes(path, frame)
-    _check_complete(path, data, frame)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise RecordingError(path, "not a readable depth image (corrupt or unknown format)", frame)
+    img = _decode(path, frame, "depth image")
     if img.ndim != 2 or img.dtype != np.uint16:
         raise RecordingError(path, f"depth image must be single-channel 16-bit, got "
                                    f"{img.dtype} with shape {img.shape}", frame)
