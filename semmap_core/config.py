@@ -269,6 +269,8 @@ class SegmentationConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     max_range: float = param(5.0, "Detections whose object is farther than this are dropped (paper 5 m)",
                              ge=0.1, le=50.0, unit="m", step=0.1)
+    far_fraction: float = param(0.5, "A detection is dropped as beyond max_range when more than this fraction of its "
+                                     "box's valid depth is (1 = only when all of it is)", ge=0.0, le=1.0, step=0.05)
     center_window: float = param(0.1, "Window around the 2D box centre, as a fraction of the box size, "
                                       "whose points give the box's 3D centre", ge=0.01, le=1.0, step=0.01)
     ground_removal: bool = Field(True, description="Remove the supporting (floor) plane, fitted once per frame by "
@@ -285,12 +287,25 @@ class SegmentationConfig(Section):
     ground_min_fraction: float = param(0.1, "Smallest fraction of the frame's depth samples on the floor plane for "
                                             "it to be used (below, RANSAC also finds bands across two planes)",
                                        ge=0.0, le=1.0, step=0.01)
-    support_split: bool = Field(False, description="When the chosen cluster continues past the box on 3-4 sides (a "
-                                                   "table top under a cup or in front of a chair), remove its "
-                                                   "horizontal plane and cluster again (not in the paper). Off by "
-                                                   "default: on sim://office (900 frames) position error 0.159 -> "
-                                                   "0.137 m (seed 1), 0.211 -> 0.206 m (seed 2), precision 0.585 -> "
-                                                   "0.615 and 0.690 -> 0.667, but segmentation ~3x slower")
+    floor_jump: float = param(0.3, "A frame's floor plane this much above the floor seen so far is a table top or a "
+                                   "counter: the known floor is used instead (needs poses)", ge=0.01, le=5.0,
+                              unit="m", step=0.05)
+    context_margin: float = param(0.1, "Context ring: the box is grown by this fraction of its size on each side "
+                                       "and the ring's points clustered too, to see which clusters carry on past the "
+                                       "box (0 = off, the paper)", ge=0.0, le=1.0, step=0.01)
+    context_min_px: float = param(4.0, "Smallest width of the context ring", ge=1.0, le=100.0, unit="px", step=1.0)
+    continuation_penalty: float = param(0.3, "Subtracted from eq. 1's score of a cluster that carries on past the box "
+                                             "as far as the background does (scaled by how far it does)",
+                                        ge=0.0, le=2.0, step=0.05)
+    floor_standing: bool = Field(True, description="Furniture that stands on the floor (segmentation.FLOOR_CLASSES: "
+                                                   "tables, chairs, couches...) gets its box extended down to the floor "
+                                                   "plane and its centre half-way up (not in the paper: only a table's "
+                                                   "top is seen, so its segment sits high)")
+    support_split: bool = Field(True, description="When the chosen cluster still carries on past the box (a table top "
+                                                  "under a cup), remove its horizontal plane and cluster again (not in "
+                                                  "the paper)")
+    support_continuation: float = param(0.5, "support_split: the chosen cluster's continuation that triggers it",
+                                        ge=0.0, le=1.0, step=0.05)
     support_min_fraction: float = param(0.3, "support_split: fraction of the cluster's voxels that must lie in one "
                                              "horizontal plane", ge=0.0, le=1.0, step=0.05)
     size_prior: bool = Field(False, description="Pass over clusters longer than the detected class can be "
@@ -399,6 +414,10 @@ class SemanticsConfig(Section):
     merge_class_check: bool = Field(
         True, description="Merge only objects whose class distributions are both similar (min_similarity) to the "
                           "box's: keeps a cup on a table from merging with the table (not in the paper)")
+    box_margin: float = param(
+        0.05, "Eq. 7: a box of B_high is grown by this fraction of its width / height on each side before "
+              "counting an object's label pixels inside it (detector boxes are noisy, the label image is coarse; "
+              "paper 0, pixel-exact)", ge=0.0, le=0.5, step=0.01)
 
 
 class ObstaclesConfig(Section):

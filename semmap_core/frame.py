@@ -122,3 +122,4 @@ class Segment:
     clusters: list[np.ndarray] = field(default_factory=list)
     scores: list[float] = field(default_factory=list)
     chosen: int = 0
+    continuation: float = 0.0  # 0..1, how far the chosen cluster carries on past the box (segmentation)

@@ -131,14 +131,16 @@ def _components(pairs: np.ndarray, n: int) -> np.ndarray:
     return lab
 
 
-def _cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
+def _cluster_labels(points: np.ndarray, tolerance: float, with_tree: bool = False):
+    """Component labels of single linkage at ``tolerance``; with ``with_tree`` also the KD-tree."""
     n = len(points)
-    if n < 2:
-        return np.zeros(n, dtype=np.int64)
     # an unbalanced, non-compacted tree builds ~2x faster here and answers the query as fast
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
-    pairs = tree.query_pairs(tolerance * _STRICT, output_type="ndarray")
-    return _components(pairs, n)
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False) if n >= 2 or with_tree else None
+    if n < 2:
+        labels = np.zeros(n, dtype=np.int64)
+    else:
+        labels = _components(tree.query_pairs(tolerance * _STRICT, output_type="ndarray"), n)
+    return (labels, tree) if with_tree else labels
 
 
 def _order_clusters(labels: np.ndarray, min_size: int, max_size: int) -> list[np.ndarray]:
@@ -246,6 +248,15 @@ MAX_EXTENT: dict[str, float] = {
 }
 
 
+# Largest angle between a frame's floor fit and the floor known so far (map frame) for the fit to be used.
+_FLOOR_TURN_DEG = 6.0
+
+# Classes whose own top is a large horizontal surface: the support split never removes it.
+SUPPORT_CLASSES = ("dining table", "bed", "bench", "couch")
+# Furniture that stands on the floor: its segment reaches down to the floor plane (``floor_standing``).
+FLOOR_CLASSES = ("dining table", "bed", "bench", "couch", "chair", "refrigerator", "toilet")
+
+
 def _max_extent_by_id() -> dict[int, float]:
     from .classes import class_id
     return {class_id(name): v for name, v in MAX_EXTENT.items()}
@@ -293,7 +304,11 @@ class Segmenter:
         self.cfg = cfg
         self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
         self.ground: tuple[np.ndarray, float] | None = None  # the last call's supporting plane
+        self._floor_world: tuple[np.ndarray, float] | None = None  # the floor so far, map frame
         self._max_extent = _max_extent_by_id()
+        from .classes import class_id
+        self._supports = {class_id(name) for name in SUPPORT_CLASSES}
+        self._on_floor = {class_id(name) for name in FLOOR_CLASSES}
 
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
         self.dropped = []
@@ -344,107 +359,181 @@ class Segmenter:
         intr = frame.intrinsics
         z, uu, vv = z[ok], uu[ok], vv[ok]
         pts = np.stack([(uu - intr.cx) / intr.fx * z, (vv - intr.cy) / intr.fy * z, z], axis=1)
-        return fit_ground_plane(pts, down, cfg.ground_max_tilt, cfg.ground_distance, cfg.ground_min_fraction,
-                                seed=int(frame.index) & 0xFFFF)
+        plane = fit_ground_plane(pts, down, cfg.ground_max_tilt, cfg.ground_distance, cfg.ground_min_fraction,
+                                 seed=int(frame.index) & 0xFFFF)
+        return self._track_floor(plane, frame.world_from_camera)
+
+    def _track_floor(self, plane: tuple[np.ndarray, float] | None,
+                     pose: np.ndarray | None) -> tuple[np.ndarray, float] | None:
+        """Keep the floor across frames in the map frame. A frame that shows no floor (the camera
+        close to a desk) gets its lowest well-supported plane from a table top or a counter, and
+        removing everything below that plane removes the chairs under it (in the simulator 15 % of
+        office frames did). So a frame's plane that lies more than ``floor_jump`` above the floor
+        seen so far is replaced by that floor; a plane at about its height (or lower) becomes the
+        floor, which lets it follow pose drift. Needs the pose; without one each frame stands alone."""
+        if pose is None or not np.all(np.isfinite(pose)):
+            return plane
+        R, t = np.asarray(pose[:3, :3], dtype=float), np.asarray(pose[:3, 3], dtype=float)
+        known = self._floor_world
+        if plane is not None:
+            n_w = R @ plane[0]
+            c_w = plane[1] + float(n_w @ t)  # n_w . p_world = c_w on the plane, n_w pointing down
+            # compared by the camera's height above each plane (n . p < c above it), which also
+            # ranks two planes of slightly different tilt sensibly; the floor does not turn in the
+            # map frame, so a plane tilted away from it (a band across a seat and a wall) is not it
+            if known is None or (c_w - n_w @ t > known[1] - known[0] @ t - self.cfg.floor_jump
+                                 and n_w @ known[0] > np.cos(np.radians(_FLOOR_TURN_DEG))):
+                if known is not None:
+                    # the normal is a running mean (one tilted fit cannot turn the floor); the
+                    # offset follows the newest fit, through the same point of it
+                    m = 0.9 * known[0] + 0.1 * n_w
+                    m /= np.linalg.norm(m)
+                    on = R @ (plane[0] * plane[1]) + t  # the fit's point nearest the camera
+                    n_w, c_w = m, float(m @ on)
+                self._floor_world = (n_w, c_w)
+                return R.T @ n_w, float(c_w - n_w @ t)
+        if known is None:
+            return None
+        n_c = R.T @ known[0]
+        return n_c, float(known[1] - known[0] @ t)
 
     def segment_one(self, frame: Frame, det: Detection,
                     ground: tuple[np.ndarray, float] | None = None) -> Segment | str:
         """The segment of one detection, or a string saying why there is none. ``ground`` (from
         ``ground_plane``): points within ``ground_distance`` of that plane, or below it, are
-        removed before clustering."""
+        removed before clustering.
+
+        Not in the paper, the context ring: the box is grown by ``context_margin`` on every side and
+        the ring's points are clustered with the box's. A detector's box is tight around its
+        object, so the object's cluster ends at the box edge while a table top under a cup, a table
+        behind a chair or a wall carries on into the ring. ``continuation`` in [0, 1] measures
+        that (a cluster's share of points in the ring, relative to the ring's share of all points)
+        and costs ``continuation_penalty`` of eq. 1's score. Eq. 1's counts, the centre, the
+        box and the points use the points inside the box only, as the paper does."""
         cfg = self.cfg
         box = np.asarray(det.box, dtype=float)
         if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
             return "empty or invalid box"
         r = cfg.max_range
+        h, w = frame.depth.shape[:2]
+        gx = max(cfg.context_min_px, cfg.context_margin * (box[2] - box[0])) if cfg.context_margin > 0 else 0.0
+        gy = max(cfg.context_min_px, cfg.context_margin * (box[3] - box[1])) if cfg.context_margin > 0 else 0.0
+        outer = np.array([box[0] - gx, box[1] - gy, box[2] + gx, box[3] + gy])
         with np.errstate(invalid="ignore"):  # an inf depth gives nan, filtered below
-            pts, _ = backproject(frame.depth, frame.intrinsics, box, max_range=r)  # z <= r first
+            pts, pix = backproject(frame.depth, frame.intrinsics, outer, max_range=r)  # z <= r first
         if len(pts) == 0:
             return f"no valid depth within max_range ({r} m) in the box"
+        bx0, by0 = np.clip(np.floor(box[:2]).astype(int), 0, [w, h])
+        bx1, by1 = np.clip(np.ceil(box[2:]).astype(int), 0, [w, h])
+        sub = frame.depth[by0:by1, bx0:bx1]
+        with np.errstate(invalid="ignore"):
+            if np.count_nonzero(sub > r) > cfg.far_fraction * np.count_nonzero(sub > 0):
+                # A detected object fills most of its box: when most of the box's depth is beyond
+                # the range, so is the object, and the nearer points are something in front of it
+                # or the floor (a bench 6 m away otherwise became a patch of floor 4 m away).
+                return f"the object is beyond max_range ({r} m): most of the box's depth is"
+        # the box's pixels, rounded outwards as backproject does
+        u, v = pix % w, pix // w
+        x0, y0 = np.floor(box[:2]).astype(int)
+        x1, y1 = np.ceil(box[2:]).astype(int)
+        inside = (u >= x0) & (u < x1) & (v >= y0) & (v < y1)
         # (3, N) copy: numpy's reductions over (N, 3) columns are several times slower than this
         cols = np.ascontiguousarray(pts.T)
         with np.errstate(invalid="ignore"):
             keep = (cols * cols).sum(axis=0) <= r * r  # the radius; False for nan (bad depth values)
-        if not keep.all():
-            cols = np.compress(keep, cols, axis=1)
-            if cols.shape[1] == 0:
-                return f"no valid depth within max_range ({r} m) in the box"
-            pts = cols.T
         if ground is not None:
             n, off = ground
-            above = n @ cols < off - self.cfg.ground_distance
-            if not above.all():
-                if not above.any():
-                    return "only supporting-plane points in the box"
-                cols = np.compress(above, cols, axis=1)
-                pts = cols.T
+            keep &= n @ cols < off - self.cfg.ground_distance
+        if not keep.all():
+            cols, inside = np.compress(keep, cols, axis=1), inside[keep]
+        if not inside.any():
+            return (f"no valid depth within max_range ({r} m) in the box" if ground is None
+                    else "only supporting-plane points (or none within max_range) in the box")
         center3d = self._box_center(frame, box)
-        seg = self._pick(det, cols, center3d)
-        if isinstance(seg, str) or not cfg.support_split:
+        if center3d is None:
+            return f"the object at the box centre is beyond max_range ({r} m)"
+        seg = self._split_support(det, cols, inside, center3d, ground)
+        if isinstance(seg, str) or ground is None or not cfg.floor_standing or int(det.class_id) not in self._on_floor:
             return seg
-        # Not in the paper: a laptop, cup or book on a table, or a chair behind one, links to the
-        # table top at 0.1 m tolerance, and that surface then wins eq. 1 in the object's box. A
-        # detector's box is tight around its object, so a chosen surface that carries on past the
-        # box on (nearly) every side is the object's support or background, not the object: its
-        # dominant horizontal plane (normal = the floor's, else the camera's down) and what lies
-        # below it are removed and the box is clustered again (kept as is when nothing is left).
-        if self._continues_outside(frame, box, seg.points) < 3:
+        return self._to_floor(seg, ground)
+
+    def _to_floor(self, seg: Segment, ground: tuple[np.ndarray, float]) -> Segment:
+        """Not in the paper: a table is seen from above as its top, a chair behind a table as its
+        back, so their segments' centres sit well above the objects' (0.2-0.35 m for tables in the
+        simulator). Furniture of ``FLOOR_CLASSES`` stands on the floor, so its box is extended
+        down to the floor plane, its centre put half-way between the floor and the segment's top
+        along the floor's normal (the across-floor position is kept), and its points get their
+        footprint (each voxel centroid dropped onto the floor), which the object map's evidence
+        box then spans."""
+        n, off = ground
+        lo, hi = seg.box_min, seg.box_max
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        pts = np.asarray(seg.points, dtype=np.float64)
+        hgt = off - pts @ n  # height above the floor
+        top = float(hgt.max())
+        if top <= 0:
             return seg
+        feet = corners + (off - corners @ n)[:, None] * n[None, :]  # the box's corners dropped to the floor
+        seg.box_min = np.minimum(lo, feet.min(axis=0))
+        seg.box_max = np.maximum(hi, feet.max(axis=0))
+        seg.center = seg.center + (off - seg.center @ n - top / 2.0) * n
+        up = hgt > self.cfg.ground_distance
+        if up.any():
+            foot = pts[up] + hgt[up, None] * n[None, :]
+            seg.points = np.concatenate([np.asarray(seg.points), voxel_downsample(foot, self.cfg.voxel_size)])
+        return seg
+
+    def _split_support(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
+                       ground: tuple[np.ndarray, float] | None) -> Segment | str:
+        cfg = self.cfg
+        seg = self._pick(det, cols, inside, center3d)
+        if (isinstance(seg, str) or not cfg.support_split or seg.continuation < cfg.support_continuation
+                or int(det.class_id) in self._supports):
+            return seg
+        # Support split (not in the paper): the winner still carries on past the box, so it is the
+        # object's support (a laptop, cup or book on a table links to the top at 0.1 m tolerance)
+        # or background. The points of its dominant horizontal plane (normal = the floor's, else
+        # the camera's down) are removed and the box is clustered again, so what stands on the
+        # plane and what is under it (a chair pushed under a table) come apart (kept as is when that
+        # leaves nothing or the surface is not mostly horizontal: a wall, a cupboard front).
         n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
-        h = np.asarray(seg.points, dtype=np.float64) @ n
-        bins = np.floor(h / 0.02).astype(np.int64)
+        hgt = np.asarray(seg.points, dtype=np.float64) @ n
+        bins = np.floor(hgt / 0.02).astype(np.int64)
         vals, cnt = np.unique(bins, return_counts=True)
-        top = int(np.argmax(cnt))
-        near = np.abs(bins - vals[top]) <= 1
-        if near.sum() < cfg.support_min_fraction * len(h):
-            return seg  # not a mostly horizontal surface (a wall, a cupboard front): keep it
-        level = float(np.median(h[near]))
-        above = n @ cols < level - cfg.ground_distance
-        if not above.any():
+        near = np.abs(bins - vals[int(np.argmax(cnt))]) <= 1
+        if near.sum() < cfg.support_min_fraction * len(hgt):
             return seg
-        again = self._pick(det, np.compress(above, cols, axis=1), center3d, n_box=cols.shape[1])
+        level = float(np.median(hgt[near]))
+        h_all = n @ cols
+        if not inside.all():
+            # the plane itself must carry on past the box (a table's own top ends at its box even
+            # when the chairs pushed under it, linked to it, stick out)
+            on = np.abs(h_all - level) < cfg.ground_distance
+            ring_share = 1.0 - inside.mean()
+            if (on & ~inside).sum() / max(1, on.sum()) < cfg.support_continuation * ring_share:
+                return seg
+        above = np.abs(h_all - level) >= cfg.ground_distance  # off the plane: above (a cup) or below (a chair)
+        if not (above & inside).any():
+            return seg
+        again = self._pick(det, np.compress(above, cols, axis=1), inside[above], center3d,
+                           n_box=int(inside.sum()))
         return seg if isinstance(again, str) else again
 
-    def _continues_outside(self, frame: Frame, box: np.ndarray, cluster: np.ndarray) -> int:
-        """Sides of the box (0-4) past which the cluster's surface continues: in a 4 px strip just
-        outside the side, at least 30 % of the valid pixels lie within two voxels of the cluster.
-        A side at the image border counts as continuing (nothing says it ends there)."""
-        h, w = frame.depth.shape[:2]
-        x0, y0, x1, y1 = box
-        m = 4.0
-        strips = [(x0 - m, y0, x0, y1), (x1, y0, x1 + m, y1), (x0, y0 - m, x1, y0), (x0, y1, x1, y1 + m)]
-        tree = None
-        sides = 0
-        for sx0, sy0, sx1, sy1 in strips:
-            sx0, sy0, sx1, sy1 = max(sx0, 0.0), max(sy0, 0.0), min(sx1, float(w)), min(sy1, float(h))
-            if sx1 - sx0 < 1.0 or sy1 - sy0 < 1.0:
-                sides += 1  # at the image border
-                continue
-            with np.errstate(invalid="ignore"):
-                pts, _ = backproject(frame.depth, frame.intrinsics, np.array([sx0, sy0, sx1, sy1]),
-                                     max_range=self.cfg.max_range)
-            pts = pts[np.isfinite(pts).all(axis=1)]
-            if len(pts) == 0:
-                continue
-            if tree is None:
-                tree = cKDTree(np.asarray(cluster, dtype=np.float64))
-            d, _ = tree.query(pts[:: max(1, len(pts) // 200)], k=1, distance_upper_bound=2 * self.cfg.voxel_size)
-            if np.isfinite(d).mean() >= 0.3:
-                sides += 1
-        return sides
-
-    def _pick(self, det: Detection, cols: np.ndarray, center3d: np.ndarray,
+    def _pick(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
               n_box: int | None = None) -> Segment | str:
-        """Cluster the box's points ``cols`` (3, N) and return the segment of the eq. 1 winner.
-        ``n_box`` is q_P, the box's point count (default N)."""
+        """Cluster the box's points (``cols`` (3, N) where ``inside``; the rest is the context
+        ring) and return the segment of the best-scoring cluster. ``n_box`` is q_P, the box's point
+        count (default: the box points given). Clusters are found on the box's points alone (the
+        paper's clusters: ring points would bridge a cup to the table top beside it); a ring point
+        counts for the cluster of the nearest box voxel within the tolerance of its voxel."""
         cfg = self.cfg
-        pts = cols.T
-        cent, counts, run_voxel, run_len = _voxelize_cols(cols, cfg.voxel_size)
-        clusters = _order_clusters(_cluster_labels(cent, cfg.cluster_tolerance),
-                                   cfg.min_cluster_size, cfg.max_cluster_size)
+        all_in = bool(inside.all())
+        box_cols = cols if all_in else np.compress(inside, cols, axis=1)
+        cent, counts, run_voxel, run_len = _voxelize_cols(box_cols, cfg.voxel_size)
+        labels, tree = _cluster_labels(cent, cfg.cluster_tolerance, with_tree=True)
+        clusters = _order_clusters(labels, cfg.min_cluster_size, cfg.max_cluster_size)
         if not clusters:
             return "no cluster within the size limits"
-        h_max = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
         k = len(clusters)
         cluster_of = np.full(len(cent), k, dtype=np.int64)  # k = in no kept cluster
         for i, c in enumerate(clusters):
@@ -453,12 +542,22 @@ class Segmenter:
         centres = np.stack([np.bincount(cluster_of, weights=cent[:, a], minlength=k + 1)[:k] / sizes
                             for a in range(3)], axis=1)
         q_l = np.bincount(cluster_of, weights=counts, minlength=k + 1)[:k]
+        n_in = box_cols.shape[1]
+        continuation = np.zeros(k)
+        if not all_in:
+            ring_cent, ring_counts, _, _ = _voxelize_cols(np.compress(~inside, cols, axis=1), cfg.voxel_size)
+            d, j = tree.query(ring_cent, k=1, distance_upper_bound=cfg.cluster_tolerance)
+            hit = np.isfinite(d)
+            q_ring = np.bincount(cluster_of[j[hit]], weights=ring_counts[hit], minlength=k + 1)[:k]
+            ring_share = 1.0 - n_in / len(inside)
+            continuation = np.minimum(1.0, q_ring / (q_l + q_ring) / ring_share)
+        h_max = float(np.linalg.norm(box_cols.max(axis=1) - box_cols.min(axis=1)))
         if h_max > 0:
             closeness = 1.0 - np.minimum(1.0, np.linalg.norm(centres - center3d, axis=1) / h_max)
         else:
             closeness = np.ones(k)
-        w = cfg.score_weight
-        scores = w * q_l / float(n_box or len(pts)) + (1.0 - w) * closeness
+        wgt = cfg.score_weight
+        scores = wgt * q_l / float(n_box or n_in) + (1.0 - wgt) * closeness - cfg.continuation_penalty * continuation
         limit = self._max_extent.get(int(det.class_id)) if cfg.size_prior else None
         if limit is not None and k > 1:
             # Not in the paper: a cluster far longer than the class can be (a table top in the box
@@ -468,17 +567,21 @@ class Segmenter:
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         best = int(np.argmax(scores))
-        centre = centres[best]
         in_best = np.repeat(cluster_of[run_voxel] == best, run_len)
-        raw = np.compress(in_best, cols, axis=1)  # C-contiguous, unlike cols[:, in_best]
-        return Segment(detection=det, center=centre, box_min=raw.min(axis=1).astype(np.float64),
+        raw = np.compress(in_best, box_cols, axis=1)  # C-contiguous, unlike cols[:, in_best]
+        return Segment(detection=det, center=centres[best], box_min=raw.min(axis=1).astype(np.float64),
                        box_max=raw.max(axis=1).astype(np.float64), points=cent[clusters[best]],
-                       clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best)
+                       clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best,
+                       continuation=float(continuation[best]))
 
-    def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray:
+
+    def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray | None:
         """Mean of the box cloud's points (valid, within max_range) in the window of
         ``center_window`` x the box size (at least 2 x 2 px) around the 2D box centre; the window
-        doubles until it holds some (the box does, so this ends at the box at the latest)."""
+        doubles until it holds valid depth. None when the median range of that depth is beyond
+        max_range: the detected object is then too far, and the box's nearer points belong to
+        something in front of it or to the floor (a bench 6 m away otherwise became a segment
+        of the floor 4 m away)."""
         cu, cv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
         hu = max(1.0, self.cfg.center_window * (box[2] - box[0]) / 2.0)
         hv = max(1.0, self.cfg.center_window * (box[3] - box[1]) / 2.0)
@@ -487,12 +590,17 @@ class Segmenter:
             window = np.array([max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
                                min(box[3], cv + hv)])
             with np.errstate(invalid="ignore"):
-                pts, _ = backproject(frame.depth, frame.intrinsics, window, max_range=r)
-                pts = pts[(pts * pts).sum(axis=1) <= r * r]  # the same points as the box's cloud
+                pts, _ = backproject(frame.depth, frame.intrinsics, window)
+                d2 = (pts * pts).sum(axis=1)
+                pts = pts[np.isfinite(d2)]
+                d2 = d2[np.isfinite(d2)]
             if len(pts):
+                if np.median(d2) > r * r:
+                    return None  # the object at the box centre is beyond the range
+                pts = pts[d2 <= r * r]  # the same points as the box's cloud
                 return pts.astype(np.float64).sum(axis=0) / len(pts)
             if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
-                raise AssertionError("unreachable: the box has finite valid depth")
+                return None  # no valid depth near the centre within the range
             hu, hv = hu * 2.0, hv * 2.0
 
 

@@ -163,9 +163,10 @@ def test_size_term_and_weight():
     depth[230:250, 340:360] = 2.0
     depth[170:330, 380:450] = 2.0
     box = [250, 160, 450, 320]
-    big = Segmenter(SegmentationConfig(score_weight=0.75)).segment(_frame(depth), [_det(box)])[0]
+    paper = SegmentationConfig(score_weight=0.75, context_margin=0.0)  # eq. 1 alone, no context ring
+    big = Segmenter(paper).segment(_frame(depth), [_det(box)])[0]
     assert big.center[0] > (380 - 320) / 585 * 2.0  # w = 0.75: the cluster holding most pixels
-    near = Segmenter(SegmentationConfig(score_weight=0.0)).segment(_frame(depth), [_det(box)])[0]
+    near = Segmenter(paper.model_copy(update={"score_weight": 0.0})).segment(_frame(depth), [_det(box)])[0]
     assert near.center[0] == pytest.approx((350 - 320) / 585 * 2.0, abs=0.03)  # w = 0: closeness only
     # eq. 1 as read: v = w q_L / q_P + (1 - w) (1 - h_L / h_max), q in pixels
     pts, _ = backproject(depth, INTR, np.array(box, float))
@@ -193,10 +194,19 @@ def test_drops_boxes_without_depth_or_beyond_range():
 
 
 def test_far_background_cannot_outvote_a_near_object():
-    depth = np.full((480, 640), 6.0, np.float32)  # wall beyond the 5 m radius fills most of the box
-    depth[230:250, 310:330] = 2.0  # small object at the box centre
-    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([250, 180, 390, 300])])
+    depth = np.full((480, 640), 6.0, np.float32)  # wall beyond the 5 m radius
+    depth[200:280, 280:360] = 2.0  # object at the box centre, more than half of the box
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([270, 190, 370, 290])])
     assert len(s) == 1 and abs(s[0].center[2] - 2.0) < 1e-3 and len(s[0].clusters) == 1
+    # when most of the box is beyond the range, so is the detected object: the box is dropped
+    # rather than segmented into whatever nearer thing it also holds
+    depth[:] = 6.0
+    depth[230:250, 310:330] = 2.0
+    seg = Segmenter(SegmentationConfig())
+    assert seg.segment(_frame(depth), [_det([250, 180, 390, 300])]) == []
+    assert "beyond max_range" in seg.dropped[0][1]
+    s = Segmenter(SegmentationConfig(far_fraction=1.0)).segment(_frame(depth), [_det([250, 180, 390, 300])])
+    assert len(s) == 1 and abs(s[0].center[2] - 2.0) < 1e-3
     # points are cut by the radius, not by depth alone: at 4.9 m depth the box corner is > 5 m away
     depth = np.full((480, 640), 4.9, np.float32)
     s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([0, 0, 640, 480])])[0]
@@ -295,7 +305,7 @@ def test_floor_in_the_box_is_removed_before_clustering(axis):
     T = _pose(1.2, 20.0)
     frame = _posed_frame(T)
     det = _det(_object_box(T))
-    seg = Segmenter(SegmentationConfig(ground_axis=axis))
+    seg = Segmenter(SegmentationConfig(ground_axis=axis, floor_standing=False))
     s = seg.segment(frame, [det])[0]
     n, c = seg.ground
     assert n @ (T[:3, :3].T @ np.array([0, 0, -1.0])) > 0.999 and c == pytest.approx(1.2, abs=0.01)
