@@ -6,9 +6,12 @@ in float32 as PCL does (voxels anchored at the origin, unlike Open3D which ancho
 min - leaf/2), one centroid per occupied voxel, in PCL's output order (linear voxel index, x fastest).
 ``euclidean_clusters`` has PCL ``EuclideanClusterExtraction`` semantics: single linkage with a
 strict ``distance < tolerance``, clusters outside [min_size, max_size] dropped whole, largest first.
-``Segmenter`` (the stage) removes the frame's floor plane (``fit_ground_plane``, RANSAC once per
-frame) from every box before clustering; optional, off by default: a class size prior
-(``MAX_EXTENT``) and a support-surface split (see ``Segmenter.segment_one``).
+``Segmenter`` (the stage) adds to the paper, each measured on the simulator (see ``segment_one``):
+the floor plane (``fit_ground_plane``, RANSAC once per frame, tracked in the map frame) removed
+from every box; boxes whose depth lies mostly beyond the range dropped; a context ring around the
+box that marks clusters carrying on past it (a support, a wall); the support split (a cup from the
+table top under it); floor-standing furniture extended to the floor. Optional, off by default: a
+class size prior (``MAX_EXTENT``).
 
 Speed (the reason for the shapes below): a box's points come in image scan order, so runs of
 neighbouring pixels fall in the same voxel; each point's voxel becomes one linear index (exact in
@@ -369,8 +372,9 @@ class Segmenter:
         close to a desk) gets its lowest well-supported plane from a table top or a counter, and
         removing everything below that plane removes the chairs under it (in the simulator 15 % of
         office frames did). So a frame's plane that lies more than ``floor_jump`` above the floor
-        seen so far is replaced by that floor; a plane at about its height (or lower) becomes the
-        floor, which lets it follow pose drift. Needs the pose; without one each frame stands alone."""
+        seen so far, or tilted more than ``_FLOOR_TURN_DEG`` from it, is replaced by that floor; a
+        plane at about its height (or lower) updates it (normal: running mean; offset: the newest
+        fit), which lets it follow pose drift. Needs the pose; without one each frame stands alone."""
         if pose is None or not np.all(np.isfinite(pose)):
             return plane
         R, t = np.asarray(pose[:3, :3], dtype=float), np.asarray(pose[:3, 3], dtype=float)

@@ -343,3 +343,115 @@ def test_rolled_camera_needs_the_world_up_axis():
     assert cam.ground_plane(frame) is None
     n, c = Segmenter(SegmentationConfig(ground_axis="+z")).ground_plane(frame)
     assert n @ (T[:3, :3].T @ np.array([0, 0, -1.0])) > 0.999 and c == pytest.approx(1.2, abs=0.01)
+
+
+# ---- scenes of boxes: floor tracking, context ring, support split, floor-standing furniture ------
+def _raycast(T: np.ndarray, boxes: list[tuple]) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (z, metres) and box index per pixel of world AABBs ``(lo, hi)`` seen from pose T."""
+    h, w = INTR.height, INTR.width
+    vv, uu = np.mgrid[0:h, 0:w].astype(float)
+    d = np.stack([(uu - INTR.cx) / INTR.fx, (vv - INTR.cy) / INTR.fy, np.ones_like(uu)], axis=-1) @ T[:3, :3].T
+    o = T[:3, 3]
+    best = np.full((h, w), np.inf)
+    which = np.full((h, w), -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i, (lo, hi) in enumerate(boxes):
+            t0 = (np.asarray(lo, float) - o) / d
+            t1 = (np.asarray(hi, float) - o) / d
+            near = np.nanmax(np.minimum(t0, t1), axis=-1)
+            far = np.nanmin(np.maximum(t0, t1), axis=-1)
+            hit = (far >= near) & (near > 0) & (near < best)
+            best[hit], which[hit] = near[hit], i
+    depth = np.where(np.isfinite(best), best, 0.0)  # t along a ray of unit z = depth
+    return depth.astype(np.float32), which
+
+
+FLOOR = ((-10.0, -10.0, -0.1), (10.0, 10.0, 0.0))
+TABLE_TOP = ((1.6, -1.0, 0.72), (2.6, 1.0, 0.75))
+CUP = ((1.95, -0.05, 0.75), (2.05, 0.05, 0.87))
+
+
+def _box_of(which: np.ndarray, i: int) -> list[float]:
+    vs, us = np.nonzero(which == i)
+    return [float(us.min()), float(vs.min()), float(us.max() + 1), float(vs.max() + 1)]
+
+
+def _scene_frame(T: np.ndarray, boxes: list[tuple], index: int = 0) -> tuple[Frame, np.ndarray]:
+    depth, which = _raycast(T, boxes)
+    return Frame(index=index, timestamp=0.1 * index, rgb=np.zeros((480, 640, 3), np.uint8), depth=depth,
+                 intrinsics=INTR, world_from_camera=T), which
+
+
+def test_floor_is_kept_when_a_frame_shows_only_a_table_top():
+    seg = Segmenter(SegmentationConfig())
+    T = _pose(1.2, 30.0)
+    first, _ = _scene_frame(T, [FLOOR], 0)
+    n, c = seg.ground_plane(first)
+    assert c == pytest.approx(1.2, abs=0.01)  # camera height above the floor
+    # close over a wide table: no floor in view, the lowest well-supported plane is the top
+    near, _ = _scene_frame(T, [FLOOR, ((0.0, -3.0, 0.72), (5.0, 3.0, 0.75))], 1)
+    alone = Segmenter(SegmentationConfig()).ground_plane(near)
+    assert alone[1] == pytest.approx(1.2 - 0.75, abs=0.01)  # on its own the top passes for the floor
+    n, c = seg.ground_plane(near)
+    assert c == pytest.approx(1.2, abs=0.01)  # the tracked floor is used instead
+    # and without a pose each frame stands alone
+    posefree = Frame(index=2, timestamp=0.2, rgb=near.rgb, depth=near.depth, intrinsics=INTR)
+    assert seg.ground_plane(posefree)[1] == pytest.approx(0.45, abs=0.01)
+
+
+def test_cup_on_a_table_is_split_from_the_table_top():
+    T = _pose(1.4, 25.0)
+    frame, which = _scene_frame(T, [FLOOR, TABLE_TOP, CUP])
+    x0, y0, x1, y1 = _box_of(which, 2)
+    g = 0.3 * np.array([x1 - x0, y1 - y0])  # a detector's box, a little loose around the cup
+    det = Detection(box=np.array([x0 - g[0], y0 - g[1], x1 + g[0], y1 + g[1]]), score=0.9, class_id=41,
+                    source="sim")  # cup
+    world = lambda s: s.points @ T[:3, :3].T + T[:3, 3]  # noqa: E731
+    paper = Segmenter(SegmentationConfig(context_margin=0.0, support_split=False)).segment(frame, [det])[0]
+    assert (world(paper)[:, 2] < 0.755).sum() >= 3  # the table top came along
+    s = Segmenter(SegmentationConfig()).segment(frame, [det])[0]
+    pw = world(s)
+    assert pw[:, 2].min() > 0.75 and np.ptp(pw[:, 1]) < 0.15  # the cup alone
+    centre = T[:3, :3] @ s.center + T[:3, 3]
+    assert np.linalg.norm(centre[:2] - [2.0, 0.0]) < 0.06 and 0.75 < centre[2] < 0.87
+    assert s.continuation < 0.5
+
+
+def test_context_ring_prefers_the_object_to_a_surface_that_carries_on():
+    # a box on the floor in front of a wide wall; the detector's box is tight around the object,
+    # the wall fills the rest of it and carries on past it
+    T = _pose(1.0, 0.0)
+    wall = ((3.0, -5.0, 0.0), (3.1, 5.0, 3.0))
+    obj = ((2.0, -0.25, 0.0), (2.4, 0.25, 0.5))
+    frame, which = _scene_frame(T, [FLOOR, wall, obj])
+    x0, y0, x1, y1 = _box_of(which, 2)
+    gx, gy = 0.2 * (x1 - x0), 0.8 * (y1 - y0)
+    box = np.array([x0 - gx, y0 - gy, x1 + gx, y1])  # larger than the object: wall above and beside it
+    det = Detection(box=box, score=0.9, class_id=58, source="sim")  # potted plant (not floor furniture)
+    paper = Segmenter(SegmentationConfig(context_margin=0.0)).segment(frame, [det])[0]
+    s = Segmenter(SegmentationConfig()).segment(frame, [det])[0]
+    assert paper.center[2] > 2.9  # eq. 1 alone: the wall holds most of the box's pixels
+    assert s.center[2] < 2.5 and s.continuation < 0.2  # with the ring: the object
+    # the ring costs the wall (which carries on all round) the full penalty, the object nothing
+    assert len(s.scores) == len(paper.scores) == 2
+    wall = paper.chosen
+    assert s.scores[wall] == pytest.approx(paper.scores[wall] - 0.3, abs=0.02)
+    assert s.scores[1 - wall] == pytest.approx(paper.scores[1 - wall], abs=1e-9)
+
+
+def test_floor_standing_furniture_reaches_the_floor():
+    T = _pose(1.6, 30.0)  # the floor's normal within ground_max_tilt of the image's down
+    top = ((1.6, -0.6, 0.72), (2.4, 0.6, 0.75))
+    frame, which = _scene_frame(T, [FLOOR, top])
+    det = Detection(box=np.array(_box_of(which, 1)), score=0.9, class_id=60, source="sim")  # dining table
+    seg = Segmenter(SegmentationConfig())
+    s = seg.segment(frame, [det])[0]
+    centre = T[:3, :3] @ s.center + T[:3, 3]
+    assert centre[2] == pytest.approx(0.375, abs=0.03)  # half-way between floor and top
+    pw = s.points @ T[:3, :3].T + T[:3, 3]
+    assert pw[:, 2].min() < 0.03 and pw[:, 2].max() > 0.7  # footprint added under the top
+    off = Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [det])[0]
+    assert (T[:3, :3] @ off.center + T[:3, 3])[2] > 0.7
+    # a cup is not furniture: left where it is seen
+    cup = Detection(box=det.box, score=0.9, class_id=41, source="sim")
+    assert (T[:3, :3] @ seg.segment(frame, [cup])[0].center + T[:3, 3])[2] > 0.7
