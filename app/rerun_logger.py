@@ -10,7 +10,8 @@ Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these pat
 - ``world/camera``                       Transform3D, world_from_camera
 - ``world/camera/image``                 Pinhole (RDF = OpenCV optical frame)
 - ``world/camera/image/rgb``             colour (JPEG-encoded: keeps .rrd files and memory small)
-- ``world/camera/image/depth``           depth (PNG uint16 mm, EncodedDepthImage)
+- ``world/camera/image/depth``           depth, uint16 mm: DepthImage (``depth_encoding="raw"``) or
+                                         EncodedDepthImage PNG (``"png"``)
 - ``world/camera/image/detections/<d>``  Boxes2D, raw boxes of detector <d>
 - ``world/camera/image/fused``           Boxes2D after fusion
 - ``world/camera/image/tracked``         Boxes2D labelled with SORT track ids
@@ -23,12 +24,21 @@ Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these pat
 - ``world/camera_path/<k>``              LineStrips3D of the camera, in pieces of CAMERA_PATH_PIECE
 - ``world/layers/obstacles``, ``world/layers/semantic_grid``, ``layers/semantic_grid``
                                          optional map layers (TSDF points, grid cells, grid image)
-- ``timings/<stage>``                    Scalars, ms per stage
-- ``counts/<what>``                      Scalars, object and detection counts
+- ``timings/<stage>``                    Scalars, ms per stage  } buffered and sent as columns every
+- ``counts/<what>``                      Scalars, object and      } ``series_every`` frames (and at
+                                         detection counts         } ``flush()``)
 - ``log/warnings``, ``log/events``       TextLog
 
 Objects are logged as one batch per frame, so an object the map deleted is gone from the next
 frame's batch: that is how "cleared when deleted" shows (and the deletion is a text event).
+
+Cost (measured on the 7-Scenes frames, 640x480, see ``semmap bench app``): logging runs on the
+runner's sink thread beside detection and mapping, but on 2 cores every millisecond of CPU it
+takes is taken from them, so each frame's logging is kept to a few ms: colour JPEG-encoded once
+(~1 ms), depth as raw uint16 mm (0.5 ms to convert; Rerun's file writer LZ4-compresses it in its
+own thread, ~3 ms, against ~7 ms for a zlib PNG), the ~20 time series sent as columns in batches
+instead of ~20 ``log`` calls a frame, and the camera pinhole and annotation context only when
+they change.
 """
 from __future__ import annotations
 
@@ -71,6 +81,13 @@ CAMERA_PATH_COLOR = (40, 120, 255)
 CAMERA_PATH_PIECE = 100  # points per camera-path entity: bounded re-logging, linear total size
 TRAJECTORY_MAX_POINTS = 300  # newest trajectory points logged per dynamic object per frame
 MAX_CLUSTER_POINTS = 30000  # per frame, over all clusters (subsampled beyond)
+# Time series batches (frames). ``send_columns`` bypasses Rerun's batcher: each call is one chunk
+# per entity, and every chunk costs memory in the .rrd footer until the file closes, so a file
+# gets 5 s batches at 30 Hz (about what the 2 s batcher makes of the other entities: measured
+# 54 series chunks per 360 frames (18 series) against 216 with batches of 30 frames); a live viewer gets
+# them ~1/6 s late, like the batcher's default 200 ms.
+SERIES_EVERY_FILE = 150
+SERIES_EVERY_LIVE = 5
 
 
 def _palette(n: int) -> np.ndarray:
@@ -116,20 +133,86 @@ def object_label(o: ObjectView) -> str:
     return label
 
 
+def depth_mm(depth: np.ndarray) -> np.ndarray:
+    """float32 metres (0 = invalid) -> uint16 millimetres, rounded; NaN -> 0, beyond 65.535 m -> 65535."""
+    mm = depth * np.float32(1000.0)
+    np.fmax(mm, 0.0, out=mm)  # fmax maps NaN to 0 (the readers already do, but it is free here)
+    np.minimum(mm, 65535.0, out=mm)
+    mm += np.float32(0.5)  # non-negative: +0.5 and truncation round to nearest
+    return mm.astype(np.uint16)
+
+
+class _SeriesBuffer:
+    """Scalars per entity, sent with ``send_columns`` every ``every`` frames.
+
+    Per frame a run has ~20 series (stage timings, counts); one ``rec.log`` each costs ~0.05-0.15
+    ms of Python and GIL time on the logging thread, one column per entity per batch a small
+    fraction of that. The rows land on the same ``frame`` / ``time`` timelines as ``log`` would
+    put them (no ``log_time``: nothing reads it). Entities may come and go between frames."""
+
+    def __init__(self, rec: rr.RecordingStream, every: int):
+        self.rec = rec
+        self.every = max(1, int(every))
+        self._rows: dict[str, tuple[list[int], list[float | None], list[float]]] = {}
+        self._frame = 0
+        self._time: float | None = None
+        self._frames = 0
+
+    def at(self, frame: int, time_s: float | None) -> None:
+        self._frame, self._time = int(frame), time_s
+
+    def add(self, entity: str, value: float) -> None:
+        frames, times, values = self._rows.setdefault(entity, ([], [], []))
+        frames.append(self._frame)
+        times.append(self._time)
+        values.append(float(value))
+
+    def frame_done(self) -> None:
+        self._frames += 1
+        if self._frames >= self.every:
+            self.flush()
+
+    def flush(self) -> None:
+        rows, self._rows, self._frames = self._rows, {}, 0
+        for entity, (frames, times, values) in rows.items():
+            # Same timelines as RerunLogger.set_time: "time" a timestamp for Unix times, else a
+            # duration; rows without a time get the frame index only.
+            groups: dict[str | None, list[int]] = {}
+            for i, t in enumerate(times):
+                groups.setdefault(None if t is None else ("timestamp" if t > 1e8 else "duration"), []).append(i)
+            for kind, idx in groups.items():
+                indexes = [rr.TimeColumn("frame", sequence=[frames[i] for i in idx])]
+                if kind is not None:
+                    indexes.append(rr.TimeColumn("time", **{kind: [times[i] for i in idx]}))
+                self.rec.send_columns(entity, indexes=indexes,
+                                      columns=rr.Scalars.columns(scalars=[values[i] for i in idx]))
+
+
 class RerunLogger:
     """Logs FrameResults to the injected recording stream.
 
     ``images``: log colour and depth (off for light-weight recordings). ``jpeg_quality`` of the
-    colour image. Depth is logged as a 16-bit PNG in millimetres, lossless at the sensors'
-    resolution and 3-10x smaller than raw float32 (noisy simulated depth compresses least).
+    colour image. Depth is uint16 millimetres (lossless at the sensors' resolution):
+    ``depth_encoding="raw"`` logs it as a ``DepthImage`` (cheapest: Rerun's file writer
+    LZ4-compresses it off the Python thread, 177 KB/frame on Kinect depth), ``"png"`` as a PNG
+    ``EncodedDepthImage`` (7 ms more CPU a frame, 108 KB; smaller in a live viewer's memory,
+    which holds images as logged).
+
+    ``series_every``: timings and counts are buffered and sent with ``send_columns`` every this
+    many frames (1: every frame). Call ``flush()`` at the end of the run (before the recording
+    stream is closed) so the last buffered frames are written.
     """
 
     def __init__(self, rec: rr.RecordingStream, *, images: bool = True, jpeg_quality: int = 80,
-                 depth: bool = True):
+                 depth: bool = True, depth_encoding: str = "raw", series_every: int = SERIES_EVERY_FILE):
+        if depth_encoding not in ("raw", "png"):
+            raise ValueError(f"depth_encoding must be 'raw' or 'png', not {depth_encoding!r}")
         self.rec = rec
         self.images = images
         self.depth = depth
+        self.depth_encoding = depth_encoding
         self.jpeg_quality = int(jpeg_quality)
+        self._series = _SeriesBuffer(rec, series_every)
         self._intrinsics: Intrinsics | None = None
         self._cam_piece: list[np.ndarray] = []
         self._cam_piece_index = 0
@@ -163,12 +246,17 @@ class RerunLogger:
         self.rec.log(entity or (WARNINGS if level in ("WARN", "ERROR") else EVENTS),
                      rr.TextLog(message, level=level))
 
+    def flush(self) -> None:
+        """Send the buffered time series (call before closing the stream; harmless twice)."""
+        self._series.flush()
+
     # ---- one frame -------------------------------------------------------------------------
     def log(self, result: FrameResult, *, extra_counts: dict[str, float] | None = None) -> None:
         if not self._static_done:
             self.log_static()
         f = result.frame
         self.set_time(f.index, f.timestamp)
+        self._series.at(f.index, f.timestamp)
         self._log_camera(result)
         if self.images:
             self._log_images(result)
@@ -179,6 +267,7 @@ class RerunLogger:
         self._log_warnings(result)
         if result.layers:
             self._log_layers(result.layers)
+        self._series.frame_done()
 
     def _log_layers(self, layers: dict) -> None:
         """Optional map layers (semmap_core.layers): logged on the frames that carry them;
@@ -196,7 +285,7 @@ class RerunLogger:
             if "image" in grid:
                 self.rec.log(LAYER_GRID_IMAGE, rr.Image(np.ascontiguousarray(grid["image"])))
         for key, ms in (layers.get("timings_ms") or {}).items():
-            self.rec.log(f"{TIMINGS}/{_entity_part('layers.' + key)}", rr.Scalars(float(ms)))
+            self._series.add(f"{TIMINGS}/{_entity_part('layers.' + key)}", ms)
 
     def _log_camera(self, result: FrameResult) -> None:
         f = result.frame
@@ -225,12 +314,16 @@ class RerunLogger:
 
     def _log_images(self, result: FrameResult) -> None:
         f = result.frame
-        ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(f.rgb[:, :, ::-1]),
+        # cvtColor, not rgb[:, :, ::-1] + a contiguous copy: 0.1 ms against 1-2 ms at 640x480.
+        ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if ok:
             self.rec.log(RGB, rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
         if self.depth:
-            mm = np.clip(np.rint(np.nan_to_num(f.depth) * 1000.0), 0, 65535).astype(np.uint16)
+            mm = depth_mm(f.depth)
+            if self.depth_encoding == "raw":
+                self.rec.log(DEPTH, rr.DepthImage(mm, meter=1000.0))
+                return
             # zlib's RLE strategy: on Kinect depth 7 ms and 106 KB against 10 ms and 120 KB at level 1.
             ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1,
                                                 cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
@@ -328,9 +421,8 @@ class RerunLogger:
                     colors=[(160, 90, 90)], radii=[0.005]))
 
     def _log_series(self, result: FrameResult, extra: dict[str, float]) -> None:
-        rec = self.rec
         for key, ms in result.timings_ms.items():
-            rec.log(f"{TIMINGS}/{_entity_part(key)}", rr.Scalars(float(ms)))
+            self._series.add(f"{TIMINGS}/{_entity_part(key)}", ms)
         dynamic = sum(1 for o in result.objects if o.dynamic)
         self._skipped_total += len(result.skipped)
         counts: dict[str, float] = {
@@ -343,7 +435,7 @@ class RerunLogger:
             counts[f"detections.{name}"] = len(dets)
         counts.update(extra)
         for key, v in counts.items():
-            rec.log(f"{COUNTS}/{_entity_part(key)}", rr.Scalars(float(v)))
+            self._series.add(f"{COUNTS}/{_entity_part(key)}", v)
 
     def _log_warnings(self, result: FrameResult) -> None:
         for s in result.skipped:
@@ -420,7 +512,8 @@ class Viewer:
         # entry per chunk in memory until the file is closed: measured 45 MB per 1,000 frames
         # with Rerun's default 200 ms batches. With no live viewer to feed, batches of 2 s
         # (16 MiB at most) make 5x fewer chunks (9.6 MB / 1,000 frames); ``write_footer=False``
-        # (live cameras, very long recordings) makes it flat.
+        # (live cameras, very long recordings) makes it flat. The byte limit is per entity: raw
+        # 640x480 depth (600 KB a frame) reaches it in ~27 frames (9 depth chunks in 240 frames).
         batcher = None if live else rr.ChunkBatcherConfig(flush_tick=2.0, flush_num_bytes=16 << 20)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()),
                                       batcher_config=batcher)

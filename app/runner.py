@@ -95,6 +95,11 @@ class RunStats:
     finished: float | None = None
     interrupted: bool = False
     timings: dict[str, deque] = field(default_factory=dict)
+    # CPU seconds each of the runner's threads used (written by the thread as it ends: "reader",
+    # "detect", "pipeline", "sinks"). Unlike wall times these do not grow when other processes
+    # load the machine, so they show what a stage costs; the detectors' own worker threads
+    # (DetectorSet) and Rerun's encoder threads are not included.
+    thread_cpu: dict[str, float] = field(default_factory=dict)
     _recent: deque = field(default_factory=lambda: deque(maxlen=30))  # wall times of recent results
 
     @property
@@ -120,6 +125,12 @@ class RunStats:
         for k, v in result.timings_ms.items():
             self.timings.setdefault(k, deque(maxlen=20000)).append(float(v))
         self._recent.append(time.perf_counter())
+
+    def _add_cpu(self, thread: str, seconds: float) -> None:
+        self.thread_cpu[thread] = self.thread_cpu.get(thread, 0.0) + seconds  # a replay adds a reader
+
+    def cpu_ms_per_frame(self) -> dict[str, float]:
+        return {k: v * 1e3 / self.frames for k, v in self.thread_cpu.items()} if self.frames else {}
 
     def stage_ms(self) -> dict[str, dict[str, float]]:
         return {k: {"mean": float(np.mean(v)), "median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
@@ -183,8 +194,9 @@ class _Reader(_Stage):
     queue, or into a one-slot mailbox that keeps the newest frame (``latest=True``)."""
 
     def __init__(self, frames: Iterator[tuple[Frame, list[SkipRecord]]], *, latest: bool, pace: bool,
-                 speed: float = 1.0, depth: int = 4):
+                 speed: float = 1.0, depth: int = 4, stats: RunStats | None = None):
         self._frames = frames
+        self._stats = stats
         self.latest = latest
         self.pace = pace
         self.speed = speed
@@ -198,6 +210,13 @@ class _Reader(_Stage):
         self._thread.start()
 
     def _run(self) -> None:
+        try:
+            self._read()
+        finally:
+            if self._stats is not None:
+                self._stats._add_cpu("reader", time.thread_time())
+
+    def _read(self) -> None:
         t_wall0 = t_rec0 = None
         try:
             for frame, skips in self._frames:
@@ -235,8 +254,10 @@ class _DetectStage(_Stage):
     pipeline thread segments and maps frame i. Same interface as ``_Reader``; items gain a
     third element, ``work(frame)``'s result."""
 
-    def __init__(self, upstream: _Reader, work: Callable[[Frame], Any], depth: int = 2):
+    def __init__(self, upstream: _Reader, work: Callable[[Frame], Any], depth: int = 2,
+                 stats: RunStats | None = None):
         self.upstream = upstream
+        self._stats = stats
         self._work = work
         self._q: queue.Queue = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
@@ -265,6 +286,9 @@ class _DetectStage(_Stage):
                     return
         except BaseException as exc:
             self._error = exc
+        finally:
+            if self._stats is not None:
+                self._stats._add_cpu("detect", time.thread_time())
         self._put(_END)
 
     def stop(self) -> None:
@@ -387,9 +411,10 @@ class Runner:
         live = bool(getattr(self.source, "is_live", False))
         self._trailing_skips = []
         reader = _Reader(self._frames_from(start), latest=self.realtime or live,
-                         pace=self.realtime and not live, speed=self.speed, depth=self.queue_depth)
+                         pace=self.realtime and not live, speed=self.speed, depth=self.queue_depth,
+                         stats=self.stats)
         # Live: hold at most one detected frame, so the pipeline never maps a stale backlog.
-        self._reader = (_DetectStage(reader, self._detect, depth=1 if reader.latest else 2)
+        self._reader = (_DetectStage(reader, self._detect, depth=1 if reader.latest else 2, stats=self.stats)
                         if self._detset is not None else reader)
 
     def _detect(self, frame: Frame) -> tuple[dict, dict[str, float], tuple[int, Any] | None]:
@@ -534,10 +559,17 @@ class Runner:
         finally:
             if self._reader is not None:
                 self._reader.stop()
+            self.stats._add_cpu("pipeline", time.thread_time())
             self._put_result(_END)
 
     # ---- the sink thread -------------------------------------------------------------------
     def _sink_main(self) -> None:
+        try:
+            self._sink_loop()
+        finally:
+            self.stats._add_cpu("sinks", time.thread_time())
+
+    def _sink_loop(self) -> None:
         while True:
             item = self._results.get()
             if item is _END:

@@ -115,10 +115,11 @@ def logged(tmp_path):
     path = tmp_path / "unit.rrd"
     rec = rr.RecordingStream("semmap", recording_id="unit-test")
     rec.save(path, default_blueprint=default_blueprint())
-    logger = L.RerunLogger(rec)
+    logger = L.RerunLogger(rec, series_every=2)  # 3 frames: one batch of series sent, one at flush()
     for i in range(3):
         logger.log(_result(i))
     logger.text("dropped 2 frame(s)", level="WARN", frame=2, time_s=2 / 30)
+    logger.flush()
     rec.flush()
     rec.disconnect()
     return path, read_rrd(path)
@@ -128,7 +129,7 @@ def test_every_stage_is_logged_with_its_archetype(logged):
     path, rows = logged
     verify(path)
     for entity, comp in [(L.CAMERA, "Transform3D:translation"), (L.IMAGE, "Pinhole:image_from_camera"),
-                         (L.RGB, "EncodedImage:blob"), (L.DEPTH, "EncodedDepthImage:blob"),
+                         (L.RGB, "EncodedImage:blob"), (L.DEPTH, "DepthImage:buffer"),
                          (f"{L.DETECTIONS}/yolox", "Boxes2D:half_sizes"), (f"{L.DETECTIONS}/motion", "Boxes2D:half_sizes"),
                          (L.FUSED, "Boxes2D:half_sizes"), (L.TRACKED, "Boxes2D:labels"),
                          (L.CHOSEN, "Points3D:positions"), (L.REJECTED, "Points3D:positions"),
@@ -171,12 +172,57 @@ def test_counts_labels_and_colours(logged):
     assert any("deleted dynamic person #9" in t for t in texts(rows, L.EVENTS))
     # Camera path grows frame by frame.
     assert len(latest(rows, f"{L.CAMERA_PATH}/00000", "LineStrips3D:strips", 2)[0]) == 3
-    # Time series and the text log.
-    assert at_frame(rows, "timings/detect.yolox", "Scalars:scalars", 2) == [22.0]
-    assert at_frame(rows, "counts/dynamic", "Scalars:scalars", 1) == [1.0]
+    # Time series (sent as columns in batches) on every frame, and the text log.
+    assert [at_frame(rows, "timings/detect.yolox", "Scalars:scalars", f) for f in range(3)] == [[20.0], [21.0], [22.0]]
+    assert [at_frame(rows, "counts/dynamic", "Scalars:scalars", f) for f in range(3)] == [[0.0], [1.0], [1.0]]
+    assert at_frame(rows, "counts/skipped", "Scalars:scalars", 2) == [1.0]
     warn = texts(rows, L.WARNINGS, 2)
     assert any("skipped frame 1" in w and "truncated PNG" in w for w in warn)
     assert any("dropped 2" in w for w in warn)
+
+
+def _decoded_depth(rows: dict, frame: int) -> np.ndarray:
+    """The logged depth image at ``frame`` in millimetres, whichever way it was encoded."""
+    import cv2
+
+    png = at_frame(rows, L.DEPTH, "EncodedDepthImage:blob", frame)
+    if png is not None:
+        return cv2.imdecode(np.asarray(png, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    fmt = at_frame(rows, L.DEPTH, "DepthImage:format", frame)[0]
+    buf = np.asarray(at_frame(rows, L.DEPTH, "DepthImage:buffer", frame)[0], dtype=np.uint8)
+    return buf.view(np.uint16).reshape(fmt["height"], fmt["width"])
+
+
+@pytest.mark.parametrize("encoding", ["raw", "png"])
+def test_depth_is_logged_as_uint16_millimetres(tmp_path, encoding):
+    rr.set_strict_mode(True)
+    path = tmp_path / f"depth-{encoding}.rrd"
+    rec = rr.RecordingStream("semmap", recording_id=f"depth-{encoding}")
+    rec.save(path)
+    res = _result(0)
+    d = np.linspace(0.0, 4.0, 48 * 64, dtype=np.float32).reshape(48, 64)
+    d[0, :3] = [0.0, 70.0, 1.2344]  # invalid, beyond uint16 mm, rounds down
+    res.frame = Frame(index=0, timestamp=0.0, rgb=res.frame.rgb, depth=d, intrinsics=K)
+    logger = L.RerunLogger(rec, depth_encoding=encoding)
+    logger.log(res)
+    logger.flush()
+    rec.flush()
+    rec.disconnect()
+    verify(path)
+    rows = read_rrd(path)
+    got = _decoded_depth(rows, 0)
+    assert got.dtype == np.uint16 and got.shape == (48, 64)
+    assert list(got[0, :3]) == [0, 65535, 1234]
+    assert np.abs(got[1:] - d[1:].astype(np.float64) * 1000).max() <= 0.5 + 1e-3  # lossless to the mm
+    meter = at_frame(rows, L.DEPTH, "EncodedDepthImage:meter" if encoding == "png" else "DepthImage:meter", 0)
+    assert meter == [1000.0]
+
+
+def test_depth_mm_rounds_and_clamps():
+    d = np.array([[0.0, np.nan, 0.0004, 0.0005, 1.0, 65.5349, 65.6, -1.0]], dtype=np.float32)
+    assert L.depth_mm(d).tolist() == [[0, 0, 0, 1, 1000, 65535, 65535, 0]]
+    with pytest.raises(ValueError):
+        L.RerunLogger(rr.RecordingStream("x"), depth_encoding="tiff")
 
 
 def _views(container):
@@ -208,7 +254,9 @@ def test_map_layers_are_logged_when_present(tmp_path):
                   "grid": {"image": np.zeros((4, 6, 3), np.uint8), "cell_centers": np.zeros((3, 3)),
                            "cell_colors": np.zeros((3, 3), np.uint8), "resolution": 0.2},
                   "timings_ms": {"obstacles": 3.0}}
-    L.RerunLogger(rec).log(res)
+    logger = L.RerunLogger(rec)
+    logger.log(res)
+    logger.flush()
     rec.flush()
     rec.disconnect()
     rows = read_rrd(path)

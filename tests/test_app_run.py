@@ -51,7 +51,7 @@ def frames_of(rows: dict, entity: str) -> list[int]:
 def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: dict) -> None:
     """Every stage on its entity with its archetype, once per frame; the map at the last frame
     equals the exported map."""
-    per_frame = {L.CAMERA: "Transform3D:translation", L.RGB: "EncodedImage:blob", L.DEPTH: "EncodedDepthImage:blob",
+    per_frame = {L.CAMERA: "Transform3D:translation", L.RGB: "EncodedImage:blob", L.DEPTH: "DepthImage:buffer",
                  L.FUSED: "Boxes2D:half_sizes", L.TRACKED: "Boxes2D:half_sizes", L.CHOSEN: "Points3D:positions",
                  L.REJECTED: "Points3D:positions", L.SEGMENT_BOXES: "Boxes3D:half_sizes",
                  L.OBJECTS: "Boxes3D:centers", L.TRAJECTORIES: "LineStrips3D:strips",

@@ -109,6 +109,21 @@ def test_frames_in_order_with_range_and_skips():
     assert stats.stage_ms()["total"]["median"] == pytest.approx(1.0)
 
 
+def test_thread_cpu_is_counted_per_runner_thread():
+    """A sink burning ~5 ms of CPU a frame shows as the sink thread's CPU; the sleeping
+    pipeline's time does not (sleep is no CPU)."""
+    def busy_sink(_result):
+        t = time.thread_time()
+        while time.thread_time() - t < 0.005:
+            pass
+
+    stats = Runner(ScriptedSource(20), ScriptedPipeline(delay=0.005), sinks=[busy_sink]).run(handle_sigint=False)
+    cpu = stats.cpu_ms_per_frame()
+    assert set(cpu) == {"reader", "pipeline", "sinks"}
+    assert 5.0 <= cpu["sinks"] < 15.0
+    assert cpu["pipeline"] < 3.0
+
+
 def test_realtime_drops_oldest_and_keeps_newest():
     # 60 frames at 200 Hz (0.3 s) through a pipeline taking 30 ms a frame: it cannot keep up.
     src, pipe, got = ScriptedSource(60, rate=200.0), ScriptedPipeline(delay=0.03), []

@@ -2,7 +2,11 @@
 map, with and without the .rrd sink; peak memory of a long simulated run with and without it.
 
 fps is measured in this process through the same code path as the command (``execute``), over
-the whole run (wall clock from the first frame to the last result logged). Memory is measured in
+the whole run (wall clock from the first frame to the last result logged). On a shared machine
+the fps follow the other processes' load (the notes give the load average during the runs);
+the CPU ms per frame of the runner's threads (``RunStats.thread_cpu``) do much less, so the
+logging thread's CPU per frame is reported too: on 2 cores every ms of it is taken from the
+detectors and the map. Memory is measured in
 a fresh subprocess per variant (peak RSS is per process), sampling RSS during the run so that
 growth, not just the peak, is visible.
 """
@@ -73,22 +77,33 @@ def _fps_figures(quick: bool) -> list[Figure]:
     rounds = 1 if quick else 2  # variants alternate, best of the rounds: machine-load swings hit all alike
     variants = (("no sink", False, True), ("--save", True, True), ("no sink, detection not overlapped", False, False))
     best: dict[str, tuple[float, object]] = {}
+    rrd_kb = float("nan")
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(rounds):
             for label, save, overlap in variants:
+                rrd = Path(tmp) / "bench.rrd"
                 out = execute(RunOptions(str(kitchen), model=model, frames=f"0:{n}", quiet=True,
-                                         save=Path(tmp) / "bench.rrd" if save else None),
+                                         save=rrd if save else None),
                               runner_options={"overlap_detection": overlap})
+                if save:
+                    rrd_kb = rrd.stat().st_size / 1e3 / max(1, out.stats.frames)
                 if label not in best or out.stats.fps > best[label][0]:
                     best[label] = (out.stats.fps, out)
+    load = f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f} (1 min)"
     figs, fps = [], {}
     for label, (value, out) in best.items():
         fps[label] = value
         med = out.summary["stage_ms"]
-        note = (f"{out.stats.frames} frames, yolox+motion+map, best of {rounds}; per frame median ms: detect "
-                f"{med['detect']['median']:.0f}, segmentation {med['segmentation']['median']:.0f}, "
-                f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}")
+        cpu = ", ".join(f"{k} {v:.0f}" for k, v in sorted(out.stats.cpu_ms_per_frame().items()) if v >= 0.5)
+        note = (f"{out.stats.frames} frames, yolox+motion+map, best of {rounds}, {load}; per frame median ms: "
+                f"detect {med['detect']['median']:.0f}, segmentation {med['segmentation']['median']:.0f}, "
+                f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}; CPU ms/frame by thread: {cpu}")
         figs.append(Figure(AREA, f"run 7-Scenes fps ({label})", value, "frames/s", note))
+    saved = best["--save"][1].stats.cpu_ms_per_frame()
+    figs.append(Figure(AREA, "run 7-Scenes logging CPU (--save)", saved.get("sinks", float("nan")), "ms/frame",
+                       f"the sink thread (Rerun logger: JPEG, depth, boxes, points, series); Rerun's own "
+                       f"encoder/writer threads not included; .rrd {rrd_kb:.0f} KB/frame"))
     figs.append(Figure(AREA, "run 7-Scenes fps ratio --save / no sink", fps["--save"] / fps["no sink"], "x",
                        "same frames"))
     figs.append(Figure(AREA, "run 7-Scenes fps ratio overlapped / sequential detection",

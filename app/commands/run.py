@@ -83,7 +83,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     from semmap_core.sources import open_source
 
     from semmap_app.param_store import ParamStore
-    from semmap_app.rerun_logger import RerunLogger, Viewer
+    from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer
     from semmap_app.runner import FrameRange, Runner
 
     console = console or Console()
@@ -94,6 +94,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     source = open_source(opts.recording)
     pipeline = None
     viewer = None
+    logger = None
     try:
         pipeline = Pipeline(cfg, build_detectors(names, cfg))
         n_frames = len(source)
@@ -106,7 +107,14 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         if opts.save and not footer and not opts.quiet:
             console.print(f"{opts.save}: written without a footer (live or > {FOOTER_MAX_FRAMES} frames) to keep "
                           f"memory flat; `rerun rrd optimize` adds one", style="dim", highlight=False)
-        logger = RerunLogger(viewer.rec, images=opts.images) if viewer.enabled else None
+        # A live viewer holds images as logged: depth as PNG there (6x smaller in its memory) and
+        # the time series in small batches (~1/6 s late); a file only gets the cheapest encoding
+        # (raw uint16 depth, compressed by Rerun's writer thread) and 5 s batches of series.
+        # Under the tuning panel's playback (pause, step one frame) every frame's series at once.
+        live = bool(opts.serve or opts.spawn or opts.connect)
+        every = 1 if playback is not None and live else SERIES_EVERY_LIVE if live else SERIES_EVERY_FILE
+        logger = (RerunLogger(viewer.rec, images=opts.images, depth_encoding="png" if live else "raw",
+                              series_every=every) if viewer.enabled else None)
         if viewer.url:
             console.print(f"[bold]web viewer:[/] {viewer.url}", highlight=False, soft_wrap=True)
         elif not viewer.enabled and not opts.quiet:
@@ -170,7 +178,11 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         return RunOutcome(runner.stats, runner, viewer, summary)
     finally:
         if viewer is not None:
-            viewer.close()  # writes the .rrd footer: the file is valid after Ctrl-C too
+            try:
+                if logger is not None:
+                    logger.flush()  # the buffered time series
+            finally:
+                viewer.close()  # writes the .rrd footer: the file is valid after Ctrl-C too
         if pipeline is not None:
             pipeline.close()
         source.close()
