@@ -159,9 +159,11 @@ class Pipeline:
 
     # ------------------------------------------------------------------ replay and export
     def snapshot(self) -> _Snapshot:
-        """Deep copy of the state that a replay needs (tracker, map, layers, counters, config)."""
+        """Deep copy of the state that a replay needs (tracker, segmenter (its floor), map, layers,
+        counters, config)."""
         self._apply_pending()
-        return _Snapshot(copy.deepcopy({"tracker": self.tracker, "map": self.map, "layers": self.layers,
+        return _Snapshot(copy.deepcopy({"tracker": self.tracker, "segmenter": self.segmenter,
+                                        "map": self.map, "layers": self.layers,
                                         "frames": self.frames, "deleted": self.deleted,
                                         "config": self._config}))
 
@@ -173,7 +175,7 @@ class Pipeline:
         s = copy.deepcopy(snap.state)
         with self._lock:
             self._pending = None
-        self.tracker, self.map, self.layers = s["tracker"], s["map"], s["layers"]
+        self.tracker, self.segmenter, self.map, self.layers = s["tracker"], s["segmenter"], s["map"], s["layers"]
         self.frames, self.deleted, self._config = s["frames"], s["deleted"], s["config"]
 
     def export_map(self, path: str | Path, extra: dict | None = None) -> None:
