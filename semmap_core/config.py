@@ -297,6 +297,9 @@ class SegmentationConfig(Section):
     continuation_penalty: float = param(0.3, "Subtracted from eq. 1's score of a cluster that carries on past the box "
                                              "as far as the background does (scaled by how far it does)",
                                         ge=0.0, le=2.0, step=0.05)
+    exclusive: bool = Field(True, description="One cluster, one object: when two detections (boxes not nearly "
+                                              "equal) chose the same cluster, the one whose box fits it best keeps it "
+                                              "and the other takes its next cluster or is dropped (not in the paper)")
     floor_standing: bool = Field(True, description="Furniture that stands on the floor (segmentation.FLOOR_CLASSES: "
                                                    "tables, chairs, couches...) gets its box extended down to the floor "
                                                    "plane and its centre half-way up (not in the paper: only a table's "
@@ -412,8 +415,16 @@ class SemanticsConfig(Section):
     merge_enabled: bool = Field(True, description="Merge map objects that keep appearing inside one detection box "
                                                   "(over-segmentation merge, eqs. 5-8)")
     merge_class_check: bool = Field(
-        True, description="Merge only objects whose class distributions are both similar (min_similarity) to the "
+        True, description="Merge only objects whose class distributions are both similar (merge_similarity) to the "
                           "box's: keeps a cup on a table from merging with the table (not in the paper)")
+    merge_similarity: float = param(
+        0.5, "merge_class_check: smallest cosine similarity of each object's class distribution to the box's for "
+              "the pair to be counted", ge=0.0, le=1.0, step=0.01)
+    merge_weak_fraction: float = param(
+        0.0, "merge_class_check: an object whose class differs from the box's still pairs with a class-similar "
+              "object of the box when its Gamma is below this fraction of that object's (a few mis-segmented "
+              "views gave a piece of it a wrong label); 0 = off, the default: at 0.25 the simulator's office lost a "
+              "small object on two of four seeds", ge=0.0, le=1.0, step=0.05)
     box_margin: float = param(
         0.05, "Eq. 7: a box of B_high is grown by this fraction of its width / height on each side before "
               "counting an object's label pixels inside it (detector boxes are noisy, the label image is coarse; "

@@ -17,8 +17,10 @@ How the issue's metrics are read here:
   objects of (owners - 1); ``parts_merged`` = fraction of observed objects built from parts that
   have exactly one owner, among those with at least one (None when there are none).
 - **Ghosts**: a static map object with no alive owner that gates an object removed, or the old
-  place of an object moved, at least ``ghost_grace`` s ago; a dynamic map object not matched to
-  any visible person for longer than ``ghost_grace``. ``ghosts`` counts those in the final map,
+  place of an object moved, ``removal_grace`` s (3, the issue's bar) or more after the camera first
+  saw that empty place (a change out of view cannot be known; a saved map's score counts from the
+  change itself); a dynamic map object not matched to any visible person for longer than
+  ``ghost_grace`` (2 s). ``ghosts`` counts those in the final map,
   ``ghosts_ever`` every map id that was a ghost in some frame.
 - **static_lost**: deleted static map objects whose true object is still alive, observed and in
   place, and held by no other static map object (deleting a duplicate loses nothing).
@@ -47,7 +49,8 @@ class EvalConfig:
     min_area: float = 0.0015  # fraction of the image an object must cover to count as observed in a frame
     min_observed_frames: int = 5
     max_range: float = 5.0  # m, the segmentation's default range
-    ghost_grace: float = 2.0  # s
+    ghost_grace: float = 2.0  # s, a dynamic map object unmatched this long is a ghost
+    removal_grace: float = 3.0  # s after the camera sees a removed (or moved) object's empty place
     dynamic_gate: float = 1.0  # m
     every: int = 1  # score the static map every n-th frame (always the last)
 
@@ -66,6 +69,7 @@ class _Event:
     center: np.ndarray
     size: np.ndarray
     time: float
+    seen: float | None = None  # when the camera first saw the empty place (None: not yet)
 
 
 class Evaluator:
@@ -98,11 +102,15 @@ class Evaluator:
         truth = result.frame.truth
         if truth is None:
             raise SemmapError(f"frame {result.frame.index}: evaluation needs a simulated recording (no truth)")
-        return self.add_truth(truth, result.objects, result.deleted)
+        return self.add_truth(truth, result.objects, result.deleted, frame=result.frame)
 
-    def add_truth(self, truth, objects: list[ObjectView], deleted: list[DeletedObject] = ()) -> dict | None:
+    def add_truth(self, truth, objects: list[ObjectView], deleted: list[DeletedObject] = (),
+                  frame=None) -> dict | None:
+        """``frame`` (with depth and intrinsics) tells when the camera sees a removed or moved
+        object's empty place; without it the place counts as seen when the change happens."""
         self.frames += 1
         self._observe(truth)
+        self._see_events(truth, frame)
         self._dynamic(truth, objects)
         self._lost(truth, deleted, objects)
         self._last = (truth, objects)
@@ -137,6 +145,29 @@ class Evaluator:
             self._was_alive[oid] = alive
             if seen[r]:
                 self.observed[oid] = self.observed.get(oid, 0) + 1
+
+    def _see_events(self, truth, frame) -> None:
+        """Mark the events whose place the camera sees now: its centre projects into the image
+        within ``max_range`` and the depth there is not nearer by more than 0.5 m (not hidden)."""
+        for e in self.events:
+            if e.seen is not None:
+                continue
+            if frame is None or frame.depth is None:
+                e.seen = e.time
+                continue
+            T = truth.world_from_camera
+            pc = T[:3, :3].T @ (e.center - T[:3, 3])
+            if pc[2] <= 0 or np.linalg.norm(pc) > self.cfg.max_range:
+                continue
+            intr = frame.intrinsics
+            u, v = pc[0] / pc[2] * intr.fx + intr.cx, pc[1] / pc[2] * intr.fy + intr.cy
+            h, w = frame.depth.shape[:2]
+            if not (0 <= u < w and 0 <= v < h):
+                continue
+            d = float(frame.depth[int(v), int(u)])
+            if d > 0 and d < pc[2] - 0.5:
+                continue
+            e.seen = truth.time
 
     def _targets(self, truth) -> np.ndarray:
         """Rows of the static true objects the map should hold now."""
@@ -217,7 +248,7 @@ class Evaluator:
         parts_merged = (sum(counts[int(r)] == 1 for r in part_rows) / len(part_rows)) if part_rows else None
         # Static ghosts.
         ghosts = []
-        old = [e for e in self.events if truth.time - e.time >= cfg.ghost_grace]
+        old = [e for e in self.events if e.seen is not None and truth.time - e.seen >= cfg.removal_grace]
         if old and len(statics):
             ec = np.array([e.center for e in old])
             es = np.array([e.size for e in old])
@@ -379,7 +410,7 @@ def scene_events(truth) -> list[_Event]:
     for o in (scene.objects if scene is not None else []):
         if o.removed_at is not None and o.removed_at <= truth.time:
             c = o.position_at(o.removed_at - 1e-6) + o.local_center
-            out.append(_Event(o.id, c, o.local_size.copy(), o.removed_at))
+            out.append(_Event(o.id, c, o.local_size.copy(), o.removed_at, seen=o.removed_at))
         if o.moved_at is not None and o.moved_at <= truth.time:
-            out.append(_Event(o.id, o.position + o.local_center, o.local_size.copy(), o.moved_at))
+            out.append(_Event(o.id, o.position + o.local_center, o.local_size.copy(), o.moved_at, seen=o.moved_at))
     return out

@@ -282,7 +282,11 @@ class ObjectMap:
         """The reported map: confirmed objects (see ``_confirmed``)."""
         return list(self._views.values())
 
-    def update(self, segments: list[Segment], frame: Frame) -> tuple[list[ObjectView], list[DeletedObject]]:
+    def update(self, segments: list[Segment], frame: Frame,
+               unsegmented: list[Detection] = ()) -> tuple[list[ObjectView], list[DeletedObject]]:
+        """One frame. ``unsegmented``: this frame's detections that segmentation dropped; an
+        expected object inside the box of a compatible one is not counted as missed (not in the
+        paper: the detector saw it, only its 3D segment failed or went to an object in front)."""
         t = float(frame.timestamp)
         T = frame.world_from_camera
         reason = None
@@ -321,9 +325,11 @@ class ObjectMap:
         for i, oid in pairs.items():
             self._apply(self._objects[oid], dets[i], t)
             touched.add(oid)
+        seen_2d = self._inside_boxes([oid for oid in expected if not self._objects[oid].associated],
+                                     unsegmented, frame, T)
         for oid in expected:
             o = self._objects[oid]
-            if not o.associated:
+            if not o.associated and oid not in seen_2d:
                 o.filter.update(False, t)
                 o.persistence = o.filter.predict(t)
                 o.misses += 1
@@ -579,6 +585,36 @@ class ObjectMap:
             ok[k] = visible
         expected = [ids[idx[j]] for j in np.nonzero(ok)[0]]
         return expected, in_front
+
+    def _inside_boxes(self, ids: list[int], dets: list[Detection], frame: Frame, T: np.ndarray) -> set[int]:
+        """The objects among ``ids`` whose projected centre lies in the box of a compatible detection
+        and where the depth image shows a surface at the object's depth (an empty place shows what
+        is behind it, so a removed object still counts as missed)."""
+        if not ids or not len(dets):
+            return set()
+        P = np.array([self._objects[i].position for i in ids])
+        S = np.array([self._objects[i].size for i in ids])
+        pc = (P - T[:3, 3]) @ T[:3, :3]
+        intr = frame.intrinsics
+        z = np.maximum(pc[:, 2], 1e-9)
+        u, v = pc[:, 0] / z * intr.fx + intr.cx, pc[:, 1] / z * intr.fy + intr.cy
+        h, w = frame.depth.shape[:2]
+        out = set()
+        for k, oid in enumerate(ids):
+            o = self._objects[oid]
+            ui, vi = int(np.clip(u[k], 0, w - 1)), int(np.clip(v[k], 0, h - 1))
+            win = frame.depth[max(0, vi - _DEPTH_WINDOW):vi + _DEPTH_WINDOW + 1,
+                              max(0, ui - _DEPTH_WINDOW):ui + _DEPTH_WINDOW + 1]
+            win = win[win > 0]
+            if not len(win) or abs(float(np.median(win)) - pc[k, 2]) > 0.5 * float(np.linalg.norm(S[k])) \
+                    + self.cfg.association.occlusion_margin:
+                continue
+            for d in dets:
+                x0, y0, x1, y1 = d.box
+                if x0 <= u[k] <= x1 and y0 <= v[k] <= y1 and self._compatible(o, d):
+                    out.add(oid)
+                    break
+        return out
 
     # ------------------------------------------------------------------ (3) association
     def _compatible(self, o: MapObject, det: Detection) -> bool:

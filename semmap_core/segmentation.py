@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .frame import Detection, Frame, Segment
-from .geometry import backproject
+from .geometry import backproject, iou_xyxy
 
 # Pairs are searched with radius tol * (1 - 4e-16): the KD-tree's test is "<=", PCL's is "<"; the
 # shrink excludes exact ties (d == tol) and is below the rounding error of the distance itself.
@@ -318,12 +318,49 @@ class Segmenter:
         out = []
         self.ground = self.ground_plane(frame) if dets else None
         for det in dets:
-            seg = self.segment_one(frame, det, self.ground)
+            seg = self.segment_one(frame, det, self.ground, to_floor=False)
             if isinstance(seg, str):
                 self.dropped.append((det, seg))
             else:
                 out.append(seg)
-        return out
+        if self.cfg.exclusive and len(out) > 1:
+            out = self._exclusive(frame, out)
+        return [self._floor_standing(s, self.ground) for s in out]
+
+    def _exclusive(self, frame: Frame, segs: list[Segment]) -> list[Segment]:
+        """Not in the paper: one cluster, one object. A table's box holds the chair in front of it,
+        a chair's box the bottle on the table behind it, and the object in front often wins eq. 1
+        in both boxes: the map then gets a second, wrong-class object on it. The detection whose
+        box fits a cluster best (IoU of the box with the cluster's projected 2D box) keeps it; a
+        detection whose chosen cluster shares most of its voxels with a kept one is dropped (the
+        object map does not count that as a miss of what lies in its box). Taking the detection's
+        next-best cluster instead was measured worse: those are mostly fragments (on sim://office
+        seed 3 precision 0.69 against 0.86 when dropping). Detections whose boxes nearly coincide
+        (IoU > 0.7: one object under two classes) are left alone."""
+        leaf = self.cfg.voxel_size
+        intr = frame.intrinsics
+
+        def fit(seg: Segment) -> float:
+            p = np.asarray(seg.points, dtype=np.float64)
+            p = p[p[:, 2] > 1e-6]
+            if not len(p):
+                return 0.0
+            u = p[:, 0] / p[:, 2] * intr.fx + intr.cx
+            v = p[:, 1] / p[:, 2] * intr.fy + intr.cy
+            return float(iou_xyxy(np.array([u.min(), v.min(), u.max(), v.max()]), seg.detection.box)[0, 0])
+
+        kept: list[tuple[Segment, set]] = []
+        keep = np.ones(len(segs), dtype=bool)
+        for i in sorted(range(len(segs)), key=lambda i: -fit(segs[i])):
+            seg = segs[i]
+            vox = set(map(tuple, np.floor(np.asarray(seg.points, dtype=np.float64) / leaf).astype(np.int64).tolist()))
+            if any(len(vox & kv) > 0.5 * min(len(vox), len(kv))
+                   and iou_xyxy(seg.detection.box, ks.detection.box)[0, 0] <= 0.7 for ks, kv in kept):
+                self.dropped.append((seg.detection, "its cluster belongs to a better-fitting detection"))
+                keep[i] = False
+            else:
+                kept.append((seg, vox))
+        return [s for s, k in zip(segs, keep) if k]
 
     def ground_plane(self, frame: Frame) -> tuple[np.ndarray, float] | None:
         """The frame's supporting plane (camera frame, see ``fit_ground_plane``) or None.
@@ -401,8 +438,8 @@ class Segmenter:
         n_c = R.T @ known[0]
         return n_c, float(known[1] - known[0] @ t)
 
-    def segment_one(self, frame: Frame, det: Detection,
-                    ground: tuple[np.ndarray, float] | None = None) -> Segment | str:
+    def segment_one(self, frame: Frame, det: Detection, ground: tuple[np.ndarray, float] | None = None,
+                    to_floor: bool = True) -> Segment | str:
         """The segment of one detection, or a string saying why there is none. ``ground`` (from
         ``ground_plane``): points within ``ground_distance`` of that plane, or below it, are
         removed before clustering.
@@ -457,7 +494,10 @@ class Segmenter:
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"
         seg = self._split_support(det, cols, inside, center3d, ground)
-        if isinstance(seg, str) or ground is None or not cfg.floor_standing or int(det.class_id) not in self._on_floor:
+        return self._floor_standing(seg, ground) if to_floor and not isinstance(seg, str) else seg
+
+    def _floor_standing(self, seg: Segment, ground: tuple[np.ndarray, float] | None) -> Segment:
+        if ground is None or not self.cfg.floor_standing or int(seg.detection.class_id) not in self._on_floor:
             return seg
         return self._to_floor(seg, ground)
 

@@ -185,3 +185,31 @@ def test_eval_command_scores_a_map_file_and_runs_the_mapper(tmp_path):
     assert (tmp_path / "run_map.json").exists()
     res = CliRunner().invoke(cli, ["eval", "/no/such/recording"])
     assert res.exit_code != 0
+
+
+def test_static_ghost_counts_from_when_the_empty_place_is_seen(sim, truths):
+    removed = next(o for o in sim.scene.objects if o.removed_at is not None)
+    place = removed.position_at(removed.removed_at - 1e-6) + removed.local_center
+
+    def in_view(tr) -> bool:
+        pc = tr.world_from_camera[:3, :3].T @ (place - tr.world_from_camera[:3, 3])
+        if pc[2] <= 0 or np.linalg.norm(pc) > 5.0:
+            return False
+        u, v = pc[0] / pc[2] * _INTR.fx + _INTR.cx, pc[1] / pc[2] * _INTR.fy + _INTR.cy
+        return 0 <= u < _INTR.width and 0 <= v < _INTR.height
+
+    hidden_until = removed.removed_at + 2.0  # a wall 0.1 m in front of the camera until then
+    seen = next(tr.time for tr in truths if tr.time >= hidden_until and in_view(tr))
+    ev = Evaluator(min_observed_frames=1)
+    first_ghost = None
+    for tr in truths:
+        objs = true_map(tr) + [view(7000, removed.class_id, place, removed.local_size)]  # never deleted
+        r = _result(tr, objs)
+        if tr.time < hidden_until:
+            r.frame.depth[:] = 0.1
+        ev.add(r)
+        if first_ghost is None and ev.ghost_ids:
+            first_ghost = tr.time
+    assert ev.ghost_ids == {7000}
+    assert seen + 3.0 <= first_ghost <= seen + 3.0 + 0.3  # truths are 0.2 s apart
+    assert first_ghost > removed.removed_at + 3.0 + 1.5  # later than counting from the removal
