@@ -269,6 +269,8 @@ class SegmentationConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     max_range: float = param(5.0, "Detections whose object is farther than this are dropped (paper 5 m)",
                              ge=0.1, le=50.0, unit="m", step=0.1)
+    max_box_pixels: int = param(8192, "Large boxes are sampled on a pixel grid to about this many depth pixels "
+                                      "(0 = every pixel, as the paper)", ge=0, le=10**7, unit="px", step=256)
     far_fraction: float = param(0.5, "A detection is dropped as beyond max_range when more than this fraction of its "
                                      "box's valid depth is (1 = only when all of it is)", ge=0.0, le=1.0, step=0.05)
     center_window: float = param(0.1, "Window around the 2D box centre, as a fraction of the box size, "

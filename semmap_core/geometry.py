@@ -7,11 +7,12 @@ from .frame import Intrinsics
 
 
 def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = None,
-                max_range: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                max_range: float | None = None, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points of the valid depth pixels, optionally only inside an xyxy ``box``.
 
     Returns ``(points (N, 3) float32, pixel_index (N,) flat indices into the full image)``.
     A pixel is inside ``[x0, x1) x [y0, y1)`` after rounding the box outwards to whole pixels.
+    ``stride`` > 1 takes every stride-th pixel of every stride-th row, starting at the box corner.
     """
     h, w = depth.shape
     if box is None:
@@ -21,14 +22,15 @@ def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = No
         y0 = int(np.clip(np.floor(box[1]), 0, h))
         x1 = int(np.clip(np.ceil(box[2]), 0, w))
         y1 = int(np.clip(np.ceil(box[3]), 0, h))
-    sub = depth[y0:y1, x0:x1]
+    stride = max(1, int(stride))
+    sub = depth[y0:y1:stride, x0:x1:stride]
     valid = sub > 0
     if max_range is not None:
         valid &= sub <= max_range
     vs, us = np.nonzero(valid)
     z = sub[vs, us].astype(np.float32)
-    us = us + x0
-    vs = vs + y0
+    us = us * stride + x0
+    vs = vs * stride + y0
     x = (us - intr.cx) / intr.fx * z
     y = (vs - intr.cy) / intr.fy * z
     pts = np.stack([x, y, z], axis=1).astype(np.float32)

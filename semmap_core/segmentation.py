@@ -460,13 +460,18 @@ class Segmenter:
         gx = max(cfg.context_min_px, cfg.context_margin * (box[2] - box[0])) if cfg.context_margin > 0 else 0.0
         gy = max(cfg.context_min_px, cfg.context_margin * (box[3] - box[1])) if cfg.context_margin > 0 else 0.0
         outer = np.array([box[0] - gx, box[1] - gy, box[2] + gx, box[3] + gy])
+        # Speed (not in the paper): a large box is sampled on a pixel grid of ``stride`` so that it
+        # gives about ``max_box_pixels`` points. Eq. 1's terms are ratios of pixel counts and
+        # centres, which the grid keeps; at 0.05 m voxels every voxel a box sees still gets points.
+        area = max(1.0, (outer[2] - outer[0]) * (outer[3] - outer[1]))
+        stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
         with np.errstate(invalid="ignore"):  # an inf depth gives nan, filtered below
-            pts, pix = backproject(frame.depth, frame.intrinsics, outer, max_range=r)  # z <= r first
+            pts, pix = backproject(frame.depth, frame.intrinsics, outer, max_range=r, stride=stride)  # z <= r first
         if len(pts) == 0:
             return f"no valid depth within max_range ({r} m) in the box"
         bx0, by0 = np.clip(np.floor(box[:2]).astype(int), 0, [w, h])
         bx1, by1 = np.clip(np.ceil(box[2:]).astype(int), 0, [w, h])
-        sub = frame.depth[by0:by1, bx0:bx1]
+        sub = frame.depth[by0:by1:stride, bx0:bx1:stride]
         with np.errstate(invalid="ignore"):
             if np.count_nonzero(sub > r) > cfg.far_fraction * np.count_nonzero(sub > 0):
                 # A detected object fills most of its box: when most of the box's depth is beyond

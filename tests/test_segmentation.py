@@ -131,7 +131,7 @@ def _det(box) -> Detection:
 def test_picks_the_object_not_the_background():
     depth = np.full((480, 640), 4.0, np.float32)  # wall at 4 m
     depth[200:300, 280:360] = 2.0  # object facing the camera at 2 m, box 80 x 100 px
-    seg = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([260, 180, 380, 320])])
+    seg = Segmenter(SegmentationConfig(max_box_pixels=0)).segment(_frame(depth), [_det([260, 180, 380, 320])])
     assert len(seg) == 1
     s = seg[0]
     assert len(s.clusters) == 2 and len(s.scores) == 2
@@ -163,7 +163,7 @@ def test_size_term_and_weight():
     depth[230:250, 340:360] = 2.0
     depth[170:330, 380:450] = 2.0
     box = [250, 160, 450, 320]
-    paper = SegmentationConfig(score_weight=0.75, context_margin=0.0)  # eq. 1 alone, no context ring
+    paper = SegmentationConfig(score_weight=0.75, context_margin=0.0, max_box_pixels=0)  # eq. 1 alone, every pixel
     big = Segmenter(paper).segment(_frame(depth), [_det(box)])[0]
     assert big.center[0] > (380 - 320) / 585 * 2.0  # w = 0.75: the cluster holding most pixels
     near = Segmenter(paper.model_copy(update={"score_weight": 0.0})).segment(_frame(depth), [_det(box)])[0]
@@ -428,8 +428,8 @@ def test_context_ring_prefers_the_object_to_a_surface_that_carries_on():
     gx, gy = 0.2 * (x1 - x0), 0.8 * (y1 - y0)
     box = np.array([x0 - gx, y0 - gy, x1 + gx, y1])  # larger than the object: wall above and beside it
     det = Detection(box=box, score=0.9, class_id=58, source="sim")  # potted plant (not floor furniture)
-    paper = Segmenter(SegmentationConfig(context_margin=0.0)).segment(frame, [det])[0]
-    s = Segmenter(SegmentationConfig()).segment(frame, [det])[0]
+    paper = Segmenter(SegmentationConfig(context_margin=0.0, max_box_pixels=0)).segment(frame, [det])[0]
+    s = Segmenter(SegmentationConfig(max_box_pixels=0)).segment(frame, [det])[0]
     assert paper.center[2] > 2.9  # eq. 1 alone: the wall holds most of the box's pixels
     assert s.center[2] < 2.5 and s.continuation < 0.2  # with the ring: the object
     # the ring costs the wall (which carries on all round) the full penalty, the object nothing
@@ -455,3 +455,38 @@ def test_floor_standing_furniture_reaches_the_floor():
     # a cup is not furniture: left where it is seen
     cup = Detection(box=det.box, score=0.9, class_id=41, source="sim")
     assert (T[:3, :3] @ seg.segment(frame, [cup])[0].center + T[:3, 3])[2] > 0.7
+
+
+def test_pixel_grid_sampling_keeps_the_segments_quality():
+    """Sampling large boxes on a pixel grid (the default) against every pixel, on simulated frames:
+    the segments' centres are as close to the true objects' centres. (Segment by segment the two
+    differ more than one would think: boxes often hold clusters of nearly equal score.)"""
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors import build_detectors
+    from semmap_core.geometry import iou_xyxy
+    from semmap_core.sources import open_source
+
+    src = open_source("sim://office?seed=2&frames=300&size=320x240")
+    det = build_detectors("sim", PipelineConfig())[0]
+    full, grid = Segmenter(SegmentationConfig(max_box_pixels=0)), Segmenter(SegmentationConfig(max_box_pixels=2048))
+    err = {"full": [], "grid": []}
+    sampled = 0
+    for k, frame in enumerate(src):
+        if k % 20:
+            continue
+        tr, T = frame.truth, frame.world_from_camera
+        ids = list(tr.boxes)
+        tboxes = np.array([tr.boxes[i] for i in ids])
+        dets = det.detect(frame)
+        for name, seg in (("full", full), ("grid", grid)):
+            for s in seg.segment(frame, dets):
+                iou = iou_xyxy(s.detection.box, tboxes)[0]
+                if iou.max() < 0.5:
+                    continue
+                r = int(np.flatnonzero(tr.ids == ids[int(iou.argmax())])[0])
+                err[name].append(np.linalg.norm(T[:3, :3] @ s.center + T[:3, 3] - tr.centers[r]))
+                sampled += name == "grid" and s.detection.area > 2 * 2048
+    src.close()
+    assert len(err["grid"]) >= 40 and sampled >= 10
+    assert len(err["grid"]) >= 0.9 * len(err["full"])
+    assert np.median(err["grid"]) <= np.median(err["full"]) + 0.02, (np.median(err["grid"]), np.median(err["full"]))
