@@ -351,3 +351,28 @@ def test_duplicates_of_one_class_inside_each_other_merge():
             seg((0.05, 0, 3), (0.5, 0.5, 0.5), cls=TV)]
     run(m, [(frame(i, i / 15), side) for i in range(3)])
     assert len(m) == 3
+
+
+def test_object_in_an_unsegmented_detection_box_is_not_missed():
+    # the detector sees the object (its box holds the object's projection) but segmentation
+    # dropped the box: no miss, as long as the depth there shows a surface at the object's depth
+    m = ObjectMap(cfg())
+    for i in range(5):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
+    box = Detection(np.array([60.0, 40.0, 100.0, 80.0]), 0.8, CHAIR, "sim")  # around the centre (80, 60)
+    p0 = m.objects()[0].persistence
+    for i in range(5, 200):
+        objs, deleted = m.update([], frame(i, i / 15, depth=3.0), unsegmented=[box])
+        assert not deleted
+    o = objs[0]
+    assert o.expected and not o.associated and o.persistence == pytest.approx(p0, abs=0.02)
+    assert m.get(o.id).misses == 0
+    # an empty place (depth 4 m behind the object) counts as missed even inside such a box, and so
+    # does a box of an incompatible class
+    tv = Detection(np.array([60.0, 40.0, 100.0, 80.0]), 0.8, TV, "sim")
+    for unseg, depth in (([box], 4.0), ([tv], 3.0)):
+        m2 = ObjectMap(cfg())
+        for i in range(5):
+            m2.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
+        m2.update([], frame(5, 5 / 15, depth=depth), unsegmented=unseg)
+        assert m2.get(m2.objects()[0].id).misses == 1

@@ -490,3 +490,25 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
     assert len(err["grid"]) >= 40 and sampled >= 10
     assert len(err["grid"]) >= 0.9 * len(err["full"])
     assert np.median(err["grid"]) <= np.median(err["full"]) + 0.02, (np.median(err["grid"]), np.median(err["full"]))
+
+
+def test_one_cluster_one_object():
+    # a chair-like box in front of a wide table top; the table's box holds the chair, which wins
+    # eq. 1 in both boxes: the table's detection (whose box fits that cluster worse) is dropped
+    T = _pose(1.2, 20.0)
+    chair_box = ((2.0, -0.3, 0.0), (2.3, 0.3, 0.9))
+    table_top = ((2.4, -1.2, 0.7), (3.4, 1.2, 0.75))
+    frame, which = _scene_frame(T, [FLOOR, chair_box, table_top])
+    a, b = _box_of(which, 1), _box_of(which, 2)
+    chair = Detection(box=np.array(a), score=0.9, class_id=56, source="sim")
+    table = Detection(box=np.array([min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]),
+                      score=0.9, class_id=60, source="sim")
+    both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False)).segment(frame, [chair, table])
+    assert len(both) == 2 and np.linalg.norm(both[0].center - both[1].center) < 0.05  # the chair twice
+    seg = Segmenter(SegmentationConfig(floor_standing=False))
+    out = seg.segment(frame, [table, chair])
+    assert [s.detection.class_id for s in out] == [56]
+    assert seg.dropped[0][0] is table and "better-fitting" in seg.dropped[0][1]
+    # two boxes of one object (two classes, nearly the same box) are both kept
+    couch = Detection(box=np.array(a) + [2, 0, -2, 0], score=0.5, class_id=57, source="sim")
+    assert len(Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [chair, couch])) == 2
