@@ -148,7 +148,8 @@ class Evaluator:
 
     def _see_events(self, truth, frame) -> None:
         """Mark the events whose place the camera sees now: its centre projects into the image
-        within ``max_range`` and the depth there is not nearer by more than 0.5 m (not hidden)."""
+        within ``max_range`` and the median valid depth of the 5 x 5 pixels there is not nearer by
+        more than 0.5 m (not hidden; no valid depth at all counts as seen: nothing hides it)."""
         for e in self.events:
             if e.seen is not None:
                 continue
@@ -164,8 +165,9 @@ class Evaluator:
             h, w = frame.depth.shape[:2]
             if not (0 <= u < w and 0 <= v < h):
                 continue
-            d = float(frame.depth[int(v), int(u)])
-            if d > 0 and d < pc[2] - 0.5:
+            win = frame.depth[max(0, int(v) - 2):int(v) + 3, max(0, int(u) - 2):int(u) + 3]
+            win = win[win > 0]  # a depth hole says nothing (a hidden place may show one)
+            if len(win) and float(np.median(win)) < pc[2] - 0.5:
                 continue
             e.seen = truth.time
 

@@ -588,8 +588,8 @@ class ObjectMap:
 
     def _inside_boxes(self, ids: list[int], dets: list[Detection], frame: Frame, T: np.ndarray) -> set[int]:
         """The objects among ``ids`` whose projected centre lies in the box of a compatible detection
-        and where the depth image shows a surface at the object's depth (an empty place shows what
-        is behind it, so a removed object still counts as missed)."""
+        and where the depth image shows a surface between the object's near side and its centre
+        (so a removed object still counts as missed)."""
         if not ids or not len(dets):
             return set()
         P = np.array([self._objects[i].position for i in ids])
@@ -606,8 +606,11 @@ class ObjectMap:
             win = frame.depth[max(0, vi - _DEPTH_WINDOW):vi + _DEPTH_WINDOW + 1,
                               max(0, ui - _DEPTH_WINDOW):ui + _DEPTH_WINDOW + 1]
             win = win[win > 0]
-            if not len(win) or abs(float(np.median(win)) - pc[k, 2]) > 0.5 * float(np.linalg.norm(S[k])) \
-                    + self.cfg.association.occlusion_margin:
+            # a present object's visible surface lies between its near side and its centre; an
+            # empty place shows what stands behind the centre (a table behind a removed chair)
+            d = float(np.median(win)) if len(win) else np.inf
+            if not pc[k, 2] - 0.5 * float(np.linalg.norm(S[k])) - self.cfg.association.occlusion_margin <= d \
+                    <= pc[k, 2] + 0.1:
                 continue
             for d in dets:
                 x0, y0, x1, y1 = d.box

@@ -169,19 +169,30 @@ def semantic_state_bytes(probs_dtype: np.dtype | type = np.float32, num_classes:
 # ---------------------------------------------------------------------------------------------
 # over-segmentation merge (eqs. 5-8)
 # ---------------------------------------------------------------------------------------------
-# The label image is rendered at a reduced resolution: the decision is a pixel ratio (eq. 6), and
-# a 160-px-wide image resolves objects of a few voxels at the 5 m range while costing ~16x less.
-RENDER_WIDTH = 160
-# An object needs this many visible label pixels to be judged "inside a box": a sliver at the
-# image border is 100 % inside any box touching the border, which says nothing.
-MIN_PIXELS = 6
+# The label image is rendered at about 1/8 of the image width (80 px for 640): merge evidence is a
+# ratio of pixel counts per detection box (eq. 6), which needs no full-resolution image; objects of
+# a few voxels at the 5 m range still cover several label pixels, and the render costs ~64x less
+# than at full resolution.
+RENDER_WIDTH = 80
+# An object needs this much visible area (image pixels, ~14 x 14) to be judged "inside a box": a
+# sliver at the image border is 100 % inside any box touching the border, which says nothing.
+MIN_AREA_PX = 200
 # Pair counts of an object not passed to ``step`` for this many calls are forgotten (30 s at
 # 30 Hz: long enough to look away and back, short enough to bound the table).
 FORGET_STEPS = 900
-# Points rendered per object at most (an object holds up to association.max_points).
-RENDER_MAX_POINTS = 400
+# Points rendered per object at most (an object holds up to association.max_points); at 80 label
+# pixels across, a few hundred points cover any object's footprint.
+RENDER_MAX_POINTS = 250
 # Largest splat half-width (label pixels) of one stored point.
-MAX_SPLAT = 4
+MAX_SPLAT = 3
+# Candidate test before rendering: an object is rendered for a box only when at least this
+# fraction of its projected 3D bounds (clipped to the image) overlaps the (grown) box. Its visible
+# pixels lie within those bounds, so an object mostly outside them can hardly have sigma_same
+# (0.9) of its pixels inside; the bounds of an object partly hidden behind another are larger
+# than its visible part, hence the low value.
+CANDIDATE_OVERLAP = 0.25
+# The 8 corners of a box as selectors of its 3 edges (x, y, z).
+_CORNER_SEL = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], dtype=np.float64)
 
 
 class OverSegmentationMerger:
@@ -189,21 +200,39 @@ class OverSegmentationMerger:
     (eqs. 5-7) and returns the pairs to merge once the count exceeds sigma_merge and their
     closest stored points are nearer than sigma_dist (eq. 8).
 
-    Readings of the paper on map objects instead of surfels:
+    How eqs. 5-8 are read on map objects instead of surfels:
 
-    - The label image L is rendered from each object's stored map-frame ``points``; each point is
-      splatted as a square of its voxel's projected size so that a nearer object occludes a
-      farther one (z-buffer), and a rendered pixel farther than the measured depth by more than
-      3 voxels is dropped (hidden behind something not in the map, e.g. a wall). Objects without
-      points are rendered as their box's 8 corners' and centre's footprint (a filled rectangle).
-    - Dynamic objects are not rendered and never merged: their stored points lag behind them.
+    - Eq. 5: B_high = the frame's detections whose top score exceeds sigma_high (motion-only boxes
+      carry no object extent and never vote).
+    - Eq. 6: Psi(b) = the objects whose visible pixels in the label image L lie inside box b for
+      more than sigma_same of their pixels; every pair of Psi(b) is one vote m(a, b) += 1.
+    - The label image L is rendered from each object's stored map-frame ``points`` at about 1/8
+      resolution (``RENDER_WIDTH``); each point is splatted as a square of its voxel's projected
+      size so that a nearer object occludes a farther one (z-buffer), and a rendered pixel
+      farther than the measured depth by more than 3 voxels is dropped (hidden behind something
+      not in the map, e.g. a wall). Objects without points are rendered as a grid of points
+      over their box.
+    - Only objects whose projected bounds overlap some box of B_high (``CANDIDATE_OVERLAP``) and
+      pass the class check below are rendered, and nothing is rendered when no box has two such
+      objects: Psi(b) can only hold objects inside b, and a pair needs two. (On sim://office most
+      frames still have such a box, so the saving is mostly in how many objects are rendered.)
     - Eq. 7 prints ``y < b(top)``; we read it as ``top < y < bottom`` (pixel centres strictly
-      inside the box).
+      inside the box), with the box grown by ``box_margin`` of its size on each side: the paper's
+      boxes and surfels are pixel-exact, ours are a detector's noisy boxes (the simulator moves
+      each corner by 5 % of the size) against a coarse render of voxel points, and a tight
+      0.9 test then rejects a whole object in about half of the frames.
     - A pair is counted at most once per frame even if several boxes contain it (duplicate boxes
       of two detectors must not count twice).
-    - With ``merge_class_check`` both objects' class distributions must be similar
-      (``min_similarity``) to the box's: a box around a table contains the cup on it, and
-      the cup touches the table, but it is not a piece of the table.
+    - Eq. 8 (merge when m(a, b) > sigma_merge and the closest points are nearer than sigma_dist)
+      is checked on every step for the pairs over sigma_merge; sigma_dist is in voxels (see
+      ``SemanticsConfig.merge_distance``).
+    - Not in the paper, with ``merge_class_check``: a pair is counted only when both objects'
+      class distributions are similar (cosine >= ``merge_similarity``, 0.5: stricter than the
+      association's ``min_similarity``: at 0.25 tables took in whole chair objects on
+      sim://office?parts=1 seeds 2 and 5) to the box's: a box around a table contains the cup on it,
+      and the cup touches the table, but it is not a piece of the table. ``merge_weak_fraction``
+      (off by default) relaxes this for pieces with little class evidence (``_weak``).
+    - Dynamic objects are not rendered and never merged: their stored points lag behind them.
     - Counts survive frames in which an object is out of view (``objects`` may be just the
       objects near the camera); they are forgotten FORGET_STEPS calls after an object was last
       passed (it was deleted or merged, or is far away for long).
@@ -215,6 +244,10 @@ class OverSegmentationMerger:
         self.counts: dict[tuple[int, int], int] = {}
         self._last_step: dict[int, int] = {}  # object id -> the last step it was passed in
         self._steps = 0
+        # object id -> (points array they were made from, points to splat, splat half-size): kept
+        # until the object map replaces the array (it never edits one in place)
+        self._render_pts: dict[int, tuple[Any, np.ndarray, float]] = {}
+        self._close: dict[tuple[int, int], tuple[Any, Any, bool]] = {}  # pair -> (points a, points b, eq. 8)
         self.last_label_image: np.ndarray | None = None  # (h, w) int64 object ids, -1 = none (debug/tests)
 
     @property
@@ -224,143 +257,221 @@ class OverSegmentationMerger:
     def reset(self) -> None:
         self.counts.clear()
         self._last_step.clear()
+        self._render_pts.clear()
+        self._close.clear()
 
     # -- rendering ------------------------------------------------------------------------------
+    @staticmethod
+    def scale(intr: Any) -> int:
+        """Down-scaling factor k of the label image (label pixel = k x k image pixels)."""
+        return max(1, int(np.ceil(intr.width / RENDER_WIDTH)))
+
+    def _object_points(self, obj: Any) -> tuple[np.ndarray, float]:
+        """Map-frame points to splat for one object and their splat half-size in metres."""
+        pts = getattr(obj, "points", None)
+        if pts is not None and len(pts):
+            c = self._render_pts.get(int(obj.id))
+            if c is not None and c[0] is pts:
+                return c[1], c[2]
+            pw = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+            leaf = self.voxel_size
+            if len(pw) > RENDER_MAX_POINTS:
+                # Thin by a coarser voxel grid (one point per occupied coarse cell, splatted at the
+                # coarse cell's size): unlike an even stride it keeps the footprint gap-free, and
+                # eq. 6 is a ratio of pixel counts that a uniform coarsening barely moves.
+                for factor in (2, 3, 4, 6, 8):
+                    leaf = factor * self.voxel_size
+                    key = np.floor(pw / leaf).astype(np.int64)
+                    key = (key[:, 0] << 42) ^ (key[:, 1] << 21) ^ key[:, 2]
+                    _, first = np.unique(key, return_index=True)
+                    if len(first) <= RENDER_MAX_POINTS:
+                        break
+                pw = pw[np.sort(first)]
+            self._render_pts[int(obj.id)] = (pts, pw, 0.5 * leaf)
+            return pw, 0.5 * leaf
+        # No stored points: the box's footprint, as a grid of points over its volume.
+        pos = np.asarray(obj.position, dtype=np.float64)
+        size = np.maximum(np.asarray(obj.size, dtype=np.float64), 1e-3)
+        n = np.clip(np.ceil(size / max(self.voxel_size, 1e-3)), 2, 8).astype(int)
+        axes = [np.linspace(pos[i] - size[i] / 2, pos[i] + size[i] / 2, n[i]) for i in range(3)]
+        pw = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        return pw, 0.5 * float(np.max(size / (n - 1)))
+
     def render(self, objects: Sequence[Any], frame: Frame) -> tuple[np.ndarray, int]:
         """Label image of the static objects seen from ``frame``'s pose: (h, w) int64 object ids,
         -1 where no object; and the down-scaling factor k (label pixel = k x k image pixels)."""
         intr = frame.intrinsics
-        k = max(1, int(np.ceil(intr.width / RENDER_WIDTH)))
+        k = self.scale(intr)
         w, h = int(np.ceil(intr.width / k)), int(np.ceil(intr.height / k))
         labels = np.full(h * w, -1, dtype=np.int64)
         if frame.world_from_camera is None:
             return labels.reshape(h, w), k
-        cam_from_world = invert_pose(np.asarray(frame.world_from_camera, dtype=float))
-        fx, fy = intr.fx / k, intr.fy / k
-        cx, cy = intr.cx / k, intr.cy / k
-        # Gather every object's points (or box grid) with its id, then splat them all at once.
-        world, halves, owners = [], [], []
+        world, halves, oids = [], [], []
         for obj in objects:
             if getattr(obj, "dynamic", False):
                 continue
-            pts = getattr(obj, "points", None)
-            if pts is not None and len(pts):
-                pw = np.asarray(pts, dtype=float).reshape(-1, 3)
-                half_m = 0.5 * self.voxel_size
-                if len(pw) > RENDER_MAX_POINTS:
-                    # An even stride keeps the footprint's shape; eq. 6 is a ratio of pixel counts,
-                    # so thinning both sides alike barely moves it, and it bounds the cost.
-                    pw = pw[np.linspace(0, len(pw) - 1, RENDER_MAX_POINTS).astype(int)]
-                    half_m *= 1.5  # fewer points: splat each a little wider to keep the cover
-            else:
-                # No stored points: the box's footprint, as a grid of points over its volume.
-                pos = np.asarray(obj.position, dtype=float)
-                size = np.maximum(np.asarray(obj.size, dtype=float), 1e-3)
-                n = np.clip(np.ceil(size / max(self.voxel_size, 1e-3)), 2, 12).astype(int)
-                axes = [np.linspace(pos[i] - size[i] / 2, pos[i] + size[i] / 2, n[i]) for i in range(3)]
-                pw = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-                half_m = 0.5 * float(np.max(size / (n - 1)))
+            pw, half_m = self._object_points(obj)
             world.append(pw)
-            halves.append(np.full(len(pw), half_m))
-            owners.append(np.full(len(pw), int(obj.id), dtype=np.int64))
+            halves.append(half_m)
+            oids.append(int(obj.id))
         if not world:
             return labels.reshape(h, w), k
+        n_pts = [len(pw) for pw in world]
+        cam_from_world = invert_pose(np.asarray(frame.world_from_camera, dtype=np.float64))
         pc = transform_points(cam_from_world, np.concatenate(world))
-        half_m, owner = np.concatenate(halves), np.concatenate(owners)
-        front = pc[:, 2] > 0.05
-        pc, half_m, owner = pc[front], half_m[front], owner[front]
+        half_m = np.repeat(np.array(halves), n_pts)
+        owner = np.repeat(np.array(oids, dtype=np.int64), n_pts)
         z = pc[:, 2]
-        u = np.floor(pc[:, 0] / z * fx + cx)
-        v = np.floor(pc[:, 1] / z * fy + cy)
-        half = np.clip(np.rint(half_m * fx / z - 0.5), 0, MAX_SPLAT).astype(int)
-        onimg = (u >= -MAX_SPLAT) & (u < w + MAX_SPLAT) & (v >= -MAX_SPLAT) & (v < h + MAX_SPLAT)
-        all_idx, all_z, all_lab = [], [], []
-        for r in np.unique(half[onimg]):
-            sel = onimg & (half == r)
-            off = np.arange(-r, r + 1)
-            du, dv = np.meshgrid(off, off, indexing="xy")
-            uu = (u[sel][:, None] + du.ravel()[None, :]).ravel().astype(np.int64)
-            vv = (v[sel][:, None] + dv.ravel()[None, :]).ravel().astype(np.int64)
-            ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-            all_idx.append(vv[ok] * w + uu[ok])
-            all_z.append(np.repeat(z[sel], du.size)[ok])
-            all_lab.append(np.repeat(owner[sel], du.size)[ok])
-        if not all_idx:
+        front = z > 0.05
+        if not front.all():
+            pc, z, half_m, owner = pc[front], z[front], half_m[front], owner[front]
+        fx, fy, cx, cy = intr.fx / k, intr.fy / k, intr.cx / k, intr.cy / k
+        u = np.floor(pc[:, 0] / z * fx + cx).astype(np.int64)
+        v = np.floor(pc[:, 1] / z * fy + cy).astype(np.int64)
+        half = np.clip(np.rint(half_m * fx / z - 0.5), 0, MAX_SPLAT).astype(np.int64)
+        on = (u >= -half) & (u < w + half) & (v >= -half) & (v < h + half)
+        u, v, z, half, owner = u[on], v[on], z[on], half[on], owner[on]
+        if not len(u):
             return labels.reshape(h, w), k
-        idx = np.concatenate(all_idx)
-        zs = np.concatenate(all_z)
-        lab = np.concatenate(all_lab)
+        # Splat: one pass per half-width present (at this resolution nearly all points are 0 or 1).
+        idx_l, z_l, lab_l = [], [], []
+        for r in np.flatnonzero(np.bincount(half)):
+            sel = half == r
+            off = np.arange(-r, r + 1)
+            uu = (u[sel][:, None] + np.tile(off, len(off))[None, :]).ravel()
+            vv = (v[sel][:, None] + np.repeat(off, len(off))[None, :]).ravel()
+            ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+            idx_l.append((vv * w + uu)[ok])
+            z_l.append(np.repeat(z[sel], len(off) ** 2)[ok])
+            lab_l.append(np.repeat(owner[sel], len(off) ** 2)[ok])
+        idx, zs, lab = np.concatenate(idx_l), np.concatenate(z_l), np.concatenate(lab_l)
         if not len(idx):
             return labels.reshape(h, w), k
-        order = np.lexsort((zs, idx))  # by pixel, then nearest first: the z-buffer
-        idx, zs, lab = idx[order], zs[order], lab[order]
-        first = np.r_[True, idx[1:] != idx[:-1]]
-        idx, zs, lab = idx[first], zs[first], lab[first]
-        # Hidden behind something the map does not hold (the measured depth is nearer).
+        # z-buffer: the nearest splat of each label pixel wins (ties between objects are rare and
+        # either answer is right).
+        zbuf = np.full(h * w, np.inf)
+        np.minimum.at(zbuf, idx, zs)
+        win = zs <= zbuf[idx]
+        labels[idx[win]] = lab[win]
+        # Hidden behind something the map does not hold (the measured depth at the label pixel's
+        # centre is nearer than the object by more than 3 voxels).
+        px_idx = np.flatnonzero(labels >= 0)
         depth = np.asarray(frame.depth)
-        py = np.minimum((idx // w) * k + k // 2, depth.shape[0] - 1)
-        px = np.minimum((idx % w) * k + k // 2, depth.shape[1] - 1)
+        py = np.minimum((px_idx // w) * k + k // 2, depth.shape[0] - 1)
+        px = np.minimum((px_idx % w) * k + k // 2, depth.shape[1] - 1)
         measured = depth[py, px]
-        visible = (measured <= 0) | (zs <= measured + 3.0 * self.voxel_size)
-        labels[idx[visible]] = lab[visible]
+        hidden = (measured > 0) & (zbuf[px_idx] > measured + 3.0 * self.voxel_size)
+        labels[px_idx[hidden]] = -1
         return labels.reshape(h, w), k
 
-    @staticmethod
-    def _projected_bounds(objects: Sequence[Any], frame: Frame) -> np.ndarray:
-        """(N, 4) xyxy image bounds of each object's 3D bounds (its points' box, else its box);
-        the whole image plane (infinite) when part of it is behind the camera."""
-        cam_from_world = invert_pose(np.asarray(frame.world_from_camera, dtype=float))
+    def _box_bounds(self, objects: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) lo and hi of each object's box grown by one voxel. With the default
+        ``association.box_rule`` "evidence" the box is the bounds of the stored points (voxel
+        centres) to within half a voxel; this only preselects what to render, so the box is
+        used rather than a min / max over every object's points in every frame."""
+        pos = np.array([o.position for o in objects], dtype=np.float64).reshape(-1, 3)
+        half = np.array([o.size for o in objects], dtype=np.float64).reshape(-1, 3) / 2 + self.voxel_size
+        return pos - half, pos + half
+
+    def _projected_bounds(self, objects: Sequence[Any], frame: Frame) -> np.ndarray:
+        """(N, 4) xyxy image bounds of each object's grown box (``_box_bounds``); the whole image
+        plane (infinite) when part of it is behind the camera."""
+        T = np.asarray(frame.world_from_camera, dtype=np.float64)
+        R, t = T[:3, :3].T, -(T[:3, :3].T @ T[:3, 3])  # camera_from_world
         intr = frame.intrinsics
-        lo, hi = [], []
-        for o in objects:
-            pts = getattr(o, "points", None)
-            if pts is not None and len(pts):
-                pts = np.asarray(pts, dtype=float).reshape(-1, 3)
-                lo.append(pts.min(0))
-                hi.append(pts.max(0))
-            else:
-                c, sz = np.asarray(o.position, dtype=float), np.asarray(o.size, dtype=float)
-                lo.append(c - sz / 2)
-                hi.append(c + sz / 2)
-        lo, hi = np.array(lo), np.array(hi)
-        sel = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], dtype=float)
-        corners = lo[:, None, :] + (hi - lo)[:, None, :] * sel[None]  # (N, 8, 3)
-        cc = corners @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+        lo, hi = self._box_bounds(objects)
+        # Camera coordinates of the 8 corners: R (lo + s (hi - lo)) + t for the selectors s.
+        base = lo @ R.T + t  # (N, 3)
+        ext = (hi - lo)[:, :, None] * R.T[None]  # (N, 3 axes, 3 coords): each axis' edge vector
+        cc = base[:, None, :] + np.einsum("sa,nac->nsc", _CORNER_SEL, ext)  # (N, 8, 3)
         z = cc[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = cc[..., 0] / z * intr.fx + intr.cx
-            v = cc[..., 1] / z * intr.fy + intr.cy
-        out = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], axis=1)
         behind = (z <= 0.05).any(1)
+        zz = np.where(z > 0.05, z, 1.0)
+        u = cc[..., 0] / zz * intr.fx + intr.cx
+        v = cc[..., 1] / zz * intr.fy + intr.cy
+        out = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], axis=1)
         out[behind] = [-np.inf, -np.inf, np.inf, np.inf]
         return out
+
+    def _grown(self, det: Detection) -> tuple[float, float, float, float]:
+        """The box of eq. 7 grown by ``box_margin`` of its size on each side."""
+        x0, y0, x1, y1 = (float(c) for c in det.box)
+        f = float(getattr(self.cfg, "box_margin", 0.0))
+        mx, my = f * (x1 - x0), f * (y1 - y0)
+        return x0 - mx, y0 - my, x1 + mx, y1 + my
+
+    def _similar(self, objects: Sequence[Any], boxes: Sequence[Detection]) -> np.ndarray:
+        """(N, B) bool: ``class_similarity(object, box) >= min_similarity`` (True for an object
+        with no distribution yet), all pairs in one product of normalised distributions."""
+        P = np.zeros((len(objects), NUM_CLASSES))
+        known = np.zeros(len(objects), dtype=bool)
+        for i, o in enumerate(objects):
+            p = getattr(o, "class_probs", None)
+            if p is not None:
+                P[i], known[i] = np.asarray(p, dtype=np.float64), True
+        Q = np.array([detection_distribution(d) for d in boxes])
+        P /= np.maximum(np.linalg.norm(P, axis=1, keepdims=True), 1e-300)
+        Q /= np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-300)
+        return (P @ Q.T >= float(getattr(self.cfg, "merge_similarity", self.cfg.min_similarity))) | ~known[:, None]
+
+    def _weak(self, objects: Sequence[Any], sim: np.ndarray) -> np.ndarray:
+        """(N, B) bool: object n's class evidence is weak next to box b's class-similar objects:
+        its Gamma is below ``merge_weak_fraction`` x the largest Gamma among them.
+
+        Not in the paper (which merges whatever the classes). A piece of a chair that a few
+        detections of something else segmented wrongly (a plant behind the chair back, a box
+        whose object is out of range) carries their label with a small Gamma, while the chair's
+        own object has been fused from many detections; a cup on a table is detected as a cup
+        about as often as the table as a table. So a dissimilar object may still pair with a
+        similar one when its Gamma is much smaller. Objects without a ``gamma`` are never weak."""
+        f = float(getattr(self.cfg, "merge_weak_fraction", 0.0))
+        if f <= 0 or not sim.any():
+            return np.zeros_like(sim)
+        g = np.array([getattr(o, "gamma", None) for o in objects], dtype=object)
+        has = np.array([x is not None for x in g], dtype=bool)
+        gv = np.where(has, g, 0.0).astype(np.float64)
+        strongest = np.where(sim, gv[:, None], 0.0).max(axis=0)  # (B,)
+        return has[:, None] & (gv[:, None] < f * strongest[None, :])
 
     # -- eqs. 5-8 -------------------------------------------------------------------------------
     def pairs_in_boxes(self, objects: Sequence[Any], detections: Sequence[Detection],
                        frame: Frame) -> set[tuple[int, int]]:
         """The set Psi (eq. 6) of this frame, over all boxes of B_high (eq. 5), as sorted id pairs."""
         cfg = self.cfg
+        self.last_label_image = None
         boxes = [d for d in detections if top_score(d) > cfg.sigma_high and not _is_motion_only(d)]
         if not boxes or frame.world_from_camera is None:
             return set()
         static = [o for o in objects if not getattr(o, "dynamic", False)]
         if len(static) < 2:
             return set()
-        # Only objects whose projected bounds overlap a box can be inside it, and only boxes with
-        # two such objects can give a pair: render just those (most frames need no render at all).
-        # Occlusion by the objects left out is still respected through the measured depth test.
-        bounds = self._projected_bounds(static, frame)
-        keep_boxes, cand = [], set()
-        for det in boxes:
-            x0, y0, x1, y1 = (float(c) for c in det.box)
-            hit = np.nonzero((bounds[:, 0] < x1) & (bounds[:, 2] > x0) & (bounds[:, 1] < y1) & (bounds[:, 3] > y0))[0]
-            if len(hit) >= 2:
-                keep_boxes.append(det)
-                cand.update(hit.tolist())
-        if not keep_boxes:
+        intr = frame.intrinsics
+        grown = np.array([self._grown(d) for d in boxes])  # (B, 4)
+        bounds = self._projected_bounds(static, frame)  # (N, 4)
+        # Bounds clipped to the image (only on-image pixels are rendered) and their overlap with
+        # every box, as a fraction of the clipped bounds' area.
+        cb = np.clip(bounds, [0, 0, 0, 0], [intr.width, intr.height, intr.width, intr.height])
+        area = np.maximum(cb[:, 2] - cb[:, 0], 1e-6) * np.maximum(cb[:, 3] - cb[:, 1], 1e-6)
+        ow = np.minimum(cb[:, None, 2], grown[None, :, 2]) - np.maximum(cb[:, None, 0], grown[None, :, 0])
+        oh = np.minimum(cb[:, None, 3], grown[None, :, 3]) - np.maximum(cb[:, None, 1], grown[None, :, 1])
+        cand = (ow > 0) & (oh > 0) & (np.maximum(ow, 0) * np.maximum(oh, 0) >= CANDIDATE_OVERLAP * area[:, None])
+        # sim[n, b]: object n may pair with any other of box b's members; weak[n, b]: only with a
+        # member of sim (see ``_weak``). Without the class check every object is in sim.
+        sim = np.ones_like(cand)
+        weak = np.zeros_like(cand)
+        if cfg.merge_class_check:
+            # The class check depends on the object and the box only, so it is applied before
+            # rendering: a table's box over the chairs around it then needs no render at all.
+            sim = cand & self._similar(static, boxes)
+            weak = cand & ~sim & self._weak(static, sim)
+            cand = sim | weak
+        useful = (sim.sum(axis=0) >= 2) | ((sim.sum(axis=0) >= 1) & weak.any(axis=0))  # boxes that could hold a pair
+        if not useful.any():
             return set()
-        boxes = keep_boxes
-        static = [static[i] for i in sorted(cand)]
+        keep_b = np.flatnonzero(useful)
+        rows = np.flatnonzero(cand[:, keep_b].any(axis=1))
+        static = [static[i] for i in rows]
+        cand, sim = cand[rows], sim[rows]
         labels, k = self.render(static, frame)
         self.last_label_image = labels
         flat = labels.ravel()
@@ -368,31 +479,31 @@ class OverSegmentationMerger:
         if not seen.any():
             return set()
         ids, inv, totals = np.unique(flat[seen], return_inverse=True, return_counts=True)
+        compact = np.full(flat.shape, len(ids), dtype=np.int64)  # label image as indices into ids
+        compact[seen] = inv
+        compact = compact.reshape(labels.shape)
         h, w = labels.shape
-        pix = np.nonzero(seen)[0]
-        uc = (pix % w + 0.5) * k  # label-pixel centres in image pixels
-        vc = (pix // w + 0.5) * k
-        by_id = {int(o.id): o for o in static}
+        big = totals * (k * k) >= MIN_AREA_PX
+        row_of = {int(o.id): r for r, o in enumerate(static)}
+        id_rows = np.array([row_of[int(i)] for i in ids], dtype=np.int64)
         out: set[tuple[int, int]] = set()
-        for det in boxes:
-            x0, y0, x1, y1 = (float(c) for c in det.box)
-            inside = (uc > x0) & (uc < x1) & (vc > y0) & (vc < y1)  # eq. 7, top < y < bottom
-            if not inside.any():
+        for b in keep_b:
+            # Eq. 7, top < y < bottom: label pixel (i, j) has its centre at ((j + .5) k, (i + .5) k);
+            # the pixels strictly inside the box form one sub-image.
+            x0, y0, x1, y1 = grown[b]
+            j0, i0 = max(0, int(np.floor(x0 / k - 0.5)) + 1), max(0, int(np.floor(y0 / k - 0.5)) + 1)
+            j1, i1 = min(w, int(np.ceil(x1 / k - 0.5))), min(h, int(np.ceil(y1 / k - 0.5)))
+            if j1 <= j0 or i1 <= i0:
                 continue
-            cnt = np.bincount(inv[inside], minlength=len(ids))
-            frac = cnt / totals
-            members = [int(ids[i]) for i in np.nonzero((frac > cfg.sigma_same) & (totals >= MIN_PIXELS))[0]]
-            if len(members) < 2:
-                continue
-            if cfg.merge_class_check:
-                pd = detection_distribution(det)
-                members = [m for m in members
-                           if getattr(by_id[m], "class_probs", None) is None
-                           or class_similarity(by_id[m].class_probs, pd) >= cfg.min_similarity]
+            cnt = np.bincount(compact[i0:i1, j0:j1].ravel(), minlength=len(ids) + 1)[:len(ids)]
+            ok = (cnt > cfg.sigma_same * totals) & big & cand[id_rows, b]
+            members = ids[ok].tolist()
+            anchor = sim[id_rows[ok], b].tolist()
             for i in range(len(members)):
                 for j in range(i + 1, len(members)):
-                    a, b = members[i], members[j]
-                    out.add((a, b) if a < b else (b, a))
+                    if anchor[i] or anchor[j]:  # a weak object pairs only with a class-similar one
+                        a, c = members[i], members[j]
+                        out.add((a, c) if a < c else (c, a))
         return out
 
     def close_enough(self, a: Any, b: Any) -> bool:
@@ -437,7 +548,9 @@ class OverSegmentationMerger:
         if stale:
             for i in stale:
                 del self._last_step[i]
+                self._render_pts.pop(i, None)
             self.counts = {p: c for p, c in self.counts.items() if p[0] not in stale and p[1] not in stale}
+            self._close = {p: c for p, c in self._close.items() if p in self.counts}
         for pair in self.pairs_in_boxes(objects, detections, frame):
             self.counts[pair] = self.counts.get(pair, 0) + 1
         ready = sorted((p for p, c in self.counts.items()
@@ -456,7 +569,16 @@ class OverSegmentationMerger:
             if ra == rb:
                 continue
             oa, ob = present[a], present[b]
-            if not self.close_enough(oa, ob):
+            # Pairs over sigma_merge that are not close are re-checked every frame; the answer
+            # only changes when one of the objects' points do (the map replaces the arrays).
+            key = (getattr(oa, "points", None), getattr(ob, "points", None))
+            hit = self._close.get((a, b))
+            if hit is not None and key[0] is not None and key[1] is not None and hit[0] is key[0] and hit[1] is key[1]:
+                close = hit[2]
+            else:
+                close = self.close_enough(oa, ob)
+                self._close[(a, b)] = (key[0], key[1], close)
+            if not close:
                 continue
             ua, ub = getattr(present[ra], "updates", 0), getattr(present[rb], "updates", 0)
             keep, drop = (ra, rb) if (ua > ub or (ua == ub and ra < rb)) else (rb, ra)
@@ -464,5 +586,8 @@ class OverSegmentationMerger:
             merges.append((keep, drop))
         if merges:
             dropped = set(keeper)
+            for i in dropped:
+                self._render_pts.pop(i, None)
             self.counts = {p: c for p, c in self.counts.items() if p[0] not in dropped and p[1] not in dropped}
+            self._close = {p: c for p, c in self._close.items() if p in self.counts}
         return merges

@@ -10,8 +10,9 @@ import pytest
 from semmap_core.classes import MOVING_OBJECT, NUM_CLASSES, class_id
 from semmap_core.config import PipelineConfig, SemanticsConfig
 from semmap_core.frame import Detection, Frame, Intrinsics
-from semmap_core.semantics import (FORGET_STEPS, OverSegmentationMerger, class_similarity, detection_distribution,
-                                   fuse_class_probs, merge_class_probs, semantic_state_bytes, top_classes)
+from semmap_core.semantics import (FORGET_STEPS, RENDER_WIDTH, OverSegmentationMerger, class_similarity,
+                                   detection_distribution, fuse_class_probs, merge_class_probs, semantic_state_bytes,
+                                   top_classes)
 
 CHAIR, BENCH, TV, LAPTOP = (class_id(n) for n in ("chair", "bench", "tv", "laptop"))
 TABLE, CUP = class_id("dining table"), class_id("cup")
@@ -154,6 +155,7 @@ class Obj:
     class_probs: np.ndarray | None = None
     updates: int = 1
     dynamic: bool = False
+    gamma: float | None = None
     position: np.ndarray = field(init=False)
     size: np.ndarray = field(init=False)
 
@@ -303,3 +305,64 @@ def test_no_pose_or_disabled_gives_nothing():
     assert m.step([seat, back], [det(CHAIR, 0.9, box_of(seat, back))], f) == []
     off = OverSegmentationMerger(CFG.model_copy(update={"merge_enabled": False, "sigma_merge": 0}), VOXEL)
     assert off.step([seat, back], [det(CHAIR, 0.9, box_of(seat, back))], frame()) == []
+
+
+def test_label_image_is_reduced_and_nothing_rendered_without_a_possible_pair():
+    seat, back = chair_parts()
+    m = OverSegmentationMerger(CFG, VOXEL)
+    labels, k = m.render([seat, back], frame())
+    assert labels.shape == (480 // k, 640 // k) and labels.shape[1] <= RENDER_WIDTH and k == 8
+    # two chairs 1 m apart, one box around each: no box can hold a pair -> nothing is rendered
+    other = Obj(3, seat.points + np.array([1.0, 0.0, 0.0]))
+    dets = [det(CHAIR, 0.9, box_of(seat)), det(CHAIR, 0.9, box_of(other))]
+    assert m.pairs_in_boxes([seat, other], dets, frame()) == set() and m.last_label_image is None
+    assert m.pairs_in_boxes([seat, back], [det(CHAIR, 0.9, box_of(seat, back))], frame()) == {(1, 2)}
+    assert m.last_label_image is not None
+
+
+def test_box_margin_tolerates_a_slightly_tight_box():
+    seat, back = chair_parts()
+    b = box_of(seat, back, pad=0.0)
+    cut = 0.07 * (b[2] - b[0])  # the box misses ~7 % of both parts' width on the right
+    tight = (b[0], b[1], b[2] - cut, b[3])
+    m = OverSegmentationMerger(CFG, VOXEL)  # default box_margin 0.05
+    assert m.pairs_in_boxes([seat, back], [det(CHAIR, 0.9, tight)], frame()) == {(1, 2)}
+    exact = OverSegmentationMerger(CFG.model_copy(update={"box_margin": 0.0}), VOXEL)  # the paper's eq. 7
+    assert exact.pairs_in_boxes([seat, back], [det(CHAIR, 0.9, tight)], frame()) == set()
+
+
+def test_merge_similarity_needs_both_classes_close_to_the_box():
+    chair = detection_distribution(det(CHAIR, 0.9))
+    bench = detection_distribution(det(BENCH, 0.9, scores=confused(BENCH, CHAIR, 0.7, 0.2)))
+    sim = class_similarity(chair, bench)
+    assert 0.25 < sim < 0.5  # similar enough to associate (min_similarity), not to merge
+    seat, back = chair_parts(chair)
+    back.class_probs = bench
+    box = det(CHAIR, 0.9, box_of(seat, back))
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes([seat, back], [box], frame()) == set()
+    loose = OverSegmentationMerger(CFG.model_copy(update={"merge_similarity": 0.25}), VOXEL)
+    assert loose.pairs_in_boxes([seat, back], [box], frame()) == {(1, 2)}
+
+
+def test_weak_dissimilar_piece_pairs_only_with_a_strong_similar_object():
+    chair = detection_distribution(det(CHAIR, 0.9))
+    plant = detection_distribution(det(class_id("potted plant"), 0.9))
+    seat, back = chair_parts(chair)
+    seat.gamma, back.class_probs, back.gamma = 40.0, plant, 3.0  # the back: a few wrong views
+    box = det(CHAIR, 0.9, box_of(seat, back))
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes([seat, back], [box], frame()) == set()  # off
+    m = OverSegmentationMerger(CFG.model_copy(update={"merge_weak_fraction": 0.25}), VOXEL)
+    assert m.pairs_in_boxes([seat, back], [box], frame()) == {(1, 2)}
+    back.gamma = 30.0  # seen as a plant about as often as the chair as a chair: a separate object
+    assert m.pairs_in_boxes([seat, back], [box], frame()) == set()
+
+
+def test_distance_check_follows_replaced_points():
+    seat = Obj(1, slab((-0.2, 0.0, 2.0), (0.2, 0.2, 2.3)))
+    other = Obj(2, slab((-0.2, -0.6, 2.6), (0.2, -0.35, 2.9)))  # too far apart (46 cm)
+    dets = [det(CHAIR, 0.9, box_of(seat, other, pad=40.0))]
+    m = OverSegmentationMerger(CFG, VOXEL)
+    assert all(r == [] for r in run(m, [seat, other], dets, 12))
+    # the map replaces an object's points array when it grows: the cached answer must not stick
+    other.points = np.concatenate([other.points, slab((-0.2, -0.3, 2.3), (0.2, -0.05, 2.6))])
+    assert m.step([seat, other], dets, frame(12)) == [(1, 2)]

@@ -11,6 +11,11 @@ the distinct ``segmentation.voxel_size`` voxels hit by any valid depth pixel wit
 ``segmentation.max_range`` over the whole run (what a per-voxel semantic map would have to
 allocate). Both figures count array data only, not Python object overhead.
 
+``merge_step`` times the over-segmentation merger's ``step`` (label image + pair counts + eq. 8) inside
+the map update on ``sim://office?parts=1`` (the frames, detections and segments of the mapping
+benchmark's setup); issue 4's budget for tracking + segmentation + map is 5 ms per frame, of which
+this step should take at most 1 ms (median).
+
 ``python -m semmap_app.benchmarks.semantics compare [FRAMES] [SEEDS]`` runs the issue-8 quality
 comparison (not part of ``semmap bench``: minutes per seed): with 20 % class confusion in the
 simulated detector on ``sim://office?parts=1``, the classes-equal rule without merging against
@@ -20,7 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from semmap_app.benchmarks import Figure
+import time
+
+from semmap_app.benchmarks import Figure, median_p95
 
 AREA = "semantics"
 
@@ -78,11 +85,53 @@ def measure(uri: str) -> dict:
     }
 
 
+def merge_step_ms(uri: str) -> tuple[list[float], int]:
+    """Milliseconds of every ``OverSegmentationMerger.step`` call of one map over ``uri`` (sim
+    detectors fused, SORT, segmentation, object map), and the median detections per frame."""
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors import build_detectors
+    from semmap_core.fusion import fuse
+    from semmap_core.object_map import ObjectMap
+    from semmap_core.segmentation import Segmenter
+    from semmap_core.sources import open_source
+    from semmap_core.tracking import Sort
+
+    cfg = PipelineConfig()
+    dets = build_detectors("sim,sim-motion", cfg)
+    sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
+    step = omap.merger.step
+    ms: list[float] = []
+    ndet: list[int] = []
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = step(*args)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        return out
+
+    omap.merger.step = timed
+    src = open_source(uri)
+    try:
+        for f in src:
+            fused = fuse({d.name: d.detect(f) for d in dets}, cfg.fusion)
+            ndet.append(len(fused))
+            omap.update(seg.segment(f, sort.update(fused)), f)
+    finally:
+        src.close()
+        for d in dets:
+            d.close()
+    return ms, int(np.median(ndet)) if ndet else 0
+
+
 def run(quick: bool) -> list[Figure]:
+    step_uri = "sim://office?parts=1&seed=11&frames=" + ("60" if quick else "300")
+    ms, ndet = merge_step_ms(step_uri)
+    figs = median_p95(AREA, "over-segmentation merge step", ms,
+                      f"{step_uri}, 640x480, median {ndet} detections/frame; target median <= 1 ms")
     uri = "sim://warehouse?seed=0" + ("&frames=60" if quick else "")
     m = measure(uri)
     note = f"{uri}, {m['frames']} frames, float64 distributions over {m['objects']} objects / {m['voxels']} voxels"
-    return [
+    return figs + [
         Figure(AREA, "semantic state per object", m["bytes_per_object"], "B", "class_probs + Gamma"),
         Figure(AREA, "semantic state, whole map", m["map_bytes"] / 1024, "KB",
                f"{m['objects']} objects ({m['reported']} reported) + {m['merger_pairs']} merger pair counts; {note}"),
