@@ -349,6 +349,12 @@ class AssociationConfig(Section):
                                         "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
                                         "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
                                    ge=0.0, le=10.0, step=0.05)
+    overlap_margin: float = param(0.1, "By class (step 2), a static object and a detection associate only when "
+                                       "their 3D boxes, each at its own centre, overlap or come this close (not in "
+                                       "the paper; -1 = off: max_distance alone lets a chair take its neighbour's "
+                                       "detection; on sim://office seeds 2, 3, 5 position error 0.16/0.16/0.21 -> "
+                                       "0.15/0.12/0.20 m)",
+                                  ge=-1.0, le=5.0, unit="m", step=0.05)
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)
     box_rule: Literal["evidence", "mean"] = Field(

@@ -689,6 +689,15 @@ class ObjectMap:
             dist = np.linalg.norm(P - d.position, axis=1)
             iou = _iou_sizes(S, d.size)
             good = (dist < md) & (iou > a.min_iou)
+            if a.overlap_margin >= 0 and not d.detection.dynamic:
+                # Not in the paper: within max_distance (1 m) a chair whose detection was missed
+                # takes its neighbour's, and its box grows over both; an object and a detection
+                # of it overlap in space. (Not applied to step 1: SORT's id is better evidence
+                # than a segment that jumped; gating it too split objects, precision 0.88 -> 0.81
+                # on sim://office seed 3.)
+                static = np.array([not o.dynamic for o in objs])
+                apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + a.overlap_margin, axis=1)
+                good &= ~(static & apart)
             for k in np.nonzero(good)[0]:
                 o = objs[k]
                 if self._compatible(o, d.detection):

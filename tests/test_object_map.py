@@ -376,3 +376,18 @@ def test_object_in_an_unsegmented_detection_box_is_not_missed():
             m2.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
         m2.update([], frame(5, 5 / 15, depth=depth), unsegmented=unseg)
         assert m2.get(m2.objects()[0].id).misses == 1
+
+
+def test_a_detection_does_not_join_a_neighbour_it_does_not_overlap():
+    # two chairs 0.8 m apart (inside the paper's 1 m association distance); only B is detected
+    a, b = (0.0, 0.0, 3.0), (0.8, 0.0, 3.0)
+    for margin, expect in ((0.1, 2), (-1.0, 1)):
+        m = ObjectMap(cfg(association__overlap_margin=margin))
+        for i in range(3):
+            m.update([seg(a, (0.45, 0.9, 0.45))], frame(i, i / 15))
+        for i in range(3, 6):
+            m.update([seg(b, (0.45, 0.9, 0.45))], frame(i, i / 15))
+        objs = [o for o in m.objects() if not o.dynamic]
+        assert len(objs) == expect, margin
+        if expect == 2:
+            assert any(np.allclose(o.position, a, atol=1e-6) for o in objs)
