@@ -349,11 +349,12 @@ class AssociationConfig(Section):
                                         "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
                                         "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
                                    ge=0.0, le=10.0, step=0.05)
-    overlap_margin: float = param(0.1, "By class (step 2), a static object and a detection associate only when "
-                                       "their 3D boxes, each at its own centre, overlap or come this close (not in "
-                                       "the paper; -1 = off: max_distance alone lets a chair take its neighbour's "
-                                       "detection; on sim://office seeds 2, 3, 5 position error 0.16/0.16/0.21 -> "
-                                       "0.15/0.12/0.20 m)",
+    overlap_margin: float = param(-1.0, "By class (step 2), a static object and a detection associate only when "
+                                        "their 3D boxes, each at its own centre, overlap or come this close (not in "
+                                        "the paper, which lets a chair take its neighbour's detection within "
+                                        "max_distance). Off (-1) by default: at 0.1 on sim://office seeds 1-5 "
+                                        "(900 frames) the mean position error fell 0.154 -> 0.132 m but the mean "
+                                        "precision 0.927 -> 0.869 (segments shifted off their object start new ones)",
                                   ge=-1.0, le=5.0, unit="m", step=0.05)
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)

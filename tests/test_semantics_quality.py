@@ -2,7 +2,7 @@
 in the closing report): with 20 % class confusion in the simulated detector, the semantic
 association rule must leave fewer duplicates of one true object than the classes-equal rule,
 without losing precision or recall. Both maps see the same frames and the same detections.
-One seed, 100 frames at 320x240 (the detector's and evaluation's thresholds are image fractions)."""
+One seed, 200 frames at 320x240 (the detector's and evaluation's thresholds are image fractions)."""
 from __future__ import annotations
 
 import pytest
@@ -28,7 +28,7 @@ def test_semantic_rule_removes_confusion_duplicates():
     rules = ("equal", "semantic")
     pipes = {r: Pipeline(_cfg(r), build_detectors("sim,sim-motion", _cfg(r))) for r in rules}
     evs = {r: Evaluator() for r in rules}
-    src = open_source("sim://office?parts=1&seed=1&frames=100&size=320x240")
+    src = open_source("sim://office?parts=1&seed=1&frames=200&size=320x240")
     try:
         for frame in src:
             for r in rules:
