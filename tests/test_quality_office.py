@@ -5,12 +5,10 @@ is removed at 4 s and another moved at 6 s) of seed 7 at 160x120 so that renderi
 (the detectors' and the evaluation's thresholds are fractions of the image). Asserted: recall >= 0.90,
 no ghosts, dynamic coverage >= 0.90, the removed object's (and the moved object's old place's) map
 object deleted within 3 s of the camera seeing the empty place, and no static object deleted while
-out of view (every deleted static object was expected in view when it went). The evaluator's
-``static_lost`` is asserted <= 1, not 0: on this run (with floor removal and duplicate merging) one
-wrongly classed map object lying over the laptop is deleted when the camera sees it undetected, and
-the evaluator's owner rule is class-agnostic, so it counts that as the laptop lost.
-Precision >= 0.90 and position error <= 0.10 m are NOT met yet (this run: precision 0.63, position
-error 0.18 m); they are asserted only at about the levels reached, so that a regression fails.
+out of view (every deleted static object was expected in view when it went), and no static object
+lost. Precision >= 0.90 and position error <= 0.10 m are NOT met on every seed yet (this run:
+precision 0.895, position error 0.12 m; the full runs are in the closing note): they are asserted
+at about the levels reached, so that a regression fails.
 """
 from __future__ import annotations
 
@@ -67,12 +65,12 @@ def test_static_map_bars(run):
     ev, _, deleted = run
     s = ev.summary()
     assert s["recall"] >= 0.90, s
-    assert s["static_lost"] <= 1, s  # see the module docstring
+    assert s["static_lost"] == 0, s
     assert all(o.expected for o in deleted), [o.id for o in deleted if not o.expected]  # none out of view
     assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
-    # Levels reached (0.63, 0.18 m), not the issue's bars (0.90 and 0.10 m): regression guards only.
-    assert s["precision"] >= 0.58, s
-    assert s["position_error_m"] <= 0.21, s
+    # Levels reached (0.895, 0.12 m), not the issue's bars (0.90 and 0.10 m): regression guards only.
+    assert s["precision"] >= 0.85, s
+    assert s["position_error_m"] <= 0.15, s
 
 
 def test_walking_persons_are_dynamic_in_the_map(run):
