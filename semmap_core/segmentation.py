@@ -253,6 +253,7 @@ MAX_EXTENT: dict[str, float] = {
 
 # Largest angle between a frame's floor fit and the floor known so far (map frame) for the fit to be used.
 _FLOOR_TURN_DEG = 6.0
+_FLOOR_RESET = 5  # consistent fits refused for their tilt that replace the known floor
 
 # Classes whose own top is a large horizontal surface: the support split never removes it.
 SUPPORT_CLASSES = ("dining table", "bed", "bench", "couch")
@@ -308,6 +309,7 @@ class Segmenter:
         self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
         self.ground: tuple[np.ndarray, float] | None = None  # the last call's supporting plane
         self._floor_world: tuple[np.ndarray, float] | None = None  # the floor so far, map frame
+        self._refused: tuple[np.ndarray, int] | None = None  # last fit refused for its tilt, how many in a row
         self._max_extent = _max_extent_by_id()
         from .classes import class_id
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}
@@ -422,8 +424,18 @@ class Segmenter:
             # compared by the camera's height above each plane (n . p < c above it), which also
             # ranks two planes of slightly different tilt sensibly; the floor does not turn in the
             # map frame, so a plane tilted away from it (a band across a seat and a wall) is not it
-            if known is None or (c_w - n_w @ t > known[1] - known[0] @ t - self.cfg.floor_jump
-                                 and n_w @ known[0] > np.cos(np.radians(_FLOOR_TURN_DEG))):
+            higher = known is not None and c_w - n_w @ t <= known[1] - known[0] @ t - self.cfg.floor_jump
+            tilted = known is not None and n_w @ known[0] <= np.cos(np.radians(_FLOOR_TURN_DEG))
+            if tilted and not higher:
+                # The known floor may itself be a tilted fit (the first frames gave one 10 degrees
+                # off, and every true fit after it was then refused): fits that agree with each
+                # other but not with it, _FLOOR_RESET times in a row, replace it.
+                same = self._refused is not None and n_w @ self._refused[0] > np.cos(np.radians(3.0))
+                self._refused = (n_w, (self._refused[1] + 1) if same else 1)
+                if self._refused[1] >= _FLOOR_RESET:
+                    known, tilted, self._refused = None, False, None
+            if not higher and not tilted:
+                self._refused = None
                 if known is not None:
                     # the normal is a running mean (one tilted fit cannot turn the floor); the
                     # offset follows the newest fit, through the same point of it
