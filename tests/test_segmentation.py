@@ -512,3 +512,28 @@ def test_one_cluster_one_object():
     # two boxes of one object (two classes, nearly the same box) are both kept
     couch = Detection(box=np.array(a) + [2, 0, -2, 0], score=0.5, class_id=57, source="sim")
     assert len(Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [chair, couch])) == 2
+
+
+def test_a_tilted_first_floor_is_replaced_by_consistent_fits():
+    seg = Segmenter(SegmentationConfig())
+    T = _pose(1.2, 20.0)
+    R, t = T[:3, :3], T[:3, 3]
+    down_w = np.array([0.0, 0.0, -1.0])
+
+    def plane(n_world, height):  # camera-frame (n, c) of the plane n_w . p = c_w through z = height
+        n_world = n_world / np.linalg.norm(n_world)
+        c_w = float(n_world @ np.array([t[0], t[1], height]))
+        return R.T @ n_world, c_w - n_world @ t
+
+    tilted = down_w + np.array([np.tan(np.radians(10.0)), 0.0, 0.0])
+    seg._track_floor(plane(tilted, 0.0), T)  # the first fit is 10 degrees off
+    true = plane(down_w, 0.0)
+    for k in range(4):  # refused for their tilt: the known (tilted) floor is returned
+        n, _ = seg._track_floor(true, T)
+        assert (R @ n) @ down_w < np.cos(np.radians(8.0))
+    n, c = seg._track_floor(true, T)  # the fifth consistent fit replaces it
+    assert (R @ n) @ down_w > np.cos(np.radians(0.5)) and c == pytest.approx(1.2, abs=1e-6)
+    # table tops (higher than the floor by more than floor_jump) never replace it, however many
+    for k in range(10):
+        n, c = seg._track_floor(plane(down_w, 0.75), T)
+        assert c == pytest.approx(1.2, abs=1e-6)
