@@ -351,17 +351,23 @@ class Segmenter:
             v = p[:, 1] / p[:, 2] * intr.fy + intr.cy
             return float(iou_xyxy(np.array([u.min(), v.min(), u.max(), v.max()]), seg.detection.box)[0, 0])
 
-        kept: list[tuple[Segment, set]] = []
+        def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel codes of the segment's points
+            v = np.floor(np.asarray(seg.points, dtype=np.float64) / leaf).astype(np.int64)
+            return np.unique((v[:, 0] * 1_000_003 + v[:, 1]) * 1_000_033 + v[:, 2])
+
+        boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
+        iou = iou_xyxy(boxes, boxes)
+        kept: list[tuple[int, np.ndarray]] = []
         keep = np.ones(len(segs), dtype=bool)
         for i in sorted(range(len(segs)), key=lambda i: -fit(segs[i])):
-            seg = segs[i]
-            vox = set(map(tuple, np.floor(np.asarray(seg.points, dtype=np.float64) / leaf).astype(np.int64).tolist()))
-            if any(len(vox & kv) > 0.5 * min(len(vox), len(kv))
-                   and iou_xyxy(seg.detection.box, ks.detection.box)[0, 0] <= 0.7 for ks, kv in kept):
-                self.dropped.append((seg.detection, "its cluster belongs to a better-fitting detection"))
+            rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= 0.7]  # other objects' boxes that overlap
+            vox = voxels(segs[i]) if rivals else None
+            if rivals and any(len(np.intersect1d(vox, kv, assume_unique=True)) > 0.5 * min(len(vox), len(kv))
+                              for _, kv in rivals):
+                self.dropped.append((segs[i].detection, "its cluster belongs to a better-fitting detection"))
                 keep[i] = False
             else:
-                kept.append((seg, vox))
+                kept.append((i, vox if vox is not None else voxels(segs[i])))
         return [s for s, k in zip(segs, keep) if k]
 
     def ground_plane(self, frame: Frame) -> tuple[np.ndarray, float] | None:
