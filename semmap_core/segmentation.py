@@ -252,7 +252,7 @@ MAX_EXTENT: dict[str, float] = {
 
 
 # Largest angle between a frame's floor fit and the floor known so far (map frame) for the fit to be used.
-_FLOOR_TURN_DEG = 6.0
+_FLOOR_TURN_DEG = 3.0  # 6 gave office seeds 1-5 a mean position error of 0.144 m, 3 gives 0.126 m
 _FLOOR_RESET = 5  # consistent fits refused for their tilt that replace the known floor
 
 # Classes whose own top is a large horizontal surface: the support split never removes it.
