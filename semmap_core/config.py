@@ -391,8 +391,9 @@ class PersistenceConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
                                     ge=1.01, le=1e6, step=1.0)
-    confirm_updates: int = param(3, "Associations before a new object is reported in the map (paper 1)",
-                                 ge=1, le=100, step=1)
+    confirm_updates: int = param(4, "Associations before a new object is reported in the map (paper 1; 4 against 3 "
+                                    "on sim://office seeds 1-5: mean precision 0.898 -> 0.918, recall unchanged "
+                                    "except seed 1 1.00 -> 0.96)", ge=1, le=100, step=1)
     confirm_updates_dynamic: int = param(1, "Associations before a new dynamic object is reported (paper 1): a "
                                             "false mover is gone within a second by the dynamic prior anyway",
                                          ge=1, le=100, step=1)

@@ -19,6 +19,7 @@ TV = class_id("tv")
 def cfg(**assoc) -> PipelineConfig:
     c = PipelineConfig()
     c.semantics.merge_enabled = False
+    c.persistence.confirm_updates = 3  # these hand-made sequences confirm objects after 3 views
     for k, v in assoc.items():
         sec, key = k.split("__")
         setattr(getattr(c, sec), key, v)
