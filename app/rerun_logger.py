@@ -142,6 +142,12 @@ def depth_mm(depth: np.ndarray) -> np.ndarray:
     return mm.astype(np.uint16)
 
 
+def _time_kind(time_s: float) -> str:
+    """How the ``time`` timeline holds a recording time: an absolute Unix time (RealSense devices
+    stamp frames so) as a timestamp, shown as a date; seconds since the start as a duration."""
+    return "timestamp" if time_s > 1e8 else "duration"
+
+
 class _SeriesBuffer:
     """Scalars per entity, sent with ``send_columns`` every ``every`` frames.
 
@@ -175,11 +181,10 @@ class _SeriesBuffer:
     def flush(self) -> None:
         rows, self._rows, self._frames = self._rows, {}, 0
         for entity, (frames, times, values) in rows.items():
-            # Same timelines as RerunLogger.set_time: "time" a timestamp for Unix times, else a
-            # duration; rows without a time get the frame index only.
+            # Same timelines as RerunLogger.set_time; rows without a time get the frame index only.
             groups: dict[str | None, list[int]] = {}
             for i, t in enumerate(times):
-                groups.setdefault(None if t is None else ("timestamp" if t > 1e8 else "duration"), []).append(i)
+                groups.setdefault(None if t is None else _time_kind(t), []).append(i)
             for kind, idx in groups.items():
                 indexes = [rr.TimeColumn("frame", sequence=[frames[i] for i in idx])]
                 if kind is not None:
@@ -229,14 +234,9 @@ class RerunLogger:
     # ---- time ------------------------------------------------------------------------------
     def set_time(self, frame: int, time_s: float | None) -> None:
         self.rec.set_time("frame", sequence=int(frame))
-        # Recording time: seconds since the start for files and the simulator; an absolute Unix
-        # time (RealSense devices stamp frames so) shows as a date instead of 56 years.
         if time_s is None:
             return  # unknown (a message about a frame never read): the frame index only
-        if time_s > 1e8:
-            self.rec.set_time("time", timestamp=float(time_s))
-        else:
-            self.rec.set_time("time", duration=float(time_s))
+        self.rec.set_time("time", **{_time_kind(time_s): float(time_s)})
 
     def text(self, message: str, *, level: str = "INFO", frame: int | None = None,
              time_s: float | None = None, entity: str | None = None) -> None:

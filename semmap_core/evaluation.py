@@ -39,6 +39,7 @@ from scipy.spatial import cKDTree
 
 from .classes import class_name
 from .errors import SemmapError
+from .geometry import project
 from .results import DeletedObject, FrameResult, ObjectView
 
 
@@ -160,8 +161,7 @@ class Evaluator:
             pc = T[:3, :3].T @ (e.center - T[:3, 3])
             if pc[2] <= 0 or np.linalg.norm(pc) > self.cfg.max_range:
                 continue
-            intr = frame.intrinsics
-            u, v = pc[0] / pc[2] * intr.fx + intr.cx, pc[1] / pc[2] * intr.fy + intr.cy
+            u, v = project(pc[None], frame.intrinsics)[0][0]
             h, w = frame.depth.shape[:2]
             if not (0 <= u < w and 0 <= v < h):
                 continue

@@ -245,6 +245,8 @@ class ObjectMap:
         self._grid = _Grid(_grid_cell(cfg))
         self._views: dict[int, ObjectView] = {}  # reported (confirmed) objects' current views
         self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
+        # this frame's expected objects: (u, v, centre depth z, depth seen there), from _expectation
+        self._seen: dict[int, tuple[float, float, float, float]] = {}
         self.skipped: list[SkipRecord] = []  # frames whose map update was skipped (no/bad pose)
         self.frames = 0  # frames whose map update ran
         self.last_time: float | None = None
@@ -325,8 +327,7 @@ class ObjectMap:
         for i, oid in pairs.items():
             self._apply(self._objects[oid], dets[i], t)
             touched.add(oid)
-        seen_2d = self._inside_boxes([oid for oid in expected if not self._objects[oid].associated],
-                                     unsegmented, frame, T)
+        seen_2d = self._inside_boxes([oid for oid in expected if not self._objects[oid].associated], unsegmented)
         for oid in expected:
             o = self._objects[oid]
             if not o.associated and oid not in seen_2d:
@@ -469,10 +470,8 @@ class ObjectMap:
         had_view = drop_id in self._views
         self.merge(keep_id, drop_id)  # ids, class state, tracks, trajectories, evidence counts
         a.position, a.size = pos, size
-        if self.cfg.association.box_rule == "evidence" and len(a.evidence):
-            box = a.evidence.box(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
-            if box is not None:
-                a.position, a.size = (box[0] + box[1]) / 2, box[1] - box[0]
+        if self.cfg.association.box_rule == "evidence":
+            self._fit_evidence_box(a)
         if had_view and a.id not in self._views:
             self._views[a.id] = self._view(a)
         self._grid.move(a.id, a.position)
@@ -516,6 +515,7 @@ class ObjectMap:
         than ``min_visible_fraction`` of its projected 3D box lies inside the image (a detector
         does not report an object cut off at the border), or (c) the projected box inside the
         image covers less than ``min_expected_area`` of it (too small for a detector to report)."""
+        self._seen = {}
         if not self._objects:
             return [], []
         a = self.cfg.association
@@ -583,40 +583,27 @@ class ObjectMap:
             near = pc[k, 2] - half * pc[k, 2] / dist[k]
             visible = has & (med >= near - a.occlusion_margin)
             ok[k] = visible
+            # what _inside_boxes needs of each expected object: its pixel, centre depth, seen depth
+            self._seen = {ids[idx[j]]: (u[j], v[j], pc[j, 2], m) for j, m, vis in zip(k, med, visible) if vis}
         expected = [ids[idx[j]] for j in np.nonzero(ok)[0]]
         return expected, in_front
 
-    def _inside_boxes(self, ids: list[int], dets: list[Detection], frame: Frame, T: np.ndarray) -> set[int]:
-        """The objects among ``ids`` whose projected centre lies in the box of a compatible detection
-        and where the depth image shows a surface between the object's near side and its centre
-        (so a removed object still counts as missed)."""
-        if not ids or not len(dets):
-            return set()
-        P = np.array([self._objects[i].position for i in ids])
-        S = np.array([self._objects[i].size for i in ids])
-        pc = (P - T[:3, 3]) @ T[:3, :3]
-        intr = frame.intrinsics
-        z = np.maximum(pc[:, 2], 1e-9)
-        u, v = pc[:, 0] / z * intr.fx + intr.cx, pc[:, 1] / z * intr.fy + intr.cy
-        h, w = frame.depth.shape[:2]
+    def _inside_boxes(self, ids: list[int], dets: list[Detection]) -> set[int]:
+        """The expected objects among ``ids`` whose projected centre lies in the box of a compatible
+        detection and whose seen depth (the expectation's, which already puts it at or behind the
+        object's near side) is not behind the object's centre: an empty place shows what stands
+        behind it (a table behind a removed chair), so a removed object still counts as missed."""
         out = set()
-        for k, oid in enumerate(ids):
-            o = self._objects[oid]
-            ui, vi = int(np.clip(u[k], 0, w - 1)), int(np.clip(v[k], 0, h - 1))
-            win = frame.depth[max(0, vi - _DEPTH_WINDOW):vi + _DEPTH_WINDOW + 1,
-                              max(0, ui - _DEPTH_WINDOW):ui + _DEPTH_WINDOW + 1]
-            win = win[win > 0]
-            # a present object's visible surface lies between its near side and its centre; an
-            # empty place shows what stands behind the centre (a table behind a removed chair)
-            d = float(np.median(win)) if len(win) else np.inf
-            if not pc[k, 2] - 0.5 * float(np.linalg.norm(S[k])) - self.cfg.association.occlusion_margin <= d \
-                    <= pc[k, 2] + 0.1:
+        if not len(dets):
+            return out
+        for oid in ids:
+            u, v, z, seen = self._seen[oid]
+            if seen > z + 0.1:
                 continue
-            for d in dets:
-                x0, y0, x1, y1 = d.box
-                if x0 <= u[k] <= x1 and y0 <= v[k] <= y1 and self._compatible(o, d):
-                    out.add(oid)
-                    break
+            o = self._objects[oid]
+            if any(d.box[0] <= u <= d.box[2] and d.box[1] <= v <= d.box[3] and self._compatible(o, d)
+                   for d in dets):
+                out.add(oid)
         return out
 
     # ------------------------------------------------------------------ (3) association
@@ -760,13 +747,17 @@ class ObjectMap:
             return
         leaf = self.cfg.segmentation.voxel_size
         o.evidence.add(d.points, leaf, a.max_voxels)
-        box = o.evidence.box(a.evidence_fraction, leaf)
-        if box is not None:
-            lo, hi = box
-            o.position = (lo + hi) / 2
-            o.size = hi - lo
+        if self._fit_evidence_box(o):
             v = o.evidence.voxels(a.evidence_fraction)
             o.points = self._cap_points(((v + 0.5) * leaf).astype(np.float32))
+
+    def _fit_evidence_box(self, o: MapObject) -> bool:
+        """Position and size from the box of the object's well-supported voxels (False: none yet)."""
+        box = o.evidence.box(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
+        if box is None:
+            return False
+        o.position, o.size = (box[0] + box[1]) / 2, box[1] - box[0]
+        return True
 
     @staticmethod
     def _class_of(o: MapObject, det: Detection) -> int:

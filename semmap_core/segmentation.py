@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .frame import Detection, Frame, Segment
-from .geometry import backproject, iou_xyxy
+from .geometry import backproject, iou_xyxy, project
 
 # Pairs are searched with radius tol * (1 - 4e-16): the KD-tree's test is "<=", PCL's is "<"; the
 # shrink excludes exact ties (d == tol) and is below the rounding error of the distance itself.
@@ -344,12 +344,10 @@ class Segmenter:
 
         def fit(seg: Segment) -> float:
             p = np.asarray(seg.points, dtype=np.float64)
-            p = p[p[:, 2] > 1e-6]
-            if not len(p):
+            uv, _ = project(p[p[:, 2] > 1e-6], intr)
+            if not len(uv):
                 return 0.0
-            u = p[:, 0] / p[:, 2] * intr.fx + intr.cx
-            v = p[:, 1] / p[:, 2] * intr.fy + intr.cy
-            return float(iou_xyxy(np.array([u.min(), v.min(), u.max(), v.max()]), seg.detection.box)[0, 0])
+            return float(iou_xyxy(np.concatenate([uv.min(axis=0), uv.max(axis=0)]), seg.detection.box)[0, 0])
 
         def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel codes of the segment's points
             v = np.floor(np.asarray(seg.points, dtype=np.float64) / leaf).astype(np.int64)
@@ -463,9 +461,9 @@ class Segmenter:
         removed before clustering.
 
         Not in the paper, the context ring: the box is grown by ``context_margin`` on every side and
-        the ring's points are clustered with the box's. A detector's box is tight around its
-        object, so the object's cluster ends at the box edge while a table top under a cup, a table
-        behind a chair or a wall carries on into the ring. ``continuation`` in [0, 1] measures
+        the ring's points are backprojected too (see ``_pick`` for how they count). A detector's box
+        is tight around its object, so the object's cluster ends at the box edge while a table top
+        under a cup, a table behind a chair or a wall carries on into the ring. ``continuation`` in [0, 1] measures
         that (a cluster's share of points in the ring, relative to the ring's share of all points)
         and costs ``continuation_penalty`` of eq. 1's score. Eq. 1's counts, the centre, the
         box and the points use the points inside the box only, as the paper does."""
@@ -487,6 +485,7 @@ class Segmenter:
             pts, pix = backproject(frame.depth, frame.intrinsics, outer, max_range=r, stride=stride)  # z <= r first
         if len(pts) == 0:
             return f"no valid depth within max_range ({r} m) in the box"
+        # the box's pixels, rounded outwards as backproject does
         bx0, by0 = np.clip(np.floor(box[:2]).astype(int), 0, [w, h])
         bx1, by1 = np.clip(np.ceil(box[2:]).astype(int), 0, [w, h])
         sub = frame.depth[by0:by1:stride, bx0:bx1:stride]
@@ -496,11 +495,8 @@ class Segmenter:
                 # the range, so is the object, and the nearer points are something in front of it
                 # or the floor (a bench 6 m away otherwise became a patch of floor 4 m away).
                 return f"the object is beyond max_range ({r} m): most of the box's depth is"
-        # the box's pixels, rounded outwards as backproject does
         u, v = pix % w, pix // w
-        x0, y0 = np.floor(box[:2]).astype(int)
-        x1, y1 = np.ceil(box[2:]).astype(int)
-        inside = (u >= x0) & (u < x1) & (v >= y0) & (v < y1)
+        inside = (u >= bx0) & (u < bx1) & (v >= by0) & (v < by1)
         # (3, N) copy: numpy's reductions over (N, 3) columns are several times slower than this
         cols = np.ascontiguousarray(pts.T)
         with np.errstate(invalid="ignore"):
@@ -640,7 +636,6 @@ class Segmenter:
                        box_max=raw.max(axis=1).astype(np.float64), points=cent[clusters[best]],
                        clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best,
                        continuation=float(continuation[best]))
-
 
     def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray | None:
         """Mean of the box cloud's points (valid, within max_range) in the window of
