@@ -6,7 +6,9 @@ the whole run (wall clock from the first frame to the last result logged). On a 
 the fps follow the other processes' load (the notes give the load average during the runs);
 the CPU ms per frame of the runner's threads (``RunStats.thread_cpu``) do much less, so the
 logging thread's CPU per frame is reported too: on 2 cores every ms of it is taken from the
-detectors and the map. Memory is measured in
+detectors and the map. ``--save`` (the default: the logger in a child process, see
+``semmap_app.logger_process``) is compared with ``--save`` logging in-process, on the same frames,
+with the semmap process's and the logger process's CPU per frame. Memory is measured in
 a fresh subprocess per variant (peak RSS is per process), sampling RSS during the run so that
 growth, not just the peak, is visible.
 """
@@ -26,23 +28,37 @@ _SHARED = Path(os.environ.get("SEMMAP_SHARED", Path(__file__).resolve().parents[
 
 # Run in a subprocess: one long simulated run, RSS sampled every 0.25 s.
 _MEMORY_DRIVER = r"""
-import json, sys, threading, time
+import json, os, sys, threading, time
 from semmap_app.commands.run import RunOptions, execute
 
 uri, save = sys.argv[1], (sys.argv[2] or None)
 samples = []
 done = threading.Event()
 
-def rss_kb(key):
-    for line in open("/proc/self/status"):
-        if line.startswith(key):
-            return int(line.split()[1])
+def rss_kb(key, pid="self"):
+    try:
+        for line in open(f"/proc/{pid}/status"):
+            if line.startswith(key):
+                return int(line.split()[1])
+    except OSError:
+        pass
     return 0
+
+def children_rss_kb():
+    # The logger process of a file-only run (semmap_app.logger_process) holds Rerun's buffers:
+    # its memory counts too. Its peak is gone with it, so it is sampled.
+    kids = []
+    for task in os.listdir("/proc/self/task"):
+        try:
+            kids += open(f"/proc/self/task/{task}/children").read().split()
+        except OSError:
+            pass
+    return sum(rss_kb("VmRSS:", k) for k in kids)
 
 def sample(runner_box):
     while not done.wait(0.25):
         r = runner_box[0]
-        samples.append((r.stats.frames if r else 0, rss_kb("VmRSS:")))
+        samples.append((r.stats.frames if r else 0, rss_kb("VmRSS:"), children_rss_kb()))
 
 box = [None]
 t = threading.Thread(target=sample, args=(box,), daemon=True)
@@ -67,6 +83,8 @@ def _model() -> Path | None:
 
 
 def _fps_figures(quick: bool) -> list[Figure]:
+    import time
+
     from semmap_app.commands.run import RunOptions, execute
 
     kitchen = _SHARED / "data" / "7scenes-redkitchen"
@@ -75,37 +93,57 @@ def _fps_figures(quick: bool) -> list[Figure]:
         return [Figure(AREA, "run 7-Scenes fps", float("nan"), "frames/s", "skipped: 7-Scenes or YOLOX model not found")]
     n = 10 if quick else 120
     rounds = 1 if quick else 2  # variants alternate, best of the rounds: machine-load swings hit all alike
-    variants = (("no sink", False, True), ("--save", True, True), ("no sink, detection not overlapped", False, False))
-    best: dict[str, tuple[float, object]] = {}
+    # (label, --save, overlapped detection, logger in a child process)
+    variants = (("no sink", False, True, None), ("--save", True, True, True),
+                ("--save, logger in-process", True, True, False),
+                ("no sink, detection not overlapped", False, False, None))
+    best: dict[str, tuple[float, object, float]] = {}
     rrd_kb = float("nan")
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(rounds):
-            for label, save, overlap in variants:
+            for label, save, overlap, child in variants:
                 rrd = Path(tmp) / "bench.rrd"
+                cpu0 = [0.0]
+                # This process's CPU from the runner's start to the file closed (model loading
+                # left out; the in-process logger's flush and footer included).
                 out = execute(RunOptions(str(kitchen), model=model, frames=f"0:{n}", quiet=True,
-                                         save=rrd if save else None),
-                              runner_options={"overlap_detection": overlap})
+                                         save=rrd if save else None, logger_process=child),
+                              runner_options={"overlap_detection": overlap},
+                              on_start=lambda r: cpu0.__setitem__(0, time.process_time()))
+                parent_ms = (time.process_time() - cpu0[0]) * 1e3 / max(1, out.stats.frames)
                 if save:
                     rrd_kb = rrd.stat().st_size / 1e3 / max(1, out.stats.frames)
                 if label not in best or out.stats.fps > best[label][0]:
-                    best[label] = (out.stats.fps, out)
+                    best[label] = (out.stats.fps, out, parent_ms)
     load = f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f} (1 min)"
     figs, fps = [], {}
-    for label, (value, out) in best.items():
+    for label, (value, out, parent_ms) in best.items():
         fps[label] = value
         med = out.summary["stage_ms"]
-        cpu = ", ".join(f"{k} {v:.0f}" for k, v in sorted(out.stats.cpu_ms_per_frame().items()) if v >= 0.5)
+        cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(out.stats.cpu_ms_per_frame().items()) if v >= 0.05)
+        child = getattr(out.viewer, "child_cpu_s", None)
+        child_note = (f"; logger process CPU {child * 1e3 / max(1, out.viewer.child_frames):.1f} ms/frame"
+                      if child is not None else "")
         note = (f"{out.stats.frames} frames, yolox+motion+map, best of {rounds}, {load}; per frame median ms: "
                 f"detect {med['detect']['median']:.0f}, segmentation {med['segmentation']['median']:.0f}, "
-                f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}; CPU ms/frame by thread: {cpu}")
+                f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}; CPU ms/frame by thread: {cpu}; "
+                f"semmap process CPU {parent_ms:.0f} ms/frame{child_note}")
         figs.append(Figure(AREA, f"run 7-Scenes fps ({label})", value, "frames/s", note))
-    saved = best["--save"][1].stats.cpu_ms_per_frame()
-    figs.append(Figure(AREA, "run 7-Scenes logging CPU (--save)", saved.get("sinks", float("nan")), "ms/frame",
-                       f"the sink thread (Rerun logger: JPEG, depth, boxes, points, series); Rerun's own "
-                       f"encoder/writer threads not included; .rrd {rrd_kb:.0f} KB/frame"))
+    for label in ("--save", "--save, logger in-process"):
+        out = best[label][1]
+        sink = out.stats.cpu_ms_per_frame().get("sinks", float("nan"))
+        child = getattr(out.viewer, "child_cpu_s", None)
+        where = (f"in the semmap process; the logger process used {child * 1e3 / max(1, out.viewer.child_frames):.1f} "
+                 f"ms/frame (all its threads, Rerun's writer included) off this process's GIL"
+                 if child is not None else "the Rerun logger itself (JPEG, depth, boxes, points, series); Rerun's "
+                 "own encoder/writer threads not included")
+        figs.append(Figure(AREA, f"run 7-Scenes sink thread CPU ({label})", sink, "ms/frame",
+                           f"{where}; .rrd {rrd_kb:.0f} KB/frame"))
     figs.append(Figure(AREA, "run 7-Scenes fps ratio --save / no sink", fps["--save"] / fps["no sink"], "x",
-                       "same frames"))
+                       "same frames; --save logs in a child process"))
+    figs.append(Figure(AREA, "run 7-Scenes fps ratio --save child process / in-process logger",
+                       fps["--save"] / fps["--save, logger in-process"], "x", "same frames"))
     figs.append(Figure(AREA, "run 7-Scenes fps ratio overlapped / sequential detection",
                        fps["no sink"] / fps["no sink, detection not overlapped"], "x", "same frames, no sink"))
     return figs
@@ -126,16 +164,21 @@ def _memory_figures(quick: bool) -> list[Figure]:
                 figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", float("nan"), "MB", p.stderr[-300:]))
                 continue
             r = json.loads(p.stdout.strip().splitlines()[-1])
-            s = [x for x in r["samples"] if x[0] > 0]
+            # RSS of semmap + its logger process (if any), per sample.
+            s = [(x[0], x[1] + x[2]) for x in r["samples"] if x[0] > 0]
+            child_peak = max((x[2] for x in r["samples"]), default=0)
             # Growth from 20 % to the end of the run, per 1,000 frames (bounded memory: near 0).
             early = next((x for x in s if x[0] >= 0.2 * r["frames"]), s[0] if s else (0, 0))
             late = s[-1] if s else (0, 0)
             growth = (late[1] - early[1]) / 1024 / max(1, (late[0] - early[0])) * 1000
             size = f", .rrd {Path(save).stat().st_size / 1e6:.0f} MB" if save and Path(save).exists() else ""
-            figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", r["peak_kb"] / 1024, "MB",
-                               f"{r['frames']} frames in {r['seconds']:.0f} s{size}"))
+            split = (f"; semmap {r['peak_kb'] / 1024:.0f} MB + logger process {child_peak / 1024:.0f} MB "
+                     f"(sampled every 0.25 s)" if child_peak else "")
+            figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", (r["peak_kb"] + child_peak) / 1024, "MB",
+                               f"{r['frames']} frames in {r['seconds']:.0f} s{size}{split}"))
             figs.append(Figure(AREA, f"RSS growth ({label})", growth, "MB/1000 frames",
-                               f"RSS {early[1] / 1024:.0f} MB at frame {early[0]}, {late[1] / 1024:.0f} MB at frame {late[0]}"))
+                               f"RSS {early[1] / 1024:.0f} MB at frame {early[0]}, {late[1] / 1024:.0f} MB at frame {late[0]}"
+                               + (" (with the logger process)" if child_peak else "")))
     return figs
 
 

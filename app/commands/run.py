@@ -48,6 +48,9 @@ class RunOptions:
     grpc_port: int = 0
     quiet: bool = False
     wait: bool = True  # with --serve: keep serving after the run until Ctrl-C
+    # File-only runs (--save, no live viewer) log in a child process (semmap_app.logger_process);
+    # None: the SEMMAP_LOGGER_PROCESS switch decides (default on), False: in-process.
+    logger_process: bool | None = None
 
 
 @dataclass
@@ -82,6 +85,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     from semmap_core.pipeline import Pipeline
     from semmap_core.sources import open_source
 
+    from semmap_app import logger_process
     from semmap_app.param_store import ParamStore
     from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer
     from semmap_app.runner import FrameRange, Runner
@@ -96,14 +100,23 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     viewer = None
     logger = None
     try:
-        pipeline = Pipeline(cfg, build_detectors(names, cfg))
         n_frames = len(source)
         # The .rrd footer costs memory per chunk until the file closes (see Viewer): left out
         # for live cameras and very long recordings, where memory must stay flat.
         footer = not (getattr(source, "is_live", False) or n_frames == 0 or n_frames > FOOTER_MAX_FRAMES)
-        viewer = Viewer(save=str(opts.save) if opts.save else None, serve=opts.serve, spawn=opts.spawn,
-                        connect=opts.connect, web_port=opts.web_port, grpc_port=opts.grpc_port,
-                        write_footer=footer)
+        live = bool(opts.serve or opts.spawn or opts.connect)
+        # A file-only run logs in a child process, off this process's GIL (see logger_process);
+        # started before the models load so its imports overlap them. Live sinks and the tuning
+        # panel's runs log in-process.
+        if opts.save and not live and playback is None and logger_process.enabled(opts.logger_process):
+            viewer = logger = logger_process.LoggerProcess(opts.save, images=opts.images, write_footer=footer)
+        pipeline = Pipeline(cfg, build_detectors(names, cfg))
+        if logger is not None:
+            viewer.open()  # fails here, before the run, on a path it cannot write
+        else:
+            viewer = Viewer(save=str(opts.save) if opts.save else None, serve=opts.serve, spawn=opts.spawn,
+                            connect=opts.connect, web_port=opts.web_port, grpc_port=opts.grpc_port,
+                            write_footer=footer)
         if opts.save and not footer and not opts.quiet:
             console.print(f"{opts.save}: written without a footer (live or > {FOOTER_MAX_FRAMES} frames) to keep "
                           f"memory flat; `rerun rrd optimize` adds one", style="dim", highlight=False)
@@ -111,10 +124,10 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         # the time series in small batches (~1/6 s late); a file only gets the cheapest encoding
         # (raw uint16 depth, compressed by Rerun's writer thread) and 5 s batches of series.
         # Under the tuning panel's playback (pause, step one frame) every frame's series at once.
-        live = bool(opts.serve or opts.spawn or opts.connect)
         every = 1 if playback is not None and live else SERIES_EVERY_LIVE if live else SERIES_EVERY_FILE
-        logger = (RerunLogger(viewer.rec, images=opts.images, depth_encoding="png" if live else "raw",
-                              series_every=every) if viewer.enabled else None)
+        if logger is None:
+            logger = (RerunLogger(viewer.rec, images=opts.images, depth_encoding="png" if live else "raw",
+                                  series_every=every) if viewer.enabled else None)
         if viewer.url:
             console.print(f"[bold]web viewer:[/] {viewer.url}", highlight=False, soft_wrap=True)
         elif not viewer.enabled and not opts.quiet:
