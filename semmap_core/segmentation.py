@@ -210,7 +210,10 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
         return None
     nrm, tri = nrm[ok], tri[ok]
     c = (nrm * tri[:, 0]).sum(axis=1)
-    support = (np.abs(P @ nrm.T - c) < distance).sum(axis=0)
+    dist = P @ nrm.T  # (N, hypotheses); in place below: the temporaries were most of the fit's time
+    dist -= c
+    np.abs(dist, out=dist)
+    support = np.count_nonzero(dist < distance, axis=0)
     good = (support >= 0.25 * support.max()) & (support >= min_fraction * n_pts)
     if not good.any():
         return None

@@ -20,7 +20,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES
 from .frame import Detection, Frame
@@ -521,6 +520,8 @@ class OverSegmentationMerger:
                 return False
             if len(pa) < len(pb):
                 pa, pb = pb, pa
+            from scipy.spatial import cKDTree  # here: the Rerun logger's process imports this module for labels only
+
             dist, _ = cKDTree(pa).query(pb, k=1, distance_upper_bound=d)
             return bool(np.any(dist < d))
         lo_a = np.asarray(a.position) - np.asarray(a.size) / 2
