@@ -265,6 +265,7 @@ class Evaluator:
         for _, t in pairs:
             if is_target[t]:
                 per_class[class_name(int(tcls[t]))]["matched"] += 1
+        report = _object_report(statics, pairs, owner, alive_rows, rows, truth, pos, tc)
         return {"precision": precision, "recall": recall, "f1": f1,
                 "position_error_m": float(np.mean(pe)) if pe else 0.0,
                 "size_error_m": float(np.mean(se)) if se else 0.0,
@@ -273,7 +274,7 @@ class Evaluator:
                 "duplicates": int(duplicates), "parts_merged": parts_merged,
                 "parts_objects": len(part_rows),
                 "ghosts": len(ghosts) + len(dyn_ghosts), "static_ghosts": len(ghosts),
-                "dynamic_ghosts": len(dyn_ghosts), "per_class": per_class}
+                "dynamic_ghosts": len(dyn_ghosts), "per_class": per_class, **report}
 
     # ---- dynamic objects -------------------------------------------------------------------
     def _dynamic(self, truth, objects: list[ObjectView]) -> None:
@@ -370,6 +371,30 @@ def _assign(m_i: np.ndarray, t_i: np.ndarray, d: np.ndarray, n_m: int, n_t: int)
             if cost[a, b] < 1e6:
                 pairs.append((int(ms[a]), int(ts[b])))
     return pairs
+
+
+def _object_report(statics, pairs, owner, alive_rows, rows, truth, pos, tc) -> dict:
+    """Why the scores are what they are, per object: ``objects`` has one row per static map
+    object ("matched" with its position error; "duplicate" of a true object matched by another
+    map object; "wrong class" near a true object that nothing matched; "false positive" near
+    none), ``missed`` the observed true objects without a match."""
+    row_of = {int(r): k for k, r in enumerate(alive_rows)}
+    matched_rows = {int(alive_rows[t]) for _, t in pairs}
+    match = dict(pairs)
+    objects = []
+    for m, o in enumerate(statics):
+        r = int(alive_rows[match[m]]) if m in match else int(owner[m])
+        kind = ("matched" if m in match else "false positive" if r < 0
+                else "duplicate" if r in matched_rows else "wrong class")
+        item = {"id": int(o.id), "class": class_name(int(o.class_id)), "kind": kind, "updates": int(o.updates),
+                "truth_id": None, "truth_class": None, "error_m": None}
+        if r >= 0:
+            item.update(truth_id=int(truth.ids[r]), truth_class=class_name(int(truth.class_ids[r])),
+                        error_m=float(np.linalg.norm(pos[m] - tc[row_of[r]])))
+        objects.append(item)
+    missed = [{"truth_id": int(truth.ids[r]), "class": class_name(int(truth.class_ids[r]))}
+              for r in rows if int(r) not in matched_rows]
+    return {"objects": objects, "missed": missed}
 
 
 def _brief(s: dict) -> dict:

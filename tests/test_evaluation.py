@@ -68,6 +68,25 @@ def test_duplicate_and_missing_object(late):
     assert s["duplicates"] == 1
 
 
+def test_object_report_says_why_each_object_counts(late):
+    objs = true_map(late)
+    gone, dup, relabel = objs[0], objs[3], objs[5]
+    far = view(7000, class_id("chair"), [50.0, 50.0, 0.5], [0.5, 0.5, 1.0])
+    wrong = view(6000, class_id("toilet"), relabel.position, relabel.size)
+    objs = [o for o in objs if o is not gone and o is not relabel]
+    objs += [view(5000, dup.class_id, dup.position + [0.1, 0, 0], dup.size), far, wrong]
+    s = score_map(as_map(objs), late)
+    kinds = {o["id"]: o for o in s["objects"]}
+    assert len(kinds) == len(objs)
+    assert kinds[5000]["kind"] == "duplicate" and kinds[5000]["truth_id"] == dup.id - 1000
+    assert kinds[5000]["error_m"] == pytest.approx(0.1, abs=1e-9)
+    assert kinds[7000]["kind"] == "false positive" and kinds[7000]["truth_id"] is None
+    assert kinds[6000]["kind"] == "wrong class" and kinds[6000]["truth_id"] == relabel.id - 1000
+    matched = [o for o in s["objects"] if o["kind"] == "matched"]
+    assert len(matched) == s["matched"] and all(o["error_m"] == 0.0 for o in matched)
+    assert {m["truth_id"] for m in s["missed"]} == {gone.id - 1000, relabel.id - 1000}
+
+
 def test_wrong_class_is_not_a_match_but_a_duplicate_owner(late):
     objs = true_map(late)
     chair = next(o for o in objs if o.class_id == class_id("chair"))
@@ -170,8 +189,9 @@ def test_eval_command_scores_a_map_file_and_runs_the_mapper(tmp_path):
 
     write_map(tmp_path / "map.json", true_map(tr), [], 24, {})
     out = tmp_path / "m.json"
-    res = CliRunner().invoke(cli, ["eval", uri, "--map", str(tmp_path / "map.json"), "--json", str(out)])
+    res = CliRunner().invoke(cli, ["eval", uri, "--map", str(tmp_path / "map.json"), "--json", str(out), "--objects"])
     assert res.exit_code == 0, res.output
+    assert "map objects at the last frame" in res.output and "matched" in res.output
     m = json.loads(out.read_text())
     for k in ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts", "static_lost",
               "id_switches", "dynamic_coverage", "frames"):

@@ -76,6 +76,22 @@ def score_saved_map(uri: str, map_path: Path) -> dict:
     return score_map(doc, truths, observed_all=False)
 
 
+def object_table(summary: dict) -> Table:
+    """The evaluator's per-object report: what is wrong first, then matches by error."""
+    order = {"false positive": 0, "wrong class": 1, "duplicate": 2, "matched": 3}
+    rows = sorted(summary.get("objects", []), key=lambda o: (order[o["kind"]], -(o["error_m"] or 0.0)))
+    table = Table(title="map objects at the last frame (error: to the true object it belongs to)")
+    for col in ("kind", "id", "class", "updates", "true object", "error m"):
+        table.add_column(col, justify="right" if col in ("id", "updates", "error m") else "left")
+    for o in rows:
+        truth = "-" if o["truth_id"] is None else f'{o["truth_class"]} #{o["truth_id"]}'
+        err = "-" if o["error_m"] is None else f'{o["error_m"]:.3f}'
+        table.add_row(o["kind"], str(o["id"]), o["class"], str(o["updates"]), truth, err)
+    for o in summary.get("missed", []):
+        table.add_row("missed", "-", "-", "-", f'{o["class"]} #{o["truth_id"]}', "-")
+    return table
+
+
 @cli.command("eval", rich_help_panel="Measure")
 def eval_cmd(
     recording: str = typer.Argument("sim://office", help="A simulated recording, e.g. sim://office?seed=3&frames=900"),
@@ -85,6 +101,8 @@ def eval_cmd(
     detectors: str = typer.Option("sim,sim-motion", "--detectors", help="Detectors the mapper runs"),
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Evaluate only the first N frames"),
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Also save the final map (JSON)"),
+    objects: bool = typer.Option(False, "--objects", help="Also list the map's objects at the end: false positives, "
+                                                          "duplicates, wrong classes, position errors, missed objects"),
 ) -> None:
     """Score the object map against the simulator's ground truth and print the metrics."""
     if not recording.startswith("sim://"):
@@ -110,6 +128,8 @@ def eval_cmd(
         v = summary.get(k)
         table.add_row(k, "n/a" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v)))
     console.print(table)
+    if objects:
+        console.print(object_table(summary))
     if json_out is not None:
         from semmap_core.io_utils import atomic_write_text
 
