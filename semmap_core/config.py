@@ -306,6 +306,9 @@ class SegmentationConfig(Section):
                                                    "tables, chairs, couches...) gets its box extended down to the floor "
                                                    "plane and its centre half-way up (not in the paper: only a table's "
                                                    "top is seen, so its segment sits high)")
+    min_depth: bool = Field(True, description="floor_standing furniture seen from one side only is extended away "
+                                              "from the camera to its class's smallest depth (segmentation.MIN_DEPTH: "
+                                              "a fridge's front is not the fridge; not in the paper)")
     support_split: bool = Field(True, description="When the chosen cluster still carries on past the box (a table top "
                                                   "under a cup), remove its horizontal plane and cluster again (not in "
                                                   "the paper)")

@@ -457,6 +457,28 @@ def test_floor_standing_furniture_reaches_the_floor():
     assert (T[:3, :3] @ seg.segment(frame, [cup])[0].center + T[:3, 3])[2] > 0.7
 
 
+def test_furniture_seen_from_one_side_gets_its_least_depth():
+    from semmap_core.classes import class_id
+
+    T = _pose(1.6, 20.0)  # looking along +x at a fridge's front; its top (1.8 m) is above the camera
+    fridge = ((2.4, -0.35, 0.0), (3.1, 0.35, 1.8))
+    frame, which = _scene_frame(T, [FLOOR, fridge])
+    det = Detection(box=np.array(_box_of(which, 1)), score=0.9, class_id=class_id("refrigerator"), source="sim")
+
+    def x_of(s):
+        return (T[:3, :3] @ s.center + T[:3, 3])[0]
+
+    off = Segmenter(SegmentationConfig(min_depth=False)).segment(frame, [det])[0]
+    on = Segmenter(SegmentationConfig()).segment(frame, [det])[0]
+    assert x_of(off) == pytest.approx(2.4, abs=0.05)  # only the front face is seen
+    assert x_of(on) == pytest.approx(2.4 + 0.3, abs=0.05)  # half the least depth (0.6 m) behind it
+    pw = on.points @ T[:3, :3].T + T[:3, 3]
+    assert pw[:, 0].max() >= 2.95 and on.box_max[2] - on.box_min[2] >= 0.5  # camera z: about the view axis
+    # a class without a least depth (a tv's screen is thin) is left as seen
+    tv = Detection(box=det.box, score=0.9, class_id=class_id("tv"), source="sim")
+    assert x_of(Segmenter(SegmentationConfig()).segment(frame, [tv])[0]) == pytest.approx(2.4, abs=0.05)
+
+
 def test_pixel_grid_sampling_keeps_the_segments_quality():
     """Sampling large boxes on a pixel grid (the default) against every pixel, on simulated frames:
     the segments' centres are as close to the true objects' centres. (Segment by segment the two
