@@ -370,9 +370,6 @@ class AssociationConfig(Section):
     evidence_fraction: float = param(0.2, "box_rule 'evidence': a voxel belongs to the object when at least this "
                                           "fraction of the best-seen voxel's detections saw it", ge=0.0, le=1.0,
                                      step=0.05)
-    evidence_min_hits: int = param(3, "box_rule 'evidence': and at least this many detections saw it (until then "
-                                      "the box is the first segment's: the union of a young object's first few "
-                                      "segments let chairs' boxes span their neighbours)", ge=1, le=100, step=1)
     max_voxels: int = param(4000, "box_rule 'evidence': voxels counted per object (the least seen are dropped)",
                             ge=10, le=10**6, unit="voxels", step=100)
     merge_duplicates: bool = Field(True, description="Merge two static objects of one class when each one's centre "

@@ -82,9 +82,7 @@ class _Evidence:
     *visible surface* (the top of a table, the front of a fridge) and a cluster often carries some
     floor or a neighbour, so that mean sits 0.15-0.35 m from the object's box centre in the
     simulator. Counting, per voxel, the detections that saw it and taking the box of the voxels
-    hit by at least ``evidence_fraction`` x the best-hit voxel's count (and ``evidence_min_hits``
-    times: on office seeds 1-10 with 3 instead of 1 every seed's precision reached 0.9, mean recall
-    0.958 -> 0.973, one lost object fewer) keeps what is seen again
+    hit by at least ``evidence_fraction`` x the best-hit voxel's count keeps what is seen again
     and again from different views (the object) and drops what only some views contain (floor
     around it, a neighbour). The paper says the object's box is centred on its position; we keep
     that, with both taken from this box."""
@@ -114,17 +112,16 @@ class _Evidence:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
 
-    def voxels(self, frac: float, min_hits: int = 1) -> np.ndarray:
-        """(M, 3) integer voxel indices of the voxels with enough hits: ``frac`` of the best
-        count and at least ``min_hits``."""
+    def voxels(self, frac: float) -> np.ndarray:
+        """(M, 3) integer voxel indices of the voxels with enough hits."""
         if not len(self.keys):
             return np.zeros((0, 3), np.int64)
-        sel = self.keys[self.counts >= max(float(min_hits), frac * float(self.counts.max()))]
+        sel = self.keys[self.counts >= max(1.0, frac * float(self.counts.max()))]
         m = (1 << 21) - 1
         return np.stack([(sel >> 42) & m, (sel >> 21) & m, sel & m], axis=1) - _OFF
 
-    def box(self, frac: float, leaf: float, min_hits: int = 1) -> tuple[np.ndarray, np.ndarray] | None:
-        v = self.voxels(frac, min_hits)
+    def box(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray] | None:
+        v = self.voxels(frac)
         if not len(v):
             return None
         return v.min(axis=0) * leaf, (v.max(axis=0) + 1) * leaf
@@ -751,13 +748,12 @@ class ObjectMap:
         leaf = self.cfg.segmentation.voxel_size
         o.evidence.add(d.points, leaf, a.max_voxels)
         if self._fit_evidence_box(o):
-            v = o.evidence.voxels(a.evidence_fraction, a.evidence_min_hits)
+            v = o.evidence.voxels(a.evidence_fraction)
             o.points = self._cap_points(((v + 0.5) * leaf).astype(np.float32))
 
     def _fit_evidence_box(self, o: MapObject) -> bool:
         """Position and size from the box of the object's well-supported voxels (False: none yet)."""
-        a = self.cfg.association
-        box = o.evidence.box(a.evidence_fraction, self.cfg.segmentation.voxel_size, a.evidence_min_hits)
+        box = o.evidence.box(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
         if box is None:
             return False
         o.position, o.size = (box[0] + box[1]) / 2, box[1] - box[0]

@@ -337,9 +337,7 @@ def test_evidence_box_ignores_what_only_some_views_contain():
 
 def test_duplicates_of_one_class_inside_each_other_merge():
     # two detections of one chair in one frame (one-to-one association) found two objects
-    # (points every 5 cm, one per voxel as a real surface gives: the evidence box needs voxels
-    # seen evidence_min_hits times)
-    dup = [seg((0.0, 0, 3), (0.8, 0.8, 0.8), n=17), seg((0.15, 0, 3), (0.6, 0.6, 0.6), n=13)]
+    dup = [seg((0.0, 0, 3), (0.8, 0.8, 0.8)), seg((0.15, 0, 3), (0.6, 0.6, 0.6))]
     off = ObjectMap(cfg(association__merge_duplicates=False))
     run(off, [(frame(i, i / 15), dup) for i in range(3)])
     assert len(off) == 2
