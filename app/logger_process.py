@@ -316,7 +316,8 @@ def _child_main(fd: int) -> None:
         except (EOFError, OSError):  # the run ended before it started (e.g. a bad model)
             conn.close()
             return
-        assert kind == "open", kind
+        if kind != "open":
+            raise RuntimeError(f"logger process: expected 'open' first, got {kind!r}")
         cpu0 = time.process_time()  # logging only, without the imports above
         if opts["strict"]:
             rr.set_strict_mode(True)

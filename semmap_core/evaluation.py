@@ -95,7 +95,6 @@ class Evaluator:
         self._traj_err: list[float] = []
         self.per_frame: list[dict] = []
         self._last: tuple | None = None
-        self._final: dict | None = None
 
     # ---- streaming -------------------------------------------------------------------------
     def add(self, result: FrameResult) -> dict | None:
@@ -115,11 +114,9 @@ class Evaluator:
         self._dynamic(truth, objects)
         self._lost(truth, deleted, objects)
         self._last = (truth, objects)
-        self._final = None
         if (self.frames - 1) % max(1, self.cfg.every) == 0:
             scores = self._score_static(truth, objects)
             self.per_frame.append({"frame": int(truth.index), "time": float(truth.time), **_brief(scores)})
-            self._final = scores
             return scores
         return None
 
@@ -202,7 +199,9 @@ class Evaluator:
         return ms[ok], ts[ok], d[ok]
 
     # ---- static scoring --------------------------------------------------------------------
-    def _score_static(self, truth, objects: list[ObjectView]) -> dict:
+    def _score_static(self, truth, objects: list[ObjectView], report: bool = False) -> dict:
+        """The static scores of one frame; ``report`` adds the per-object ``objects`` / ``missed``
+        lists (``_object_report``), which only the final summary needs."""
         cfg = self.cfg
         statics = [o for o in objects if not o.dynamic]
         rows = self._targets(truth)
@@ -265,7 +264,7 @@ class Evaluator:
         for _, t in pairs:
             if is_target[t]:
                 per_class[class_name(int(tcls[t]))]["matched"] += 1
-        report = _object_report(statics, pairs, owner, alive_rows, rows, truth, pos, tc)
+        extra = _object_report(statics, pairs, owner, alive_rows, rows, truth, pos, tc) if report else {}
         return {"precision": precision, "recall": recall, "f1": f1,
                 "position_error_m": float(np.mean(pe)) if pe else 0.0,
                 "size_error_m": float(np.mean(se)) if se else 0.0,
@@ -274,7 +273,7 @@ class Evaluator:
                 "duplicates": int(duplicates), "parts_merged": parts_merged,
                 "parts_objects": len(part_rows),
                 "ghosts": len(ghosts) + len(dyn_ghosts), "static_ghosts": len(ghosts),
-                "dynamic_ghosts": len(dyn_ghosts), "per_class": per_class, **report}
+                "dynamic_ghosts": len(dyn_ghosts), "per_class": per_class, **extra}
 
     # ---- dynamic objects -------------------------------------------------------------------
     def _dynamic(self, truth, objects: list[ObjectView]) -> None:
@@ -335,7 +334,8 @@ class Evaluator:
     def summary(self) -> dict:
         if self._last is None:
             raise SemmapError("no frames were evaluated")
-        final = self._final if self._final is not None else self._score_static(*self._last)
+        # the last frame scored again (it may not have been: ``every``), now with the object report
+        final = self._score_static(*self._last, report=True)
         vis = sum(p.visible_frames for p in self.persons.values())
         cov = sum(p.covered_frames for p in self.persons.values())
         out = dict(final)
@@ -422,7 +422,7 @@ def score_map(map_dict: dict, truth, config: EvalConfig | None = None, observed_
             ev.observed[int(i)] = max(ev.observed.get(int(i), 0), ev.cfg.min_observed_frames)
     ev.events.extend(scene_events(seq[-1]))
     objects, deleted = objects_from_map(map_dict)
-    scores = ev._score_static(seq[-1], objects)
+    scores = ev._score_static(seq[-1], objects, report=True)
     ev._lost(seq[-1], deleted, objects)
     scores.update({"frames": int(map_dict.get("frames") or len(seq)), "static_lost": ev.static_lost,
                    "ghosts_ever": len(ev.ghost_ids), "id_switches": None, "dynamic_coverage": None,

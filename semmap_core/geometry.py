@@ -37,6 +37,22 @@ def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = No
     return pts, vs * w + us
 
 
+_VOXEL_OFF = 1 << 20  # keys pack three 21-bit voxel indices: +-1,048,576 voxels (+-52 km at 5 cm)
+
+
+def voxel_keys(points: np.ndarray, leaf: float) -> np.ndarray:
+    """One int64 key per point for its origin-anchored voxel of size ``leaf`` (equal keys = same
+    voxel; ``voxel_indices`` inverts it)."""
+    k = np.floor(np.asarray(points, dtype=np.float64).reshape(-1, 3) / leaf).astype(np.int64) + _VOXEL_OFF
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+def voxel_indices(keys: np.ndarray) -> np.ndarray:
+    """(M, 3) integer voxel indices of ``voxel_keys`` keys."""
+    m = (1 << 21) - 1
+    return np.stack([(keys >> 42) & m, (keys >> 21) & m, keys & m], axis=1) - _VOXEL_OFF
+
+
 def transform_points(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to (N, 3) points."""
     pts = np.asarray(pts)

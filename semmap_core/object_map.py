@@ -32,7 +32,7 @@ from . import semantics
 from .classes import MOVING_OBJECT
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import iou_of_sizes, is_rigid, transform_points
+from .geometry import iou_of_sizes, is_rigid, transform_points, voxel_indices, voxel_keys
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import voxel_downsample
@@ -71,9 +71,6 @@ class _Trajectory:
         return self._n
 
 
-_OFF = 1 << 20  # voxel index offset: keys pack three 21-bit indices (+-1,048,576 voxels = +-52 km at 5 cm)
-
-
 class _Evidence:
     """Per static object: how many of its detections hit each map voxel (sorted packed keys + counts).
 
@@ -94,8 +91,7 @@ class _Evidence:
     def add(self, pts: np.ndarray, leaf: float, cap: int) -> None:
         if not len(pts):
             return
-        k = np.floor(np.asarray(pts, float) / leaf).astype(np.int64) + _OFF
-        new = np.unique((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2])
+        new = np.unique(voxel_keys(pts, leaf))
         self.merge(new, np.ones(len(new), np.int64), cap)
 
     def merge(self, keys: np.ndarray, counts: np.ndarray, cap: int) -> None:
@@ -117,8 +113,7 @@ class _Evidence:
         if not len(self.keys):
             return np.zeros((0, 3), np.int64)
         sel = self.keys[self.counts >= max(1.0, frac * float(self.counts.max()))]
-        m = (1 << 21) - 1
-        return np.stack([(sel >> 42) & m, (sel >> 21) & m, sel & m], axis=1) - _OFF
+        return voxel_indices(sel)
 
     def box(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray] | None:
         v = self.voxels(frac)

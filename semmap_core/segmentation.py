@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .frame import Detection, Frame, Segment
-from .geometry import backproject, iou_xyxy, project
+from .geometry import backproject, iou_xyxy, project, voxel_keys
 
 # Pairs are searched with radius tol * (1 - 4e-16): the KD-tree's test is "<=", PCL's is "<"; the
 # shrink excludes exact ties (d == tol) and is below the rounding error of the distance itself.
@@ -362,9 +362,8 @@ class Segmenter:
                 return 0.0
             return float(iou_xyxy(np.concatenate([uv.min(axis=0), uv.max(axis=0)]), seg.detection.box)[0, 0])
 
-        def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel codes of the segment's points
-            v = np.floor(np.asarray(seg.points, dtype=np.float64) / leaf).astype(np.int64)
-            return np.unique((v[:, 0] * 1_000_003 + v[:, 1]) * 1_000_033 + v[:, 2])
+        def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel keys of the segment's points
+            return np.unique(voxel_keys(seg.points, leaf))
 
         boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
         iou = iou_xyxy(boxes, boxes)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES
 from .frame import Detection, Frame
-from .geometry import invert_pose, transform_points
+from .geometry import invert_pose, transform_points, voxel_keys
 
 __all__ = ["detection_distribution", "fuse_class_probs", "class_similarity", "merge_class_probs",
            "top_classes", "top_score", "OverSegmentationMerger", "semantic_state_bytes"]
@@ -280,9 +280,7 @@ class OverSegmentationMerger:
                 # eq. 6 is a ratio of pixel counts that a uniform coarsening barely moves.
                 for factor in (2, 3, 4, 6, 8):
                     leaf = factor * self.voxel_size
-                    key = np.floor(pw / leaf).astype(np.int64)
-                    key = (key[:, 0] << 42) ^ (key[:, 1] << 21) ^ key[:, 2]
-                    _, first = np.unique(key, return_index=True)
+                    _, first = np.unique(voxel_keys(pw, leaf), return_index=True)
                     if len(first) <= RENDER_MAX_POINTS:
                         break
                 pw = pw[np.sort(first)]
@@ -395,12 +393,12 @@ class OverSegmentationMerger:
     def _grown(self, det: Detection) -> tuple[float, float, float, float]:
         """The box of eq. 7 grown by ``box_margin`` of its size on each side."""
         x0, y0, x1, y1 = (float(c) for c in det.box)
-        f = float(getattr(self.cfg, "box_margin", 0.0))
+        f = float(self.cfg.box_margin)
         mx, my = f * (x1 - x0), f * (y1 - y0)
         return x0 - mx, y0 - my, x1 + mx, y1 + my
 
     def _similar(self, objects: Sequence[Any], boxes: Sequence[Detection]) -> np.ndarray:
-        """(N, B) bool: ``class_similarity(object, box) >= min_similarity`` (True for an object
+        """(N, B) bool: ``class_similarity(object, box) >= merge_similarity`` (True for an object
         with no distribution yet), all pairs in one product of normalised distributions."""
         P = np.zeros((len(objects), NUM_CLASSES))
         known = np.zeros(len(objects), dtype=bool)
@@ -411,7 +409,7 @@ class OverSegmentationMerger:
         Q = np.array([detection_distribution(d) for d in boxes])
         P /= np.maximum(np.linalg.norm(P, axis=1, keepdims=True), 1e-300)
         Q /= np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-300)
-        return (P @ Q.T >= float(getattr(self.cfg, "merge_similarity", self.cfg.min_similarity))) | ~known[:, None]
+        return (P @ Q.T >= float(self.cfg.merge_similarity)) | ~known[:, None]
 
     def _weak(self, objects: Sequence[Any], sim: np.ndarray) -> np.ndarray:
         """(N, B) bool: object n's class evidence is weak next to box b's class-similar objects:
@@ -423,7 +421,7 @@ class OverSegmentationMerger:
         own object has been fused from many detections; a cup on a table is detected as a cup
         about as often as the table as a table. So a dissimilar object may still pair with a
         similar one when its Gamma is much smaller. Objects without a ``gamma`` are never weak."""
-        f = float(getattr(self.cfg, "merge_weak_fraction", 0.0))
+        f = float(self.cfg.merge_weak_fraction)
         if f <= 0 or not sim.any():
             return np.zeros_like(sim)
         g = np.array([getattr(o, "gamma", None) for o in objects], dtype=object)
@@ -536,7 +534,7 @@ class OverSegmentationMerger:
         """One frame: update the pair counts m(a, b) and return the (keep_id, drop_id) pairs to
         merge now, in an order that can be applied one after the other (a dropped id never
         appears later). The kept object is the one with more updates (the lower id on a tie)."""
-        if not getattr(self.cfg, "merge_enabled", True):
+        if not self.cfg.merge_enabled:
             return []
         present = {int(o.id): o for o in objects}
         # ``objects`` may be only those near the camera (the object map passes those in front

@@ -82,6 +82,12 @@ def _model() -> Path | None:
         return None
 
 
+def _logger_process_ms(out) -> float | None:
+    """CPU ms per frame of a run's logger process (all its threads), None when it logged in-process."""
+    cpu_s = getattr(out.viewer, "child_cpu_s", None)
+    return None if cpu_s is None else cpu_s * 1e3 / max(1, out.viewer.child_frames)
+
+
 def _fps_figures(quick: bool) -> list[Figure]:
     import time
 
@@ -122,9 +128,8 @@ def _fps_figures(quick: bool) -> list[Figure]:
         fps[label] = value
         med = out.summary["stage_ms"]
         cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(out.stats.cpu_ms_per_frame().items()) if v >= 0.05)
-        child = getattr(out.viewer, "child_cpu_s", None)
-        child_note = (f"; logger process CPU {child * 1e3 / max(1, out.viewer.child_frames):.1f} ms/frame"
-                      if child is not None else "")
+        child = _logger_process_ms(out)
+        child_note = f"; logger process CPU {child:.1f} ms/frame" if child is not None else ""
         note = (f"{out.stats.frames} frames, yolox+motion+map, best of {rounds}, {load}; per frame median ms: "
                 f"detect {med['detect']['median']:.0f}, segmentation {med['segmentation']['median']:.0f}, "
                 f"map {med['map']['median']:.0f}, total {med['total']['median']:.0f}; CPU ms/frame by thread: {cpu}; "
@@ -133,8 +138,8 @@ def _fps_figures(quick: bool) -> list[Figure]:
     for label in ("--save", "--save, logger in-process"):
         out = best[label][1]
         sink = out.stats.cpu_ms_per_frame().get("sinks", float("nan"))
-        child = getattr(out.viewer, "child_cpu_s", None)
-        where = (f"in the semmap process; the logger process used {child * 1e3 / max(1, out.viewer.child_frames):.1f} "
+        child = _logger_process_ms(out)
+        where = (f"in the semmap process; the logger process used {child:.1f} "
                  f"ms/frame (all its threads, Rerun's writer included) off this process's GIL"
                  if child is not None else "the Rerun logger itself (JPEG, depth, boxes, points, series); Rerun's "
                  "own encoder/writer threads not included")

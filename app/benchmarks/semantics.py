@@ -23,9 +23,9 @@ the semantic rule without and with the over-segmentation merge, every map fed th
 """
 from __future__ import annotations
 
-import numpy as np
-
 import time
+
+import numpy as np
 
 from semmap_app.benchmarks import Figure, median_p95
 
