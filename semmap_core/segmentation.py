@@ -14,93 +14,37 @@ table top under it); floor-standing furniture extended to the floor and, seen fr
 only, to its class's least depth. Optional, off by default: a
 class size prior (``MAX_EXTENT``).
 
-Speed (the reason for the shapes below): a box's points come in image scan order, so runs of
-neighbouring pixels fall in the same voxel; each point's voxel becomes one linear index (exact in
-float32 / float64), runs of equal index are collapsed first, and only the runs are sorted: a few
-hundred to a few thousand keys instead of ~10^4 points.
-Clustering runs on the voxel centroids only: a KD-tree gives the pairs within the tolerance and a
-vectorised union-find (hook larger root to smaller, then pointer-jump) labels the components,
-which is several times cheaper than building a sparse graph for scipy's connected_components.
+Speed: the per-point and per-voxel loops (a box's cloud, its voxel grid, the clusters, the ring's
+nearest voxels, the box's 3D centre) are compiled (``kernels``); at ~10^4 points a box, numpy's
+call overhead had been most of the stage's time. A box's points come in image scan order, so runs
+of neighbouring pixels fall in the same voxel and only the runs are sorted. Clustering runs on the
+voxel centroids, with neighbours searched on a grid of edge = the tolerance.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from . import kernels
 from .frame import Detection, Frame, Segment
-from .geometry import backproject, iou_xyxy, project, voxel_keys
-
-# Pairs are searched with radius tol * (1 - 4e-16): the KD-tree's test is "<=", PCL's is "<"; the
-# shrink excludes exact ties (d == tol) and is below the rounding error of the distance itself.
-_STRICT = 1.0 - 4e-16
+from .geometry import iou_xyxy, project, voxel_keys
 
 
 # ---- voxel grid ---------------------------------------------------------------------------------
-def _voxelize(points: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _voxelize(points: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``_voxelize_cols`` of finite (N, 3) points."""
     return _voxelize_cols(np.ascontiguousarray(np.asarray(points, dtype=np.float32).T), leaf)
 
 
-def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Voxel grid of finite points given as C-contiguous float32 columns (3, N).
 
-    Returns ``(centroids (M, 3) float32 in PCL order, counts (M,), run_voxel (R,), run_length (R,))``
-    where the points, in their given order, form R runs of equal voxel: run r has ``run_length[r]``
-    consecutive points, all in voxel ``run_voxel[r]`` (so ``np.repeat(run_voxel, run_length)`` is
-    each point's voxel).
-
-    Written for speed: per-point work is done on contiguous 1-D float32 columns (numpy's reductions
-    and ufuncs over the (N, 3) layout's strided columns, and (N, 3) float64 temporaries, were
-    measured several times slower here), and the sort runs on the runs, not the points.
-    """
-    inv = np.float32(1.0) / np.float32(leaf)  # PCL multiplies by the float inverse leaf size
-    f = np.multiply(cols, inv)
-    np.floor(f, out=f)
-    lo = f.min(axis=1).astype(np.float64)
-    hi = f.max(axis=1).astype(np.float64)
-    n = hi - lo + 1.0
-    cells = float(n[0] * n[1] * n[2])
-    if cells < 2.0 ** 24 and max(-lo.min(), hi.max()) < 2.0 ** 24:
-        # voxel indices, their offsets and the linear index (x fastest) are all exact in float32
-        f -= lo.astype(np.float32)[:, None]
-        key = np.array([1.0, n[0], n[0] * n[1]], dtype=np.float32) @ f
-    else:
-        f64 = f.astype(np.float64) - lo[:, None]
-        if cells < 2.0 ** 53:  # exact in float64
-            key = np.array([1.0, n[0], n[0] * n[1]]) @ f64
-        else:  # absurd extents for the leaf: rank the (k, j, i) rows instead
-            key = np.unique(f64[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.float64)
-    change = np.empty(len(key), dtype=bool)
-    change[0] = True
-    np.not_equal(key[1:], key[:-1], out=change[1:])
-    starts = np.flatnonzero(change)
-    run_len = np.diff(np.append(starts, len(key)))
-    # np.unique(..., return_inverse=True) by hand (it is 2-3x slower at these sizes)
-    run_key = key[starts]
-    order = np.argsort(run_key)
-    sorted_key = run_key[order]
-    new_voxel = np.empty(len(order), dtype=np.int64)
-    new_voxel[0] = 0
-    np.not_equal(sorted_key[1:], sorted_key[:-1], out=new_voxel[1:])
-    np.cumsum(new_voxel, out=new_voxel)
-    run_voxel = np.empty_like(new_voxel)
-    run_voxel[order] = new_voxel  # voxel ids ascending in key = PCL order (x fastest)
-    m = int(new_voxel[-1]) + 1
-    counts = np.bincount(run_voxel, weights=run_len, minlength=m)
-    cent = np.empty((m, 3))
-    if 4 * len(starts) > cols.shape[1]:
-        # short runs (noisy or unordered points): summing per point is faster than per run
-        point_voxel = np.repeat(run_voxel, run_len)
-        for a in range(3):
-            cent[:, a] = np.bincount(point_voxel, weights=cols[a], minlength=m)
-    else:
-        for a in range(3):
-            # runs are short (one image row inside one voxel): float32 run sums lose nothing that
-            # PCL's float32 accumulation keeps; the per-voxel totals are accumulated in float64
-            run_sum = np.add.reduceat(cols[a], starts)
-            cent[:, a] = np.bincount(run_voxel, weights=run_sum, minlength=m)
-    cent /= counts[:, None]
-    return cent.astype(np.float32), counts.astype(np.int64), run_voxel, run_len
+    Returns ``(centroids (M, 3) float32 in PCL order, counts (M,), point_voxel (N,))``: each
+    point's voxel (an index into the centroids)."""
+    keys = kernels.pcl_voxel_keys(cols, leaf)
+    if len(keys) < cols.shape[1]:  # absurd extents for the leaf: rank the (k, j, i) rows instead
+        floors = np.floor(cols * (np.float32(1.0) / np.float32(leaf))).astype(np.float64)
+        keys = np.unique(floors[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
+    return kernels.voxels_of_keys(keys, cols)
 
 
 def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
@@ -116,51 +60,17 @@ def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
 
 
 # ---- euclidean clusters -------------------------------------------------------------------------
-def _components(pairs: np.ndarray, n: int) -> np.ndarray:
-    """Connected-component label (the smallest member index) of each of n nodes, edges (E, 2)."""
-    lab = np.arange(n)
-    i, j = pairs[:, 0], pairs[:, 1]
-    while len(i):
-        li, lj = lab[i], lab[j]  # roots: lab is fully compressed at this point
-        differ = li != lj
-        if not differ.any():
-            break
-        i, j, li, lj = i[differ], j[differ], li[differ], lj[differ]
-        np.minimum.at(lab, np.maximum(li, lj), np.minimum(li, lj))  # hook larger root to smaller
-        while True:  # pointer jumping until every node points at its root
-            nxt = lab[lab]
-            if np.array_equal(nxt, lab):
-                break
-            lab = nxt
-    return lab
-
-
-def _cluster_labels(points: np.ndarray, tolerance: float, with_tree: bool = False):
-    """Component labels of single linkage at ``tolerance``; with ``with_tree`` also the KD-tree."""
-    n = len(points)
-    # an unbalanced, non-compacted tree builds ~2x faster here and answers the query as fast
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False) if n >= 2 or with_tree else None
-    if n < 2:
-        labels = np.zeros(n, dtype=np.int64)
-    else:
-        labels = _components(tree.query_pairs(tolerance * _STRICT, output_type="ndarray"), n)
-    return (labels, tree) if with_tree else labels
+def _cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """Component label (the smallest member index) of each point, single linkage at ``tolerance``."""
+    return kernels.components(np.ascontiguousarray(points, dtype=np.float64), float(tolerance))
 
 
 def _order_clusters(labels: np.ndarray, min_size: int, max_size: int) -> list[np.ndarray]:
     """Index arrays (ascending) of the clusters within [min_size, max_size], largest first, ties by
     their smallest index (PCL leaves tie order unspecified)."""
-    # labels are root indices (each cluster's smallest member), so a bincount finds the clusters
-    all_sizes = np.bincount(labels, minlength=len(labels))
-    roots = np.flatnonzero(all_sizes)
-    sizes = all_sizes[roots]
-    keep = np.flatnonzero((sizes >= min_size) & (sizes <= max_size))
-    if len(keep) == 0:
-        return []
-    keep = keep[np.lexsort((roots[keep], -sizes[keep]))]
-    order = np.argsort(labels, kind="stable")  # grouped by root (ascending), ascending inside
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    return [order[bounds[c]:bounds[c + 1]] for c in keep]
+    n = len(labels)
+    _, members, offsets, *_ = kernels.cluster_table(labels, np.zeros((n, 3)), np.zeros(n), min_size, max_size)
+    return [members[offsets[c]:offsets[c + 1]] for c in range(len(offsets) - 1)]
 
 
 def euclidean_clusters(points: np.ndarray, tolerance: float, min_size: int = 1,
@@ -485,6 +395,7 @@ class Segmenter:
             return "empty or invalid box"
         r = cfg.max_range
         h, w = frame.depth.shape[:2]
+        intr = frame.intrinsics
         gx = max(cfg.context_min_px, cfg.context_margin * (box[2] - box[0])) if cfg.context_margin > 0 else 0.0
         gy = max(cfg.context_min_px, cfg.context_margin * (box[3] - box[1])) if cfg.context_margin > 0 else 0.0
         outer = np.array([box[0] - gx, box[1] - gy, box[2] + gx, box[3] + gy])
@@ -493,31 +404,15 @@ class Segmenter:
         # centres, which the grid keeps; at 0.05 m voxels every voxel a box sees still gets points.
         area = max(1.0, (outer[2] - outer[0]) * (outer[3] - outer[1]))
         stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
-        with np.errstate(invalid="ignore"):  # an inf depth gives nan, filtered below
-            pts, pix = backproject(frame.depth, frame.intrinsics, outer, max_range=r, stride=stride)  # z <= r first
-        if len(pts) == 0:
-            return f"no valid depth within max_range ({r} m) in the box"
-        # the box's pixels, rounded outwards as backproject does
-        bx0, by0 = np.clip(np.floor(box[:2]).astype(int), 0, [w, h])
-        bx1, by1 = np.clip(np.ceil(box[2:]).astype(int), 0, [w, h])
-        sub = frame.depth[by0:by1:stride, bx0:bx1:stride]
-        with np.errstate(invalid="ignore"):
-            if np.count_nonzero(sub > r) > cfg.far_fraction * np.count_nonzero(sub > 0):
-                # A detected object fills most of its box: when most of the box's depth is beyond
-                # the range, so is the object, and the nearer points are something in front of it
-                # or the floor (a bench 6 m away otherwise became a patch of floor 4 m away).
-                return f"the object is beyond max_range ({r} m): most of the box's depth is"
-        u, v = pix % w, pix // w
-        inside = (u >= bx0) & (u < bx1) & (v >= by0) & (v < by1)
-        # (3, N) copy: numpy's reductions over (N, 3) columns are several times slower than this
-        cols = np.ascontiguousarray(pts.T)
-        with np.errstate(invalid="ignore"):
-            keep = (cols * cols).sum(axis=0) <= r * r  # the radius; False for nan (bad depth values)
-        if ground is not None:
-            n, off = ground
-            keep &= n @ cols < off - self.cfg.ground_distance
-        if not keep.all():
-            cols, inside = np.compress(keep, cols, axis=1), inside[keep]
+        cols, inside, n_far, n_valid = kernels.box_cloud(
+            frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), _pixels(outer, w, h),
+            stride, float(r), _pixels(box, w, h), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
+            0.0 if ground is None else float(ground[1]) - cfg.ground_distance)
+        if n_far > cfg.far_fraction * n_valid:
+            # A detected object fills most of its box: when most of the box's depth is beyond
+            # the range, so is the object, and the nearer points are something in front of it
+            # or the floor (a bench 6 m away otherwise became a patch of floor 4 m away).
+            return f"the object is beyond max_range ({r} m): most of the box's depth is"
         if not inside.any():
             return (f"no valid depth within max_range ({r} m) in the box" if ground is None
                     else "only supporting-plane points (or none within max_range) in the box")
@@ -625,25 +520,21 @@ class Segmenter:
         cfg = self.cfg
         all_in = bool(inside.all())
         box_cols = cols if all_in else np.compress(inside, cols, axis=1)
-        cent, counts, run_voxel, run_len = _voxelize_cols(box_cols, cfg.voxel_size)
-        labels, tree = _cluster_labels(cent, cfg.cluster_tolerance, with_tree=True)
-        clusters = _order_clusters(labels, cfg.min_cluster_size, cfg.max_cluster_size)
-        if not clusters:
+        cent, counts, point_voxel = _voxelize_cols(box_cols, cfg.voxel_size)
+        cent64 = cent.astype(np.float64)
+        labels = _cluster_labels(cent64, cfg.cluster_tolerance)
+        cluster_of, members, offsets, sizes, centres, q_l = kernels.cluster_table(
+            labels, cent64, counts.astype(np.float64), cfg.min_cluster_size, cfg.max_cluster_size)
+        k = len(sizes)
+        if k == 0:
             return "no cluster within the size limits"
-        k = len(clusters)
-        cluster_of = np.full(len(cent), k, dtype=np.int64)  # k = in no kept cluster
-        for i, c in enumerate(clusters):
-            cluster_of[c] = i
-        sizes = np.bincount(cluster_of, minlength=k + 1)[:k].astype(np.float64)
-        centres = np.stack([np.bincount(cluster_of, weights=cent[:, a], minlength=k + 1)[:k] / sizes
-                            for a in range(3)], axis=1)
-        q_l = np.bincount(cluster_of, weights=counts, minlength=k + 1)[:k]
+        clusters = [members[offsets[c]:offsets[c + 1]] for c in range(k)]
         n_in = box_cols.shape[1]
         continuation = np.zeros(k)
         if not all_in:
-            ring_cent, ring_counts, _, _ = _voxelize_cols(np.compress(~inside, cols, axis=1), cfg.voxel_size)
-            d, j = tree.query(ring_cent, k=1, distance_upper_bound=cfg.cluster_tolerance)
-            hit = np.isfinite(d)
+            ring_cent, ring_counts, _ = _voxelize_cols(np.compress(~inside, cols, axis=1), cfg.voxel_size)
+            j = kernels.nearest_within(cent64, ring_cent.astype(np.float64), float(cfg.cluster_tolerance))
+            hit = j >= 0
             q_ring = np.bincount(cluster_of[j[hit]], weights=ring_counts[hit], minlength=k + 1)[:k]
             ring_share = 1.0 - n_in / len(inside)
             continuation = np.minimum(1.0, q_ring / (q_l + q_ring) / ring_share)
@@ -663,7 +554,7 @@ class Segmenter:
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         best = int(np.argmax(scores))
-        in_best = np.repeat(cluster_of[run_voxel] == best, run_len)
+        in_best = cluster_of[point_voxel] == best
         raw = np.compress(in_best, box_cols, axis=1)  # C-contiguous, unlike cols[:, in_best]
         return Segment(detection=det, center=centres[best], box_min=raw.min(axis=1).astype(np.float64),
                        box_max=raw.max(axis=1).astype(np.float64), points=cent[clusters[best]],
@@ -681,22 +572,28 @@ class Segmenter:
         hu = max(1.0, self.cfg.center_window * (box[2] - box[0]) / 2.0)
         hv = max(1.0, self.cfg.center_window * (box[3] - box[1]) / 2.0)
         r = self.cfg.max_range
+        h, w = frame.depth.shape[:2]
+        intr = frame.intrinsics
         while True:
             window = np.array([max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
                                min(box[3], cv + hv)])
-            with np.errstate(invalid="ignore"):
-                pts, _ = backproject(frame.depth, frame.intrinsics, window)
-                d2 = (pts * pts).sum(axis=1)
-                pts = pts[np.isfinite(d2)]
-                d2 = d2[np.isfinite(d2)]
-            if len(pts):
-                if np.median(d2) > r * r:
-                    return None  # the object at the box centre is beyond the range
-                pts = pts[d2 <= r * r]  # the same points as the box's cloud
-                return pts.astype(np.float64).sum(axis=0) / len(pts)
+            status, mean = kernels.window_mean(frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
+                                               float(intr.cy), _pixels(window, w, h), float(r))
+            if status == 0:
+                return mean
+            if status == 2:
+                return None  # the object at the box centre is beyond the range
             if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
                 return None  # no valid depth near the centre within the range
             hu, hv = hu * 2.0, hv * 2.0
+
+
+def _pixels(box: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Whole-pixel bounds (x0, y0, x1, y1) of an xyxy box, rounded outwards and clipped to the
+    image: pixel (u, v) is inside when x0 <= u < x1 and y0 <= v < y1."""
+    lo = np.floor(box[:2])
+    hi = np.ceil(box[2:4])
+    return np.clip(np.concatenate([lo, hi]), 0, [w, h, w, h]).astype(np.int64)
 
 
 def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:

@@ -1,0 +1,377 @@
+"""Compiled inner loops of the segmentation (numba, nopython, cached on disk next to this file).
+
+Why compiled: a detection's box holds ~10^4 depth points and a few hundred to a few thousand
+voxels. The numpy formulation needs some 60 array calls a box, and at these sizes their call
+overhead, not the arithmetic, was most of the stage's time (~1 ms a detection; the mapping-core
+issue's budget is 5 ms a frame for tracking, segmentation and map together). One pass in compiled
+code does the same work in tens of microseconds.
+
+Each kernel states the arithmetic it keeps bit-for-bit (float32 where PCL and the numpy code
+used float32), so results are the same as the array code they replace: voxel indices are
+floor(p * float32(1 / leaf)) in float32 as PCL computes them; distances are compared squared in
+float64 with a strict ``<``.
+The first call of each kernel compiles it (about a second each) unless numba's cache holds it.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+_JIT = dict(cache=True, nogil=True)
+
+
+@nb.njit(**_JIT)
+def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, ground_off):
+    """The points of one detection's outer box (its box plus the context ring).
+
+    ``outer`` and ``box`` are whole-pixel bounds (x0, y0, x1, y1), clipped to the image; pixels
+    are taken every ``stride`` from the outer box's corner. A pixel is kept when 0 < z <= max_range,
+    its point lies within the ``max_range`` ball (float32 squared norm, as before) and, when
+    ``ground`` is not all zero, above the plane: ground . p < ground_off.
+    Returns ``(cols (3, N) float32, inside (N,) bool, n_far, n_valid)``: ``inside`` marks the
+    points of the box itself; n_far / n_valid count the box's pixels (grid from the box's own
+    corner) with z > max_range and z > 0, for the "object beyond the range" test.
+    """
+    x0, y0, x1, y1 = outer[0], outer[1], outer[2], outer[3]
+    bx0, by0, bx1, by1 = box[0], box[1], box[2], box[3]
+    nu = max(0, (x1 - x0 + stride - 1) // stride)
+    nv = max(0, (y1 - y0 + stride - 1) // stride)
+    cols = np.empty((3, nu * nv), dtype=np.float32)
+    inside = np.empty(nu * nv, dtype=np.bool_)
+    r2 = max_range * max_range
+    use_ground = ground[0] != 0.0 or ground[1] != 0.0 or ground[2] != 0.0
+    n = 0
+    for v in range(y0, y1, stride):
+        for u in range(x0, x1, stride):
+            z = depth[v, u]
+            if not (z > 0.0 and z <= max_range):
+                continue
+            # x, y in float64 then stored as float32, as the array code did
+            x = np.float32((u - cx) / fx * np.float64(z))
+            y = np.float32((v - cy) / fy * np.float64(z))
+            if not x * x + y * y + z * z <= r2:  # float32 sum; False for nan
+                continue
+            if use_ground and not (ground[0] * x + ground[1] * y + ground[2] * z < ground_off):
+                continue
+            cols[0, n] = x
+            cols[1, n] = y
+            cols[2, n] = z
+            inside[n] = bx0 <= u < bx1 and by0 <= v < by1
+            n += 1
+    n_far = 0
+    n_valid = 0
+    for v in range(by0, by1, stride):
+        for u in range(bx0, bx1, stride):
+            z = depth[v, u]
+            if z > 0.0:
+                n_valid += 1
+                if z > max_range:
+                    n_far += 1
+    return np.ascontiguousarray(cols[:, :n]), inside[:n].copy(), n_far, n_valid
+
+
+@nb.njit(**_JIT)
+def window_mean(depth, fx, fy, cx, cy, window, max_range):
+    """Mean (float64) of the points of the valid pixels (z > 0, finite point) in the whole-pixel
+    ``window`` (x0, y0, x1, y1) that lie within the ``max_range`` ball. Returns ``(status, mean)``:
+    status 0 = ok, 1 = no valid pixel in the window, 2 = the median squared range of the valid
+    pixels is beyond max_range (the object there is too far)."""
+    x0, y0, x1, y1 = window[0], window[1], window[2], window[3]
+    m = max(0, x1 - x0) * max(0, y1 - y0)
+    d2 = np.empty(m, dtype=np.float32)
+    pts = np.empty((m, 3), dtype=np.float32)
+    n = 0
+    for v in range(y0, y1):
+        for u in range(x0, x1):
+            z = depth[v, u]
+            if not z > 0.0:
+                continue
+            x = np.float32((u - cx) / fx * np.float64(z))
+            y = np.float32((v - cy) / fy * np.float64(z))
+            s = x * x + y * y + z * z
+            if not np.isfinite(s):
+                continue
+            pts[n, 0] = x
+            pts[n, 1] = y
+            pts[n, 2] = z
+            d2[n] = s
+            n += 1
+    mean = np.zeros(3)
+    if n == 0:
+        return 1, mean
+    r2 = max_range * max_range
+    if np.median(d2[:n]) > r2:
+        return 2, mean
+    k = 0
+    for i in range(n):
+        if d2[i] <= r2:
+            for a in range(3):
+                mean[a] += pts[i, a]
+            k += 1
+    for a in range(3):
+        mean[a] /= k
+    return 0, mean
+
+
+@nb.njit(**_JIT)
+def pcl_voxel_keys(cols, leaf):
+    """Each point's linear voxel index (x fastest, offset to the smallest) for (3, N) float32
+    points, with PCL's voxel (i, j, k) = floor(p * (1 / leaf)) computed in float32; or an empty
+    array when the grid's cell count would not be exact in float64 (absurd extents for the leaf)."""
+    inv = np.float32(1.0) / np.float32(leaf)
+    n = cols.shape[1]
+    f = np.empty((3, n))
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for a in range(3):
+        la, ha = np.inf, -np.inf
+        for i in range(n):
+            v = np.floor(cols[a, i] * inv)  # float32, as PCL
+            f[a, i] = v
+            if v < la:
+                la = v
+            if v > ha:
+                ha = v
+        lo[a], hi[a] = la, ha
+    d0 = hi[0] - lo[0] + 1.0
+    d1 = hi[1] - lo[1] + 1.0
+    if d0 * d1 * (hi[2] - lo[2] + 1.0) >= 2.0 ** 53 or max(-lo.min(), hi.max()) >= 2.0 ** 53:
+        return np.empty(0, dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        keys[i] = np.int64((f[0, i] - lo[0]) + d0 * ((f[1, i] - lo[1]) + d1 * (f[2, i] - lo[2])))
+    return keys
+
+
+@nb.njit(**_JIT)
+def voxels_of_keys(keys, cols):
+    """Voxel grid from each point's voxel key (equal key = same voxel; key order = PCL's output
+    order). Returns ``(centroids (M, 3) float32, counts (M,) int64, point_voxel (N,) int64)``.
+    Runs of equal key (neighbouring pixels of an image row) are collapsed first, the runs' keys
+    go through a hash table, and only the distinct keys are sorted. Centroids are summed in float64."""
+    n = len(keys)
+    bits = 4
+    while (1 << bits) < 2 * n:
+        bits += 1
+    mask = (1 << bits) - 1
+    table = np.full(1 << bits, -1, dtype=np.int64)  # slot -> voxel id (first-seen order)
+    distinct = np.empty(n, dtype=np.int64)
+    point_voxel = np.empty(n, dtype=np.int64)
+    m = 0
+    prev = np.int64(0)
+    vox = -1
+    for i in range(n):
+        key = keys[i]
+        if i == 0 or key != prev:
+            slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits)) & mask
+            while table[slot] >= 0 and distinct[table[slot]] != key:
+                slot = (slot + 1) & mask
+            if table[slot] < 0:
+                table[slot] = m
+                distinct[m] = key
+                m += 1
+            vox = table[slot]
+            prev = key
+        point_voxel[i] = vox
+    rank = np.empty(m, dtype=np.int64)
+    rank[np.argsort(distinct[:m])] = np.arange(m)  # ascending key = PCL order
+    counts = np.zeros(m, dtype=np.int64)
+    sums = np.zeros((m, 3))
+    for i in range(n):
+        v = rank[point_voxel[i]]
+        point_voxel[i] = v
+        counts[v] += 1
+        for a in range(3):
+            sums[v, a] += cols[a, i]
+    cent = np.empty((m, 3), dtype=np.float32)
+    for j in range(m):
+        for a in range(3):
+            cent[j, a] = sums[j, a] / counts[j]
+    return cent, counts, point_voxel
+
+
+@nb.njit(**_JIT)
+def _grid(points, cell):
+    """Points binned in cubic cells of edge >= ``cell``, cell (c0, c1, c2) keyed c0 + d * (c1 + d * c2)
+    over the points' cell range padded by one cell each side (so a key +- 1 stays in its row).
+    Returns ``(order, sorted_keys, lo, edge, d)``: ``order`` sorts the points by key."""
+    n = points.shape[0]
+    lo = np.empty(3)
+    ext = 0.0
+    for a in range(3):
+        lo[a] = points[:, a].min()
+        ext = max(ext, points[:, a].max() - lo[a])
+    # at most 2^20 cells an axis: the key stays in int64 and far-apart points still bin correctly
+    edge = max(cell, ext / 2.0 ** 20)
+    d = np.int64(ext / edge) + 3
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        keys[i] = _cell_key(points[i], lo, edge, d)
+    order = np.argsort(keys)
+    return order, keys[order], lo, edge, d
+
+
+@nb.njit(**_JIT)
+def _cell_key(p, lo, edge, d):
+    """The key of p's cell, or -1 when p lies more than one cell off the grid."""
+    key = 0
+    scale = 1
+    for a in range(3):
+        c = np.floor((p[a] - lo[a]) / edge) + 1.0
+        if not (0.0 <= c <= d - 1.0):
+            return -1
+        key += np.int64(c) * scale
+        scale *= d
+    return key
+
+
+@nb.njit(**_JIT)
+def _neighbour_ranges(skeys, qkeys, d):
+    """For ascending query cell keys, the ranges [start, end) of ``skeys`` (ascending) holding
+    the 9 rows of 3 cells around each query's cell: (Q, 9, 2). Each row's bounds only move
+    forward as the query key grows, so one sweep per row replaces 2 binary searches a query."""
+    q = len(qkeys)
+    n = len(skeys)
+    out = np.empty((q, 9, 2), dtype=np.int64)
+    for r in range(9):
+        off = (r % 3 - 1) * d + (r // 3 - 1) * d * d
+        a = 0
+        b = 0
+        for p in range(q):
+            base = qkeys[p] + off
+            while a < n and skeys[a] < base - 1:
+                a += 1
+            if b < a:
+                b = a
+            while b < n and skeys[b] <= base + 1:
+                b += 1
+            out[p, r, 0] = a
+            out[p, r, 1] = b
+    return out
+
+
+@nb.njit(**_JIT)
+def components(points, tolerance):
+    """Single-linkage components of float64 (N, 3) points at distance < ``tolerance`` (strict):
+    each point's label is the smallest index in its component. A flood fill from each unlabelled
+    point in index order (so the seed is its component's smallest index), neighbours searched in
+    the 27 cells of a grid of edge >= tolerance; labelled points are skipped before any distance."""
+    n = points.shape[0]
+    labels = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return labels
+    order, skeys, lo, edge, d = _grid(points, tolerance)
+    ranges = _neighbour_ranges(skeys, skeys, d)  # by sorted position
+    pos = np.empty(n, dtype=np.int64)
+    pos[order] = np.arange(n)
+    t2 = tolerance * tolerance
+    stack = np.empty(n, dtype=np.int64)
+    for seed in range(n):
+        if labels[seed] >= 0:
+            continue
+        labels[seed] = seed
+        stack[0] = seed
+        top = 1
+        while top > 0:
+            top -= 1
+            i = stack[top]
+            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+            pi = pos[i]
+            for r in range(9):
+                for s in range(ranges[pi, r, 0], ranges[pi, r, 1]):
+                    j = order[s]
+                    if labels[j] >= 0:
+                        continue
+                    ex = px - points[j, 0]
+                    ey = py - points[j, 1]
+                    ez = pz - points[j, 2]
+                    if ex * ex + ey * ey + ez * ez < t2:
+                        labels[j] = seed
+                        stack[top] = j
+                        top += 1
+    return labels
+
+
+@nb.njit(**_JIT)
+def nearest_within(points, queries, radius):
+    """Index of each query's nearest point (float64 (N, 3) points, (Q, 3) queries) at distance
+    < ``radius``, or -1 when there is none."""
+    q = queries.shape[0]
+    out = np.full(q, -1, dtype=np.int64)
+    if points.shape[0] == 0 or q == 0:
+        return out
+    order, skeys, lo, edge, d = _grid(points, radius)
+    qkeys = np.empty(q, dtype=np.int64)
+    for i in range(q):
+        qkeys[i] = _cell_key(queries[i], lo, edge, d)  # -1: no point within one cell
+    qorder = np.argsort(qkeys)
+    sq = qkeys[qorder]
+    first = np.searchsorted(sq, 0)
+    ranges = _neighbour_ranges(skeys, sq[first:], d)
+    r2 = radius * radius
+    for p in range(first, q):
+        i = qorder[p]
+        best = r2
+        for r in range(9):
+            for s in range(ranges[p - first, r, 0], ranges[p - first, r, 1]):
+                j = order[s]
+                ex = queries[i, 0] - points[j, 0]
+                ey = queries[i, 1] - points[j, 1]
+                ez = queries[i, 2] - points[j, 2]
+                e = ex * ex + ey * ey + ez * ez
+                if e < best:
+                    best = e
+                    out[i] = j
+    return out
+
+
+@nb.njit(**_JIT)
+def cluster_table(labels, points, weights, min_size, max_size):
+    """The clusters of component ``labels`` (each the smallest index of its component) with
+    min_size <= size <= max_size, largest first, ties by smallest index (PCL leaves tie order
+    unspecified). Returns ``(cluster_of (N,) (k = in no kept cluster), members, offsets (k + 1),
+    sizes (k,), centres (k, 3) mean of the points, weight (k,) sum of the weights)``: cluster c's
+    point indices, ascending, are members[offsets[c]:offsets[c + 1]]."""
+    n = len(labels)
+    size = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        size[labels[i]] += 1
+    k = 0
+    for r in range(n):
+        if size[r] > 0 and min_size <= size[r] <= max_size:
+            k += 1
+    roots = np.empty(k, dtype=np.int64)
+    rank_key = np.empty(k, dtype=np.int64)
+    c = 0
+    for r in range(n):
+        if size[r] > 0 and min_size <= size[r] <= max_size:
+            roots[c] = r
+            rank_key[c] = (n - size[r]) * n + r  # larger first, then smaller root
+            c += 1
+    roots = roots[np.argsort(rank_key)]
+    rank = np.full(n, k, dtype=np.int64)
+    sizes = np.empty(k, dtype=np.int64)
+    for c in range(k):
+        rank[roots[c]] = c
+        sizes[c] = size[roots[c]]
+    offsets = np.zeros(k + 1, dtype=np.int64)
+    for c in range(k):
+        offsets[c + 1] = offsets[c] + sizes[c]
+    cluster_of = np.empty(n, dtype=np.int64)
+    members = np.empty(offsets[k], dtype=np.int64)
+    fill = offsets[:k].copy()
+    centres = np.zeros((k, 3))
+    weight = np.zeros(k)
+    for i in range(n):
+        c = rank[labels[i]]
+        cluster_of[i] = c
+        if c < k:
+            members[fill[c]] = i
+            fill[c] += 1
+            for a in range(3):
+                centres[c, a] += points[i, a]
+            weight[c] += weights[i]
+    for c in range(k):
+        for a in range(3):
+            centres[c, a] /= sizes[c]
+    return cluster_of, members, offsets, sizes, centres, weight

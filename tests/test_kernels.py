@@ -1,0 +1,77 @@
+"""The compiled segmentation loops (semmap_core/kernels.py) against plain numpy references."""
+import numpy as np
+import pytest
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial.distance import cdist
+
+from semmap_core import kernels
+from semmap_core.frame import Intrinsics
+from semmap_core.geometry import backproject
+
+INTR = Intrinsics(fx=500.0, fy=510.0, cx=319.5, cy=239.5, width=640, height=480)
+
+
+def _reference_labels(pts: np.ndarray, tol: float) -> np.ndarray:
+    _, lab = connected_components(cdist(pts, pts) < tol, directed=False)
+    first = {k: int(np.flatnonzero(lab == k)[0]) for k in np.unique(lab)}  # smallest member
+    return np.array([first[k] for k in lab])
+
+
+@pytest.mark.parametrize("spread", [1.0, 1e7])
+def test_components_equal_brute_force(spread):
+    # spread 1e7: the points' range is far more than 2^20 cells of the tolerance, so the grid's
+    # cells grow; two tight groups 1e7 apart must still be found
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 1.0, size=(500, 3))
+    pts[250:] += spread
+    np.testing.assert_array_equal(kernels.components(pts, 0.12), _reference_labels(pts, 0.12))
+
+
+def test_components_single_and_empty():
+    assert kernels.components(np.zeros((0, 3)), 0.1).tolist() == []
+    assert kernels.components(np.ones((1, 3)), 0.1).tolist() == [0]
+    assert kernels.components(np.zeros((3, 3)), 0.1).tolist() == [0, 0, 0]  # coincident points link
+
+
+def test_nearest_within_equals_brute_force():
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0, 2.0, size=(600, 3))
+    queries = rng.uniform(-0.6, 2.6, size=(400, 3))  # some outside the points' grid
+    got = kernels.nearest_within(pts, queries, 0.25)
+    d = cdist(queries, pts)
+    ref = np.where(d.min(axis=1) < 0.25, d.argmin(axis=1), -1)
+    np.testing.assert_array_equal(got, ref)
+    assert (got >= 0).sum() > 50 and (got < 0).sum() > 50
+    assert kernels.nearest_within(np.zeros((0, 3)), queries, 0.1).tolist() == [-1] * len(queries)
+
+
+def test_box_cloud_equals_backprojection():
+    rng = np.random.default_rng(8)
+    depth = rng.uniform(0.5, 7.0, size=(480, 640)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.1] = 0.0
+    outer, box, r = np.array([90, 80, 400, 300]), np.array([120, 100, 380, 280]), 5.0
+    n, off = np.array([0.0, 0.6, 0.8]), 2.0
+    for stride in (1, 3):
+        cols, inside, n_far, n_valid = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
+                                                         r, box, n, off)
+        pts, pix = backproject(depth, INTR, outer.astype(float), max_range=r, stride=stride)
+        keep = ((pts * pts).sum(axis=1) <= r * r) & (pts @ n < off)
+        np.testing.assert_array_equal(cols.T, pts[keep])
+        u, v = pix[keep] % 640, pix[keep] // 640
+        np.testing.assert_array_equal(inside, (u >= 120) & (u < 380) & (v >= 100) & (v < 280))
+        sub = depth[100:280:stride, 120:380:stride]
+        assert (n_far, n_valid) == (np.count_nonzero(sub > r), np.count_nonzero(sub > 0))
+    cols, _, _, _ = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0)
+    pts = backproject(depth, INTR, outer.astype(float), max_range=r)[0]
+    assert cols.shape[1] == np.count_nonzero((pts * pts).sum(axis=1) <= r * r)  # no plane: only the radius
+
+
+def test_window_mean():
+    depth = np.zeros((480, 640), dtype=np.float32)
+    depth[200:210, 300:310] = 2.0
+    depth[205:210, 300:310] = 9.0  # half the window beyond the range: the median decides
+    status, mean = kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 200, 310, 205]), 5.0)
+    pts, _ = backproject(depth, INTR, np.array([300.0, 200.0, 310.0, 205.0]))
+    assert status == 0 and np.allclose(mean, pts.astype(np.float64).mean(axis=0))
+    assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 204, 310, 210]), 5.0)[0] == 2
+    assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([0, 0, 10, 10]), 5.0)[0] == 1
