@@ -375,3 +375,30 @@ def cluster_table(labels, points, weights, min_size, max_size):
         for a in range(3):
             centres[c, a] /= sizes[c]
     return cluster_of, members, offsets, sizes, centres, weight
+
+
+_warm = False
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel for the argument types the segmentation
+    passes, so the first frame is not the one that pays for it: about 10 s on a fresh install,
+    0.3 s from the cache. Returns the seconds it took (0 when already done in this process)."""
+    global _warm
+    if _warm:
+        return 0.0
+    import time
+
+    t0 = time.perf_counter()
+    depth = np.ones((4, 4), dtype=np.float32)
+    px = np.array([0, 0, 4, 4], dtype=np.int64)
+    cols, _, _, _ = box_cloud(depth, 1.0, 1.0, 2.0, 2.0, px, 1, 5.0, px, np.zeros(3), 0.0)
+    window_mean(depth, 1.0, 1.0, 2.0, 2.0, px, 5.0)
+    keys = pcl_voxel_keys(cols, 0.05)
+    cent, counts, _ = voxels_of_keys(keys, cols)
+    pts = cent.astype(np.float64)
+    labels = components(pts, 0.1)
+    nearest_within(pts, pts, 0.1)
+    cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
+    _warm = True
+    return time.perf_counter() - t0

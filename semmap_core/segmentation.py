@@ -227,6 +227,7 @@ class Segmenter:
     """
 
     def __init__(self, cfg) -> None:
+        kernels.warm_up()
         self.cfg = cfg
         self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
         self.ground: tuple[np.ndarray, float] | None = None  # the last call's supporting plane

@@ -81,6 +81,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     """Run the pipeline on ``opts.recording`` with the chosen sinks. ``store`` / ``playback``
     (a ParamStore and PlaybackControl) let the tuning panel drive the run; ``on_start(runner)``
     is called once the runner exists (before the first frame)."""
+    from semmap_core import kernels
     from semmap_core.detectors import build_detectors
     from semmap_core.pipeline import Pipeline
     from semmap_core.sources import open_source
@@ -110,6 +111,9 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         # panel's runs log in-process.
         if opts.save and not live and playback is None and logger_process.enabled(opts.logger_process):
             viewer = logger = logger_process.LoggerProcess(opts.save, images=opts.images, write_footer=footer)
+        if not opts.quiet:
+            with console.status("loading the segmentation kernels (the first run compiles them, ~10 s)"):
+                kernels.warm_up()
         pipeline = Pipeline(cfg, build_detectors(names, cfg))
         if logger is not None:
             viewer.open()  # fails here, before the run, on a path it cannot write
