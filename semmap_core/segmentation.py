@@ -83,6 +83,8 @@ def euclidean_clusters(points: np.ndarray, tolerance: float, min_size: int = 1,
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         return []
+    if not np.isfinite(pts).all():
+        raise ValueError("euclidean_clusters needs finite points (drop NaN / inf points first)")
     return _order_clusters(_cluster_labels(pts, tolerance), min_size, max_size)
 
 

@@ -75,3 +75,12 @@ def test_window_mean():
     assert status == 0 and np.allclose(mean, pts.astype(np.float64).mean(axis=0))
     assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 204, 310, 210]), 5.0)[0] == 2
     assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([0, 0, 10, 10]), 5.0)[0] == 1
+
+
+def test_non_finite_points_are_refused_or_ignored():
+    from semmap_core.segmentation import euclidean_clusters, voxel_downsample
+
+    pts = np.array([[0.0, 0, 0], [np.nan, 0, 0], [0.05, 0, 0]])
+    with pytest.raises(ValueError, match="finite"):
+        euclidean_clusters(pts, 0.1)
+    assert voxel_downsample(pts, 0.1).shape == (1, 3)  # PCL ignores them
