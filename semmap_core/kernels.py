@@ -377,6 +377,30 @@ def cluster_table(labels, points, weights, min_size, max_size):
     return cluster_of, members, offsets, sizes, centres, weight
 
 
+
+@nb.njit(**_JIT)
+def merge_counts(keys, counts, new_keys, new_counts):
+    """Sorted unique ``keys`` with ``counts`` plus sorted unique ``new_keys`` with ``new_counts``:
+    the sorted union, counts added where a key is in both (one linear merge)."""
+    n, m = len(keys), len(new_keys)
+    out_k = np.empty(n + m, dtype=np.int64)
+    out_c = np.empty(n + m, dtype=np.int64)
+    i = j = o = 0
+    while i < n or j < m:
+        if j == m or (i < n and keys[i] < new_keys[j]):
+            out_k[o], out_c[o] = keys[i], counts[i]
+            i += 1
+        elif i == n or new_keys[j] < keys[i]:
+            out_k[o], out_c[o] = new_keys[j], new_counts[j]
+            j += 1
+        else:
+            out_k[o], out_c[o] = keys[i], counts[i] + new_counts[j]
+            i += 1
+            j += 1
+        o += 1
+    return out_k[:o].copy(), out_c[:o].copy()
+
+
 _warm = False
 
 
@@ -400,5 +424,6 @@ def warm_up() -> float:
     labels = components(pts, 0.1)
     nearest_within(pts, pts, 0.1)
     cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
+    merge_counts(keys[:0], keys[:0], keys[:0], keys[:0])
     _warm = True
     return time.perf_counter() - t0

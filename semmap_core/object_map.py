@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import semantics
+from . import kernels, semantics
 from .classes import MOVING_OBJECT
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
@@ -96,14 +96,8 @@ class _Evidence:
 
     def merge(self, keys: np.ndarray, counts: np.ndarray, cap: int) -> None:
         """Add ``counts`` at sorted unique ``keys`` (a merge of two sorted lists, no re-sort)."""
-        pos = np.searchsorted(self.keys, keys)
-        hit = pos < len(self.keys)
-        hit[hit] = self.keys[pos[hit]] == keys[hit]
-        if hit.any():
-            self.counts[pos[hit]] += counts[hit]
-        if not hit.all():
-            self.keys = np.insert(self.keys, pos[~hit], keys[~hit])
-            self.counts = np.insert(self.counts, pos[~hit], counts[~hit])
+        self.keys, self.counts = kernels.merge_counts(self.keys, self.counts, np.asarray(keys, np.int64),
+                                                      np.asarray(counts, np.int64))
         if cap and len(self.keys) > cap:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
@@ -115,8 +109,9 @@ class _Evidence:
         sel = self.keys[self.counts >= max(1.0, frac * float(self.counts.max()))]
         return voxel_indices(sel)
 
-    def box(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray] | None:
-        v = self.voxels(frac)
+    @staticmethod
+    def box_of(v: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Bounds of ``voxels`` indices ``v`` (None when there are none)."""
         if not len(v):
             return None
         return v.min(axis=0) * leaf, (v.max(axis=0) + 1) * leaf
@@ -742,13 +737,16 @@ class ObjectMap:
             return
         leaf = self.cfg.segmentation.voxel_size
         o.evidence.add(d.points, leaf, a.max_voxels)
-        if self._fit_evidence_box(o):
-            v = o.evidence.voxels(a.evidence_fraction)
+        v = o.evidence.voxels(a.evidence_fraction)
+        if self._fit_evidence_box(o, v):
             o.points = self._cap_points(((v + 0.5) * leaf).astype(np.float32))
 
-    def _fit_evidence_box(self, o: MapObject) -> bool:
-        """Position and size from the box of the object's well-supported voxels (False: none yet)."""
-        box = o.evidence.box(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
+    def _fit_evidence_box(self, o: MapObject, v: np.ndarray | None = None) -> bool:
+        """Position and size from the box of the object's well-supported voxels ``v`` (default:
+        computed here) (False: none yet)."""
+        if v is None:
+            v = o.evidence.voxels(self.cfg.association.evidence_fraction)
+        box = _Evidence.box_of(v, self.cfg.segmentation.voxel_size)
         if box is None:
             return False
         o.position, o.size = (box[0] + box[1]) / 2, box[1] - box[0]
