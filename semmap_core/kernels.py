@@ -401,6 +401,86 @@ def merge_counts(keys, counts, new_keys, new_counts):
     return out_k[:o].copy(), out_c[:o].copy()
 
 
+
+@nb.njit(**_JIT)
+def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, weight, penalty, n_box):
+    """Segmentation of one box (the body of ``Segmenter._pick``, see there for the reading of eq. 1):
+    voxel grid of the box's points (``cols`` (3, N) where ``inside``), clusters of its voxels,
+    each cluster's eq. 1 score w * q_L / n_box + (1 - w) * closeness - penalty * continuation,
+    with continuation from the ring's points (the others): their voxels count for the cluster
+    of the nearest box voxel within the tolerance.
+    Returns ``(box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores,
+    continuation)`` (``cluster_table``'s layout for the clusters)."""
+    n = cols.shape[1]
+    n_in = 0
+    for i in range(n):
+        if inside[i]:
+            n_in += 1
+    box_cols = np.empty((3, n_in), dtype=np.float32)
+    ring_cols = np.empty((3, n - n_in), dtype=np.float32)
+    b = 0
+    r = 0
+    for i in range(n):
+        if inside[i]:
+            for a in range(3):
+                box_cols[a, b] = cols[a, i]
+            b += 1
+        else:
+            for a in range(3):
+                ring_cols[a, r] = cols[a, i]
+            r += 1
+    keys = pcl_voxel_keys(box_cols, leaf)
+    if len(keys) < n_in:
+        raise ValueError("box points span too many voxels")
+    cent, counts, point_voxel = voxels_of_keys(keys, box_cols)
+    cent64 = cent.astype(np.float64)
+    labels = components(cent64, tolerance)
+    cluster_of, members, offsets, sizes, centres, q_l = cluster_table(
+        labels, cent64, counts.astype(np.float64), min_size, max_size)
+    k = len(sizes)
+    continuation = np.zeros(k)
+    if k > 0 and n_in < n:
+        ring_cent, ring_counts, _ = voxels_of_keys(pcl_voxel_keys(ring_cols, leaf), ring_cols)
+        near = nearest_within(cent64, ring_cent.astype(np.float64), tolerance)
+        q_ring = np.zeros(k)
+        for j in range(len(near)):
+            if near[j] >= 0 and cluster_of[near[j]] < k:
+                q_ring[cluster_of[near[j]]] += ring_counts[j]
+        ring_share = 1.0 - n_in / n
+        for c in range(k):
+            continuation[c] = min(1.0, q_ring[c] / (q_l[c] + q_ring[c]) / ring_share)
+    ext = np.float32(0.0)
+    for a in range(3):
+        e = box_cols[a].max() - box_cols[a].min()  # float32, as before
+        ext += e * e
+    h_max = np.sqrt(np.float64(ext))
+    scores = np.empty(k)
+    for c in range(k):
+        if h_max > 0:
+            d = 0.0
+            for a in range(3):
+                d += (centres[c, a] - center3d[a]) ** 2
+            closeness = 1.0 - min(1.0, np.sqrt(d) / h_max)
+        else:
+            closeness = 1.0
+        scores[c] = weight * q_l[c] / n_box + (1.0 - weight) * closeness - penalty * continuation[c]
+    return box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation
+
+
+@nb.njit(**_JIT)
+def cluster_bounds(box_cols, point_voxel, cluster_of, c):
+    """Bounds (float64 lo, hi) of the box points whose voxel is in cluster ``c``."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(box_cols.shape[1]):
+        if cluster_of[point_voxel[i]] == c:
+            for a in range(3):
+                v = np.float64(box_cols[a, i])
+                lo[a] = min(lo[a], v)
+                hi[a] = max(hi[a], v)
+    return lo, hi
+
+
 _warm = False
 
 
@@ -425,5 +505,8 @@ def warm_up() -> float:
     nearest_within(pts, pts, 0.1)
     cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
     merge_counts(keys[:0], keys[:0], keys[:0], keys[:0])
+    inside = np.arange(cols.shape[1]) % 2 == 0
+    out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
+    cluster_bounds(out[0], out[2], out[3], 0)
     _warm = True
     return time.perf_counter() - t0

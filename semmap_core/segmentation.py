@@ -521,33 +521,16 @@ class Segmenter:
         paper's clusters: ring points would bridge a cup to the table top beside it); a ring point
         counts for the cluster of the nearest box voxel within the tolerance of its voxel."""
         cfg = self.cfg
-        all_in = bool(inside.all())
-        box_cols = cols if all_in else np.compress(inside, cols, axis=1)
-        cent, counts, point_voxel = _voxelize_cols(box_cols, cfg.voxel_size)
-        cent64 = cent.astype(np.float64)
-        labels = _cluster_labels(cent64, cfg.cluster_tolerance)
-        cluster_of, members, offsets, sizes, centres, q_l = kernels.cluster_table(
-            labels, cent64, counts.astype(np.float64), cfg.min_cluster_size, cfg.max_cluster_size)
-        k = len(sizes)
+        n_in = int(np.count_nonzero(inside))
+        box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation = \
+            kernels.score_clusters(cols, inside, float(cfg.voxel_size), float(cfg.cluster_tolerance),
+                                   int(cfg.min_cluster_size), int(cfg.max_cluster_size),
+                                   np.asarray(center3d, dtype=np.float64), float(cfg.score_weight),
+                                   float(cfg.continuation_penalty), float(n_box or n_in))
+        k = len(scores)
         if k == 0:
             return "no cluster within the size limits"
         clusters = [members[offsets[c]:offsets[c + 1]] for c in range(k)]
-        n_in = box_cols.shape[1]
-        continuation = np.zeros(k)
-        if not all_in:
-            ring_cent, ring_counts, _ = _voxelize_cols(np.compress(~inside, cols, axis=1), cfg.voxel_size)
-            j = kernels.nearest_within(cent64, ring_cent.astype(np.float64), float(cfg.cluster_tolerance))
-            hit = j >= 0
-            q_ring = np.bincount(cluster_of[j[hit]], weights=ring_counts[hit], minlength=k + 1)[:k]
-            ring_share = 1.0 - n_in / len(inside)
-            continuation = np.minimum(1.0, q_ring / (q_l + q_ring) / ring_share)
-        h_max = float(np.linalg.norm(box_cols.max(axis=1) - box_cols.min(axis=1)))
-        if h_max > 0:
-            closeness = 1.0 - np.minimum(1.0, np.linalg.norm(centres - center3d, axis=1) / h_max)
-        else:
-            closeness = np.ones(k)
-        wgt = cfg.score_weight
-        scores = wgt * q_l / float(n_box or n_in) + (1.0 - wgt) * closeness - cfg.continuation_penalty * continuation
         limit = self._max_extent.get(int(det.class_id)) if cfg.size_prior else None
         if limit is not None and k > 1:
             # Not in the paper: a cluster far longer than the class can be (a table top in the box
@@ -557,10 +540,8 @@ class Segmenter:
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         best = int(np.argmax(scores))
-        in_best = cluster_of[point_voxel] == best
-        raw = np.compress(in_best, box_cols, axis=1)  # C-contiguous, unlike cols[:, in_best]
-        return Segment(detection=det, center=centres[best], box_min=raw.min(axis=1).astype(np.float64),
-                       box_max=raw.max(axis=1).astype(np.float64), points=cent[clusters[best]],
+        lo, hi = kernels.cluster_bounds(box_cols, point_voxel, cluster_of, best)
+        return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=cent[clusters[best]],
                        clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best,
                        continuation=float(continuation[best]))
 
