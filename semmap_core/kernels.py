@@ -481,6 +481,29 @@ def cluster_bounds(box_cols, point_voxel, cluster_of, c):
     return lo, hi
 
 
+
+@nb.njit(**_JIT)
+def projected_bounds(points, fx, fy, cx, cy):
+    """xyxy image bounds of the camera-frame (M, 3) points in front of the camera (z > 1e-6),
+    projected in float64; all zero when there are none. Returns ``(bounds (4,), count)``."""
+    out = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    n = 0
+    for i in range(points.shape[0]):
+        z = np.float64(points[i, 2])
+        if not z > 1e-6:
+            continue
+        u = np.float64(points[i, 0]) / z * fx + cx
+        v = np.float64(points[i, 1]) / z * fy + cy
+        out[0] = min(out[0], u)
+        out[1] = min(out[1], v)
+        out[2] = max(out[2], u)
+        out[3] = max(out[3], v)
+        n += 1
+    if n == 0:
+        out[:] = 0.0
+    return out, n
+
+
 _warm = False
 
 
@@ -508,5 +531,6 @@ def warm_up() -> float:
     inside = np.arange(cols.shape[1]) % 2 == 0
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)
+    projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     _warm = True
     return time.perf_counter() - t0

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import kernels
 from .frame import Detection, Frame, Segment
-from .geometry import iou_xyxy, project, voxel_keys
+from .geometry import iou_xyxy, voxel_keys
 
 
 # ---- voxel grid ---------------------------------------------------------------------------------
@@ -269,11 +269,9 @@ class Segmenter:
         intr = frame.intrinsics
 
         def fit(seg: Segment) -> float:
-            p = np.asarray(seg.points, dtype=np.float64)
-            uv, _ = project(p[p[:, 2] > 1e-6], intr)
-            if not len(uv):
-                return 0.0
-            return float(iou_xyxy(np.concatenate([uv.min(axis=0), uv.max(axis=0)]), seg.detection.box)[0, 0])
+            uv, n = kernels.projected_bounds(np.asarray(seg.points), float(intr.fx), float(intr.fy),
+                                             float(intr.cx), float(intr.cy))
+            return _iou(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
 
         def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel keys of the segment's points
             return np.unique(voxel_keys(seg.points, leaf))
@@ -570,6 +568,13 @@ class Segmenter:
             if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
                 return None  # no valid depth near the centre within the range
             hu, hv = hu * 2.0, hv * 2.0
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two xyxy boxes (``geometry.iou_xyxy`` for one pair, in scalars)."""
+    inter = max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
 
 
 def _pixels(box: np.ndarray, w: int, h: int) -> np.ndarray:
