@@ -38,13 +38,16 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
     nv = max(0, (y1 - y0 + stride - 1) // stride)
     cols = np.empty((3, nu * nv), dtype=np.float32)
     inside = np.empty(nu * nv, dtype=np.bool_)
-    r2 = max_range * max_range
+    # float32 limits: the array code compared float32 values with Python floats, which NumPy 2
+    # casts to float32
+    r = np.float32(max_range)
+    r2 = np.float32(max_range * max_range)
     use_ground = ground[0] != 0.0 or ground[1] != 0.0 or ground[2] != 0.0
     n = 0
     for v in range(y0, y1, stride):
         for u in range(x0, x1, stride):
             z = depth[v, u]
-            if not (z > 0.0 and z <= max_range):
+            if not (z > 0.0 and z <= r):
                 continue
             # x, y in float64 then stored as float32, as the array code did
             x = np.float32((u - cx) / fx * np.float64(z))
@@ -65,7 +68,7 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
             z = depth[v, u]
             if z > 0.0:
                 n_valid += 1
-                if z > max_range:
+                if z > r:
                     n_far += 1
     return np.ascontiguousarray(cols[:, :n]), inside[:n].copy(), n_far, n_valid
 
@@ -99,7 +102,7 @@ def window_mean(depth, fx, fy, cx, cy, window, max_range):
     mean = np.zeros(3)
     if n == 0:
         return 1, mean
-    r2 = max_range * max_range
+    r2 = np.float32(max_range * max_range)  # float32, as the array code compared
     if np.median(d2[:n]) > r2:
         return 2, mean
     k = 0
@@ -115,7 +118,7 @@ def window_mean(depth, fx, fy, cx, cy, window, max_range):
 
 @nb.njit(**_JIT)
 def pcl_voxel_keys(cols, leaf):
-    """Each point's linear voxel index (x fastest, offset to the smallest) for (3, N) float32
+    """Each point's linear voxel index (x fastest, offset to the smallest) for finite (3, N) float32
     points, with PCL's voxel (i, j, k) = floor(p * (1 / leaf)) computed in float32; or an empty
     array when the grid's cell count would not be exact in float64 (absurd extents for the leaf)."""
     inv = np.float32(1.0) / np.float32(leaf)
@@ -201,8 +204,10 @@ def _grid(points, cell):
     for a in range(3):
         lo[a] = points[:, a].min()
         ext = max(ext, points[:, a].max() - lo[a])
-    # at most 2^20 cells an axis: the key stays in int64 and far-apart points still bin correctly
-    edge = max(cell, ext / 2.0 ** 20)
+    # at most 2^20 cells an axis: the key stays in int64 and far-apart points still bin correctly;
+    # a hair over the tolerance, so that rounding in (p - lo) / edge cannot put two points closer
+    # than the tolerance two cells apart
+    edge = max(cell, ext / 2.0 ** 20) * (1.0 + 2.0 ** -28)
     d = np.int64(ext / edge) + 3
     keys = np.empty(n, dtype=np.int64)
     for i in range(n):
@@ -409,8 +414,8 @@ def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, 
     each cluster's eq. 1 score w * q_L / n_box + (1 - w) * closeness - penalty * continuation,
     with continuation from the ring's points (the others): their voxels count for the cluster
     of the nearest box voxel within the tolerance.
-    Returns ``(box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores,
-    continuation)`` (``cluster_table``'s layout for the clusters)."""
+    Needs at least one box point. Returns ``(box_cols, cent, point_voxel, cluster_of, members,
+    offsets, centres, scores, continuation)`` (``cluster_table``'s layout for the clusters)."""
     n = cols.shape[1]
     n_in = 0
     for i in range(n):

@@ -85,6 +85,8 @@ def euclidean_clusters(points: np.ndarray, tolerance: float, min_size: int = 1,
         return []
     if not np.isfinite(pts).all():
         raise ValueError("euclidean_clusters needs finite points (drop NaN / inf points first)")
+    if np.abs(pts).max() > 1e150 or tolerance > 1e150:
+        raise ValueError("euclidean_clusters: coordinates and tolerance must be below 1e150")  # squares overflow
     return _order_clusters(_cluster_labels(pts, tolerance), min_size, max_size)
 
 

@@ -84,3 +84,23 @@ def test_non_finite_points_are_refused_or_ignored():
     with pytest.raises(ValueError, match="finite"):
         euclidean_clusters(pts, 0.1)
     assert voxel_downsample(pts, 0.1).shape == (1, 3)  # PCL ignores them
+
+
+def test_links_just_under_the_tolerance_survive_grid_rounding():
+    # rounding of (p - lo) / edge once put these two points, 0.2 - 1e-15 apart, two cells apart
+    pts = np.array([[-6.884430510559356, 0, 0], [3.7155694894406444, 0, 0], [3.915569489440644, 0, 0]])
+    assert ((pts[1] - pts[2]) ** 2).sum() < 0.2 ** 2
+    assert kernels.components(pts, 0.2).tolist() == [0, 1, 1]
+    assert kernels.nearest_within(pts[:2], pts[2:], 0.2).tolist() == [1]
+
+
+def test_range_limit_is_float32_as_before():
+    # the array code compared float32 depths and squared norms with Python floats (float32 under
+    # NumPy 2's rules); the kernel keeps that, so a depth of exactly float32(max_range) is in range
+    depth = np.zeros((5, 5), dtype=np.float32)
+    depth[2, 2] = 3.4  # on the optical axis: x = y = 0
+    px = np.array([0, 0, 5, 5])
+    cols, _, n_far, n_valid = kernels.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0)
+    z = depth[2:3, 2]
+    assert (n_far, n_valid) == (np.count_nonzero(z > 3.4), 1) == (0, 1)
+    assert cols.shape[1] == np.count_nonzero(z * z <= 3.4 * 3.4)
