@@ -77,14 +77,19 @@ def project(points_cam: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.nd
     return np.stack([u, v], axis=1), z
 
 
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
 def is_rigid(T: np.ndarray, tol: float = 1e-4) -> bool:
     """True if T is a finite 4x4 rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)."""
     T = np.asarray(T, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         return False
     R = T[:3, :3]
-    return (np.allclose(R @ R.T, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1.0) < tol
-            and np.allclose(T[3], [0, 0, 0, 1], atol=tol))
+    eye = np.eye(3)
+    # np.allclose(a, b, atol=tol) written out (its own overhead was most of this check's time)
+    return bool(np.all(np.abs(R @ R.T - eye) <= tol + 1e-5 * eye) and abs(np.linalg.det(R) - 1.0) < tol
+                and np.all(np.abs(T[3] - _LAST_ROW) <= tol + 1e-5 * _LAST_ROW))
 
 
 def quaternion_to_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:

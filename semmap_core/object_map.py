@@ -241,6 +241,7 @@ class ObjectMap:
         self.frames = 0  # frames whose map update ran
         self.last_time: float | None = None
         self.merger = semantics.OverSegmentationMerger(cfg.semantics, cfg.segmentation.voxel_size)
+        self._distributions: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ public
     def set_config(self, cfg: PipelineConfig) -> None:
@@ -305,6 +306,7 @@ class ObjectMap:
             if o is not None:
                 o.expected = o.associated = False
 
+        self._distributions = {}  # id(detection) -> its class distribution, this frame's
         dets = [d for d in (self._to_map(s, T) for s in segments) if d is not None]  # (1)
         expected, in_front = self._expectation(frame, T)  # (2)
         pairs = self._associate(dets)  # (3) det index -> object id
@@ -604,7 +606,9 @@ class ObjectMap:
         # the class-id rules below (else the semantic rule would split a person off its motion box).
         if (a.class_rule == "semantic" and o.class_probs is not None
                 and det.class_id != MOVING_OBJECT and o.class_id != MOVING_OBJECT):
-            q = semantics.detection_distribution(det)
+            q = self._distributions.get(id(det))
+            if q is None:  # once per detection and frame, not per candidate object
+                q = self._distributions[id(det)] = semantics.detection_distribution(det)
             return semantics.class_similarity(o.class_probs, q) >= self.cfg.semantics.min_similarity
         if o.class_id == det.class_id:
             return True  # dynamic and static of one base class are compatible (flag is separate)
