@@ -61,7 +61,7 @@ import logging
 import cv2
 import numpy as np
 
-from .. import classes
+from .. import classes, kernels
 from ..config import MotionConfig, PipelineConfig
 from ..frame import Detection, Frame
 from .base import Detector
@@ -93,54 +93,24 @@ class BlockModel:
         self.update(gray)
 
     def motion_compensate(self, H: np.ndarray) -> None:
-        """Warp the model into the current view; ``H`` maps current pixels to previous ones."""
-        c, b, mw, mh = self.cfg, np.float32(self.block), self.mw, self.mh
-        h = np.asarray(H, dtype=np.float64).reshape(9)
-        X, Y = self._X, self._Y
-        # The reference computes in double and stores each step as float.
-        new_w = (h[6] * X + h[7] * Y + h[8]).astype(np.float32)
-        new_i = ((h[0] * X + h[1] * Y + h[2]) / new_w).astype(np.float32) / b
-        new_j = ((h[3] * X + h[4] * Y + h[5]) / new_w).astype(np.float32) / b
-        fi, fj = np.floor(new_i), np.floor(new_j)
-        di = new_i - (fi + np.float32(0.5))
-        dj = new_j - (fj + np.float32(0.5))
-        idx_i, idx_j = fi.astype(np.int64), fj.astype(np.int64)
-        adi, adj = np.abs(di), np.abs(dj)
-        si = np.where(di > 0, 1, -1)
-        sj = np.where(dj > 0, 1, -1)
-        one = np.float32(1.0)
-        # Neighbours: horizontal, vertical, diagonal, self, with bilinear weights around block
-        # centres; a neighbour counts only inside the grid (a zero offset gives it weight 0).
-        ni = np.stack([idx_i + si, idx_i, idx_i + si, idx_i])
-        nj = np.stack([idx_j, idx_j + sj, idx_j + sj, idx_j])
-        w = np.stack([adi * (one - adj), adj * (one - adi), adi * adj, (one - adi) * (one - adj)])
-        ok = (ni >= 0) & (ni < mw) & (nj >= 0) & (nj < mh)
-        w = (w * ok).reshape(4, -1)
-        flat = ((nj * mw + ni) * ok).reshape(4, -1)
-        sum_w = w.sum(axis=0)
-        has = sum_w > 0
-        safe_w = np.where(has, sum_w, one)
-        state = np.concatenate([self.mean, self.var, self.age]).reshape(6, -1)
-        gathered = np.take(state, flat, axis=1)  # (mean, var, age of 2 models, 4 neighbours, blocks)
-        mean, var, age = gathered[0:2], gathered[2:4], gathered[4:6]
-        mean_t = (w * mean).sum(axis=1) / safe_w
-        age_t = (w * age).sum(axis=1) / safe_w
-        var_t = (w * (var + np.float32(c.var_interpolate) * (mean_t[:, None, :] - mean) ** 2)).sum(axis=1) / safe_w
-        # Blocks with no in-grid neighbour keep their previous warped state, as in the reference.
-        shape = (2, mh, mw)
-        has = has.reshape(mh, mw)
-        mean_t = np.where(has, mean_t.reshape(shape), self.mean_t)
-        age_t = np.where(has, age_t.reshape(shape), self.age_t)
-        var_t = np.where(has, var_t.reshape(shape), self.var_t)
-        # Limits and exceptions: variance floor; blocks warped from the border are reset; the age
-        # of a block whose warped variance exploded (a bad warp) decays.
-        var_t = np.maximum(var_t, np.float32(c.min_var))
-        border = (idx_i < 1) | (idx_i >= mw - 1) | (idx_j < 1) | (idx_j >= mh - 1)
-        decay = np.exp(np.float32(-c.age_decay) * np.maximum(np.float32(0.0), var_t - np.float32(c.var_noise)))
-        age_t = np.minimum(age_t * decay, np.float32(c.max_age))
-        self.var_t = np.where(border, np.float32(c.init_var), var_t).astype(np.float32)
-        self.age_t = np.where(border, np.float32(0.0), age_t).astype(np.float32)
-        self.mean_t = mean_t.astype(np.float32)
+        """Warp the model into the current view; ``H`` maps current pixels to previous ones.
+
+        Each block centre is mapped by H (in double, each step stored as float, as the
+        reference) into the previous model; its mean, variance and age are the bilinear mean of
+        the 4 block centres around it (a neighbour counts only inside the grid; the variance also
+        takes the spread of the means, ``var_interpolate``). A block with no in-grid neighbour
+        keeps its previous warped state, as in the reference. Then: variance floor
+        (``min_var``); blocks warped from the border are reset (``init_var``, age 0); the age of
+        a block whose warped variance exploded (a bad warp) decays (``age_decay``,
+        ``var_noise``), capped at ``max_age``. Compiled (``kernels.warp_block_model``): as
+        numpy temporaries over the ~19,000 blocks of a 640x480 image it was a quarter of the
+        detector's time."""
+        c = self.cfg
+        f = np.float32
+        self.mean_t, self.var_t, self.age_t = kernels.warp_block_model(
+            np.asarray(H, dtype=np.float64).reshape(9), self._X, self._Y, f(self.block), self.mean, self.var,
+            self.age, self.mean_t, self.var_t, self.age_t, f(c.var_interpolate), f(c.min_var), f(c.init_var),
+            f(c.age_decay), f(c.var_noise), f(c.max_age))
 
     def block_means(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(float32 image cropped to whole blocks, per-block mean). INTER_AREA with an integer

@@ -15,6 +15,7 @@ registry; names the registry does not know become "unknown" (logged once).
 """
 from __future__ import annotations
 
+import functools
 import logging
 from pathlib import Path
 
@@ -57,15 +58,18 @@ def letterbox(rgb: np.ndarray, size: int) -> tuple[np.ndarray, float]:
     return np.ascontiguousarray(canvas.transpose(2, 0, 1)[None], dtype=np.float32), r
 
 
+@functools.lru_cache(maxsize=4)
 def make_grids(size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Grid cell (x, y) and stride of every output row, in output order."""
+    """Grid cell (x, y) and stride of every output row, in output order (cached: read-only)."""
     cells, strides = [], []
     for s in STRIDES:
         n = size // s
         yv, xv = np.mgrid[0:n, 0:n]
         cells.append(np.stack([xv.ravel(), yv.ravel()], 1))
         strides.append(np.full((n * n, 1), s))
-    return np.concatenate(cells).astype(np.float32), np.concatenate(strides).astype(np.float32)
+    grid, stride = np.concatenate(cells).astype(np.float32), np.concatenate(strides).astype(np.float32)
+    grid.flags.writeable = stride.flags.writeable = False
+    return grid, stride
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_thr: float) -> np.ndarray:
@@ -83,14 +87,17 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_thr: float) -> np.ndarray:
 def decode(output: np.ndarray, size: int, ratio: float, conf: float, nms_iou: float
            ) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
     """(class index, score, xyxy box in the original image, per-class scores) per kept box."""
-    out = output.reshape(-1, output.shape[-1]).astype(np.float32)
-    cells, strides = make_grids(size)
-    xy = (out[:, :2] + cells) * strides
-    wh = np.exp(out[:, 2:4]) * strides
-    boxes = np.concatenate([xy - wh / 2, xy + wh / 2], axis=1) / ratio
+    out = np.asarray(output, dtype=np.float32).reshape(-1, output.shape[-1])
     scores = out[:, 4:5] * out[:, 5:]
     result = []
     rows, cls = np.nonzero(scores > conf)
+    # boxes only for the rows with a score above conf (a few of the 3,549 at 416 px)
+    cand = np.unique(rows)
+    cells, strides = make_grids(size)
+    xy = (out[cand, :2] + cells[cand]) * strides[cand]
+    wh = np.exp(out[cand, 2:4]) * strides[cand]
+    boxes = np.empty((len(out), 4), dtype=np.float32)
+    boxes[cand] = np.concatenate([xy - wh / 2, xy + wh / 2], axis=1) / ratio
     for c in np.unique(cls):
         r = rows[cls == c]
         keep = nms(boxes[r], scores[r, c], nms_iou)
