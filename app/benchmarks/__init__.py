@@ -43,6 +43,24 @@ def median_p95(area: str, name: str, ms: np.ndarray | list[float], note: str = "
             Figure(area, f"{name} p95", float(np.percentile(ms, 95)), "ms", note)]
 
 
+def machine_reference(when: str) -> Figure:
+    """The same fixed work (sorting 10^6 seeded floats, numpy; a 10^5-step Python loop), timed
+    the same way in every run and every version: the machine's state, so that figures from two
+    runs can be compared. These machines swing by 1.5x within an hour; a run whose reference is
+    1.5x slower gives ~1.5x slower figures for the same code."""
+    data = np.random.default_rng(0).random(1_000_000)
+
+    def work() -> None:
+        np.sort(data)
+        total = 0
+        for i in range(100_000):
+            total += i * i
+
+    ms = timings_ms(work, 7)
+    return Figure("machine", f"reference work ({when})", float(np.median(ms)), "ms",
+                  "median of 7; compare between runs, not with other figures")
+
+
 def areas() -> list[str]:
     return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
 

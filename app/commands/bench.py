@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from semmap_app.benchmarks import areas, run_area
+from semmap_app.benchmarks import areas, machine_reference, run_area
 from semmap_app.cli import cli
 
 
@@ -33,13 +33,14 @@ def bench(
     table = Table(title="semmap bench" + (" (quick)" if quick else ""))
     for col in ("area", "figure", "value", "unit", "note"):
         table.add_column(col)
-    figures = []
+    figures = [machine_reference("before")]
     for area in chosen:
         with console.status(f"benchmark {area} ..."):
             figs = run_area(area, quick)
         figures.extend(figs)
-        for f in figs:
-            table.add_row(f.area, f.name, f"{f.value:.4g}", f.unit, f.note)
+    figures.append(machine_reference("after"))
+    for f in figures:
+        table.add_row(f.area, f.name, f"{f.value:.4g}", f.unit, f.note)
     console.print(table)
     if json_out:
         json_out.write_text(json.dumps([f.__dict__ for f in figures], indent=2))
