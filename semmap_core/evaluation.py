@@ -24,6 +24,9 @@ How the issue's metrics are read here:
   ``ghosts_ever`` every map id that was a ghost in some frame.
 - **static_lost**: deleted static map objects whose true object is still alive, observed and in
   place, and held by no other static map object (deleting a duplicate loses nothing).
+  ``static_lost_out_of_view``: those deleted in a frame where the true object has no visible
+  pixel (the mapping-core issue's bar, "no static object lost while out of view"); the others
+  were deleted while in view, after misses there (a stricter failure the bar does not name).
 - **Dynamic**: each frame, dynamic map objects are assigned to visible persons (and other
   dynamic true objects) within ``dynamic_gate`` by centre distance. ``dynamic_coverage`` =
   matched person-frames / visible person-frames; ``id_switches`` = times a person's matched map
@@ -91,6 +94,7 @@ class Evaluator:
         self._unmatched_since: dict[int, float] = {}
         self.ghost_ids: set[int] = set()
         self.static_lost = 0
+        self.static_lost_out_of_view = 0  # of those, deleted in a frame that does not show the object
         self.lost_ids: list[int] = []
         self._traj_err: list[float] = []
         self.per_frame: list[dict] = []
@@ -326,9 +330,12 @@ class Evaluator:
         kept = np.array([o.position for o in objects if not o.dynamic], dtype=float).reshape(-1, 3)
         held = self._gate(kept, truth.centers[rows], truth.sizes[rows])[0].any(axis=0) if len(kept) else \
             np.zeros(len(rows), bool)
-        for k in np.flatnonzero((g & ~held[None]).any(axis=1)):
+        lost = g & ~held[None]
+        for k in np.flatnonzero(lost.any(axis=1)):
             self.static_lost += 1
             self.lost_ids.append(gone[k].id)
+            if not truth.visible[rows[lost[k]]].any():
+                self.static_lost_out_of_view += 1
 
     # ---- results ---------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -343,6 +350,7 @@ class Evaluator:
             "frames": self.frames,
             "ghosts_ever": len(self.ghost_ids),
             "static_lost": self.static_lost,
+            "static_lost_out_of_view": self.static_lost_out_of_view,
             "id_switches": sum(p.switches for p in self.persons.values()),
             "dynamic_coverage": cov / vis if vis else None,
             "trajectory_error_m": float(np.mean(self._traj_err)) if self._traj_err else None,
@@ -425,7 +433,7 @@ def score_map(map_dict: dict, truth, config: EvalConfig | None = None, observed_
     scores = ev._score_static(seq[-1], objects, report=True)
     ev._lost(seq[-1], deleted, objects)
     scores.update({"frames": int(map_dict.get("frames") or len(seq)), "static_lost": ev.static_lost,
-                   "ghosts_ever": len(ev.ghost_ids), "id_switches": None, "dynamic_coverage": None,
+                   "static_lost_out_of_view": ev.static_lost_out_of_view, "ghosts_ever": len(ev.ghost_ids), "id_switches": None, "dynamic_coverage": None,
                    "trajectory_error_m": None})
     return scores
 

@@ -163,6 +163,9 @@ def test_streaming_dynamic_metrics_and_lost_objects(truths):
         ev2.add(_result(tr, objs, [DeletedObject(gone, i, tr.time)] if gone else []))
     s2 = ev2.summary()
     assert s2["static_lost"] == 1 and s2["recall"] < 1.0
+    gone_row = truths[30].row(true_map(truths[30])[0].id - 1000)
+    shown = bool(truths[30].visible[gone_row])  # deleted in a frame that shows it, or not
+    assert s2["static_lost_out_of_view"] == (0 if shown else 1)
     assert s2["dynamic_coverage"] in (None, 0.0)
 
 
@@ -233,3 +236,22 @@ def test_static_ghost_counts_from_when_the_empty_place_is_seen(sim, truths):
     assert ev.ghost_ids == {7000}
     assert seen + 3.0 <= first_ghost <= seen + 3.0 + 0.3  # truths are 0.2 s apart
     assert first_ghost > removed.removed_at + 3.0 + 1.5  # later than counting from the removal
+
+
+def test_a_loss_counts_as_out_of_view_only_when_the_frame_does_not_show_the_object(truths):
+    for out_of_view in (1, 0):
+        ev = Evaluator(min_observed_frames=1)
+        for k, tr in enumerate(truths):
+            objs = true_map(tr)
+            # an object observed before, deleted in a frame that shows it or not
+            # (one with no other object within 1 m, which would hold it: a loss of nothing)
+            pick = next((o for o in objs if k > 30 and ev.observed.get(o.id - 1000, 0) >= 1
+                         and bool(tr.visible[tr.row(o.id - 1000)]) != bool(out_of_view)
+                         and all(np.linalg.norm(p.position - o.position) > 1.0 for p in objs if p is not o)), None)
+            if pick is not None:
+                ev.add(_result(tr, [o for o in objs if o is not pick], [DeletedObject(pick, tr.index, tr.time)]))
+                break
+            ev.add(_result(tr, objs, []))
+        assert pick is not None
+        s = ev.summary()
+        assert s["static_lost"] == 1 and s["static_lost_out_of_view"] == out_of_view
