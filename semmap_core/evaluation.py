@@ -21,7 +21,8 @@ How the issue's metrics are read here:
   saw that empty place (a change out of view cannot be known; a saved map's score counts from the
   change itself); a dynamic map object not matched to any visible person for longer than
   ``ghost_grace`` (2 s). ``ghosts`` counts those in the final map,
-  ``ghosts_ever`` every map id that was a ghost in some frame.
+  ``ghosts_ever`` every map id that was a ghost in some frame (``dynamic_ghosts_ever``: the
+  dynamic ones among them).
 - **static_lost**: deleted static map objects whose true object is still alive, observed and in
   place, and held by no other static map object (deleting a duplicate loses nothing).
   ``static_lost_out_of_view``: those deleted in a frame where the true object has no visible
@@ -92,7 +93,8 @@ class Evaluator:
         self.events: list[_Event] = []  # removals and old places of moved objects
         self.persons: dict[int, _Person] = {}
         self._unmatched_since: dict[int, float] = {}
-        self.ghost_ids: set[int] = set()
+        self.ghost_ids: set[int] = set()  # static and dynamic ghosts ever (ghosts_ever)
+        self.dynamic_ghost_ids: set[int] = set()
         self.static_lost = 0
         self.static_lost_out_of_view = 0  # of those, deleted in a frame that does not show the object
         self.lost_ids: list[int] = []
@@ -312,6 +314,7 @@ class Evaluator:
                 t0 = self._unmatched_since.setdefault(o.id, truth.time)
                 if truth.time - t0 > cfg.ghost_grace:
                     self.ghost_ids.add(o.id)
+                    self.dynamic_ghost_ids.add(o.id)
         for i in list(self._unmatched_since):
             if i not in present:
                 del self._unmatched_since[i]
@@ -349,6 +352,7 @@ class Evaluator:
         out.update({
             "frames": self.frames,
             "ghosts_ever": len(self.ghost_ids),
+            "dynamic_ghosts_ever": len(self.dynamic_ghost_ids),
             "static_lost": self.static_lost,
             "static_lost_out_of_view": self.static_lost_out_of_view,
             "id_switches": sum(p.switches for p in self.persons.values()),

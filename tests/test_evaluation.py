@@ -175,7 +175,7 @@ def test_lingering_dynamic_object_is_a_ghost(truths):
         objs = true_map(tr) + [view(99, PERSON, [0.0, 0.0, -5.0], [0.5, 0.5, 1.7], dynamic=True)]
         ev.add(_result(tr, objs))
     s = ev.summary()
-    assert s["ghosts"] == 1 and s["ghosts_ever"] == 1
+    assert s["ghosts"] == 1 and s["ghosts_ever"] == 1 and s["dynamic_ghosts_ever"] == 1
 
 
 def test_eval_command_scores_a_map_file_and_runs_the_mapper(tmp_path):
@@ -233,7 +233,7 @@ def test_static_ghost_counts_from_when_the_empty_place_is_seen(sim, truths):
         ev.add(r)
         if first_ghost is None and ev.ghost_ids:
             first_ghost = tr.time
-    assert ev.ghost_ids == {7000}
+    assert ev.ghost_ids == {7000} and not ev.dynamic_ghost_ids  # a static ghost
     assert seen + 3.0 <= first_ghost <= seen + 3.0 + 0.3  # truths are 0.2 s apart
     assert first_ghost > removed.removed_at + 3.0 + 1.5  # later than counting from the removal
 

@@ -16,7 +16,7 @@ from semmap_app.cli import cli
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
 
-KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts", "ghosts_ever",
+KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts", "ghosts_ever", "dynamic_ghosts_ever",
         "static_lost", "static_lost_out_of_view", "id_switches", "dynamic_coverage", "trajectory_error_m", "duplicates",
         "parts_merged", "matched", "map_objects", "true_objects", "frames")
 
