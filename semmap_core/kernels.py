@@ -591,6 +591,39 @@ def warp_block_model(h, X, Y, b, mean, var, age, prev_mean, prev_var, prev_age,
     return mean_t, var_t, age_t
 
 
+
+@nb.njit(**_JIT)
+def splat_labels(u, v, z, half, owner, w, h):
+    """Label image (h * w,) int64 (-1 = none) and z-buffer (inf = none) of square splats: point i
+    covers the pixels within ``half[i]`` of (u[i], v[i]) at depth z[i] for object ``owner[i]``;
+    the nearest splat of a pixel wins. Splats are visited by radius, then point, then row and
+    column offset, and among equally near splats the last one visited wins (the array code's
+    order)."""
+    zbuf = np.full(h * w, np.inf)
+    labels = np.full(h * w, -1, dtype=np.int64)
+    radii = np.unique(half)
+    for step in range(2):  # 1: the nearest depth of each pixel; 2: the labels of the nearest
+        for r in radii:
+            for i in range(len(u)):
+                if half[i] != r:
+                    continue
+                for dv in range(-r, r + 1):
+                    y = v[i] + dv
+                    if y < 0 or y >= h:
+                        continue
+                    for du in range(-r, r + 1):
+                        x = u[i] + du
+                        if x < 0 or x >= w:
+                            continue
+                        p = y * w + x
+                        if step == 0:
+                            if z[i] < zbuf[p]:
+                                zbuf[p] = z[i]
+                        elif z[i] <= zbuf[p]:
+                            labels[p] = owner[i]
+    return labels, zbuf
+
+
 _warm = False
 
 
@@ -622,5 +655,7 @@ def warm_up() -> float:
     z = np.zeros((2, 3, 3), dtype=np.float32)
     f32 = np.float32(1.0)
     warp_block_model(np.eye(3).ravel(), z[0], z[0], f32, z, z, z, z, z, z, f32, f32, f32, f32, f32, f32)
+    ones = np.ones(1, dtype=np.int64)
+    splat_labels(ones, ones, np.ones(1), ones, ones, 4, 4)
     _warm = True
     return time.perf_counter() - t0

@@ -331,25 +331,11 @@ class OverSegmentationMerger:
         if not len(u):
             return labels.reshape(h, w), k
         # Splat: one pass per half-width present (at this resolution nearly all points are 0 or 1).
-        idx_l, z_l, lab_l = [], [], []
-        for r in np.flatnonzero(np.bincount(half)):
-            sel = half == r
-            off = np.arange(-r, r + 1)
-            uu = (u[sel][:, None] + np.tile(off, len(off))[None, :]).ravel()
-            vv = (v[sel][:, None] + np.repeat(off, len(off))[None, :]).ravel()
-            ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-            idx_l.append((vv * w + uu)[ok])
-            z_l.append(np.repeat(z[sel], len(off) ** 2)[ok])
-            lab_l.append(np.repeat(owner[sel], len(off) ** 2)[ok])
-        idx, zs, lab = np.concatenate(idx_l), np.concatenate(z_l), np.concatenate(lab_l)
-        if not len(idx):
-            return labels.reshape(h, w), k
-        # z-buffer: the nearest splat of each label pixel wins (ties between objects are rare and
-        # either answer is right).
-        zbuf = np.full(h * w, np.inf)
-        np.minimum.at(zbuf, idx, zs)
-        win = zs <= zbuf[idx]
-        labels[idx[win]] = lab[win]
+        # z-buffer of the splats: the nearest splat of each label pixel wins (ties between
+        # objects are rare and either answer is right); compiled (kernels.splat_labels)
+        from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
+
+        labels, zbuf = kernels.splat_labels(u, v, np.ascontiguousarray(z, dtype=np.float64), half, owner, w, h)
         # Hidden behind something the map does not hold (the measured depth at the label pixel's
         # centre is nearer than the object by more than 3 voxels).
         px_idx = np.flatnonzero(labels >= 0)
