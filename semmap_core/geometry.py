@@ -15,13 +15,7 @@ def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = No
     ``stride`` > 1 takes every stride-th pixel of every stride-th row, starting at the box corner.
     """
     h, w = depth.shape
-    if box is None:
-        x0, y0, x1, y1 = 0, 0, w, h
-    else:
-        x0 = int(np.clip(np.floor(box[0]), 0, w))
-        y0 = int(np.clip(np.floor(box[1]), 0, h))
-        x1 = int(np.clip(np.ceil(box[2]), 0, w))
-        y1 = int(np.clip(np.ceil(box[3]), 0, h))
+    x0, y0, x1, y1 = (0, 0, w, h) if box is None else (int(c) for c in pixel_bounds(box, w, h))
     stride = max(1, int(stride))
     sub = depth[y0:y1:stride, x0:x1:stride]
     valid = sub > 0
@@ -35,6 +29,13 @@ def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = No
     y = (vs - intr.cy) / intr.fy * z
     pts = np.stack([x, y, z], axis=1).astype(np.float32)
     return pts, vs * w + us
+
+
+def pixel_bounds(box: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Whole-pixel bounds (x0, y0, x1, y1) int64 of an xyxy box in a w x h image, rounded outwards
+    and clipped: pixel (u, v) is inside when x0 <= u < x1 and y0 <= v < y1."""
+    b = np.asarray(box, dtype=float)
+    return np.clip(np.concatenate([np.floor(b[:2]), np.ceil(b[2:4])]), 0, [w, h, w, h]).astype(np.int64)
 
 
 _VOXEL_OFF = 1 << 20  # keys pack three 21-bit voxel indices: +-1,048,576 voxels (+-52 km at 5 cm)
@@ -120,6 +121,13 @@ def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     union = area_a[:, None] + area_b[None, :] - inter
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(union > 0, inter / union, 0.0)
+
+
+def iou_pair(a, b) -> float:
+    """``iou_xyxy`` of one pair of boxes, in scalars (no array set-up: for per-detection loops)."""
+    inter = max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
 
 
 def iou_of_sizes(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:

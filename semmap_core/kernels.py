@@ -22,6 +22,12 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")  # x / 0 gives inf or n
 
 
 @nb.njit(**_JIT)
+def _camera_xy(u, v, z, fx, fy, cx, cy):
+    # pixel (u, v) at float32 depth z: x, y in float64, stored as float32 (as the array code did)
+    return np.float32((u - cx) / fx * np.float64(z)), np.float32((v - cy) / fy * np.float64(z))
+
+
+@nb.njit(**_JIT)
 def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, ground_off):
     """The points of one detection's outer box (its box plus the context ring).
 
@@ -50,9 +56,7 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
             z = depth[v, u]
             if not (z > 0.0 and z <= r):
                 continue
-            # x, y in float64 then stored as float32, as the array code did
-            x = np.float32((u - cx) / fx * np.float64(z))
-            y = np.float32((v - cy) / fy * np.float64(z))
+            x, y = _camera_xy(u, v, z, fx, fy, cx, cy)
             if not x * x + y * y + z * z <= r2:  # float32 sum; False for nan
                 continue
             if use_ground and not (ground[0] * x + ground[1] * y + ground[2] * z < ground_off):
@@ -90,8 +94,7 @@ def window_mean(depth, fx, fy, cx, cy, window, max_range):
             z = depth[v, u]
             if not z > 0.0:
                 continue
-            x = np.float32((u - cx) / fx * np.float64(z))
-            y = np.float32((v - cy) / fy * np.float64(z))
+            x, y = _camera_xy(u, v, z, fx, fy, cx, cy)
             s = x * x + y * y + z * z
             if not np.isfinite(s):
                 continue
@@ -383,7 +386,6 @@ def cluster_table(labels, points, weights, min_size, max_size):
     return cluster_of, members, offsets, sizes, centres, weight
 
 
-
 @nb.njit(**_JIT)
 def merge_counts(keys, counts, new_keys, new_counts):
     """Sorted unique ``keys`` with ``counts`` plus sorted unique ``new_keys`` with ``new_counts``:
@@ -405,7 +407,6 @@ def merge_counts(keys, counts, new_keys, new_counts):
             j += 1
         o += 1
     return out_k[:o].copy(), out_c[:o].copy()
-
 
 
 @nb.njit(**_JIT)
@@ -487,7 +488,6 @@ def cluster_bounds(box_cols, point_voxel, cluster_of, c):
     return lo, hi
 
 
-
 @nb.njit(**_JIT)
 def projected_bounds(points, fx, fy, cx, cy):
     """xyxy image bounds of the camera-frame (M, 3) points in front of the camera (z > 1e-6),
@@ -508,7 +508,6 @@ def projected_bounds(points, fx, fy, cx, cy):
     if n == 0:
         out[:] = 0.0
     return out, n
-
 
 
 @nb.njit(**_JIT)
@@ -589,7 +588,6 @@ def warp_block_model(h, X, Y, b, mean, var, age, prev_mean, prev_var, prev_age,
                 var_t[m, j, i] = init_var if border else va
                 age_t[m, j, i] = np.float32(0.0) if border else ag
     return mean_t, var_t, age_t
-
 
 
 @nb.njit(**_JIT)

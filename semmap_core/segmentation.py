@@ -26,7 +26,7 @@ import numpy as np
 
 from . import kernels
 from .frame import Detection, Frame, Segment
-from .geometry import iou_xyxy, voxel_keys
+from .geometry import iou_pair, iou_xyxy, pixel_bounds, voxel_keys
 
 
 # ---- voxel grid ---------------------------------------------------------------------------------
@@ -273,7 +273,7 @@ class Segmenter:
         def fit(seg: Segment) -> float:
             uv, n = kernels.projected_bounds(np.asarray(seg.points), float(intr.fx), float(intr.fy),
                                              float(intr.cx), float(intr.cy))
-            return _iou(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
+            return iou_pair(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
 
         def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel keys of the segment's points
             return np.unique(voxel_keys(seg.points, leaf))
@@ -408,8 +408,8 @@ class Segmenter:
         area = max(1.0, (outer[2] - outer[0]) * (outer[3] - outer[1]))
         stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
         cols, inside, n_far, n_valid = kernels.box_cloud(
-            frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), _pixels(outer, w, h),
-            stride, float(r), _pixels(box, w, h), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
+            frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), pixel_bounds(outer, w, h),
+            stride, float(r), pixel_bounds(box, w, h), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
             0.0 if ground is None else float(ground[1]) - cfg.ground_distance)
         if n_far > cfg.far_fraction * n_valid:
             # A detected object fills most of its box: when most of the box's depth is beyond
@@ -562,7 +562,7 @@ class Segmenter:
             window = np.array([max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
                                min(box[3], cv + hv)])
             status, mean = kernels.window_mean(frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
-                                               float(intr.cy), _pixels(window, w, h), float(r))
+                                               float(intr.cy), pixel_bounds(window, w, h), float(r))
             if status == 0:
                 return mean
             if status == 2:
@@ -570,21 +570,6 @@ class Segmenter:
             if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
                 return None  # no valid depth near the centre within the range
             hu, hv = hu * 2.0, hv * 2.0
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two xyxy boxes (``geometry.iou_xyxy`` for one pair, in scalars)."""
-    inter = max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
-
-
-def _pixels(box: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Whole-pixel bounds (x0, y0, x1, y1) of an xyxy box, rounded outwards and clipped to the
-    image: pixel (u, v) is inside when x0 <= u < x1 and y0 <= v < y1."""
-    lo = np.floor(box[:2])
-    hi = np.ceil(box[2:4])
-    return np.clip(np.concatenate([lo, hi]), 0, [w, h, w, h]).astype(np.int64)
 
 
 def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:

@@ -12,7 +12,8 @@ calls (see CONTRACTS.md):
 - ``merge_class_probs(pa, ga, pb, gb)``: the class state of two merged objects,
 - ``OverSegmentationMerger(cfg, voxel_size).step(objects, detections, frame)``: eqs. 5-8.
 
-Only numpy and scipy; no state outside the merger (which deep-copies for snapshots).
+Only numpy (and, for the merger, the compiled kernels); no state outside the merger (which
+deep-copies for snapshots).
 """
 from __future__ import annotations
 
@@ -330,9 +331,9 @@ class OverSegmentationMerger:
         u, v, z, half, owner = u[on], v[on], z[on], half[on], owner[on]
         if not len(u):
             return labels.reshape(h, w), k
-        # Splat: one pass per half-width present (at this resolution nearly all points are 0 or 1).
-        # z-buffer of the splats: the nearest splat of each label pixel wins (ties between
-        # objects are rare and either answer is right); compiled (kernels.splat_labels)
+        # Splats (at this resolution nearly all half-widths are 0 or 1) into a z-buffer: the nearest
+        # splat of each label pixel wins (ties between objects are rare and either answer is
+        # right); compiled (kernels.splat_labels)
         from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
 
         labels, zbuf = kernels.splat_labels(u, v, np.ascontiguousarray(z, dtype=np.float64), half, owner, w, h)
@@ -502,12 +503,9 @@ class OverSegmentationMerger:
             gap = np.maximum(0.0, np.maximum(pa.min(0) - pb.max(0), pb.min(0) - pa.max(0)))
             if np.linalg.norm(gap) >= d:
                 return False
-            if len(pa) < len(pb):
-                pa, pb = pb, pa
-            from scipy.spatial import cKDTree  # here: the Rerun logger's process imports this module for labels only
+            from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
 
-            dist, _ = cKDTree(pa).query(pb, k=1, distance_upper_bound=d)
-            return bool(np.any(dist < d))
+            return bool((kernels.nearest_within(pa, pb, float(d)) >= 0).any())
         lo_a = np.asarray(a.position) - np.asarray(a.size) / 2
         hi_a = np.asarray(a.position) + np.asarray(a.size) / 2
         lo_b = np.asarray(b.position) - np.asarray(b.size) / 2

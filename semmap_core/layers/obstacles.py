@@ -16,6 +16,7 @@ import numpy as np
 from ..config import ObstaclesConfig
 from ..errors import SemmapError
 from ..frame import Detection, Frame, Segment
+from ..geometry import pixel_bounds
 
 # 8^3 voxels per block: 16^3 blocks reserve ~80 kB each, gigabytes for a few 10^4 blocks
 _BLOCK_RES = 8
@@ -31,8 +32,7 @@ def dynamic_mask(frame: Frame, tracked: list[Detection], segments: list[Segment]
     for det in tracked:
         if not det.dynamic:
             continue
-        x0, y0 = int(np.clip(np.floor(det.box[0]), 0, w)), int(np.clip(np.floor(det.box[1]), 0, h))
-        x1, y1 = int(np.clip(np.ceil(det.box[2]), 0, w)), int(np.clip(np.ceil(det.box[3]), 0, h))
+        x0, y0, x1, y1 = (int(c) for c in pixel_bounds(det.box, w, h))
         if x1 <= x0 or y1 <= y0:
             continue
         seg = seg_of.get(id(det)) or seg_by_box.get(tuple(np.round(det.box, 3)))
