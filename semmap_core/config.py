@@ -292,6 +292,18 @@ class SegmentationConfig(Section):
     floor_jump: float = param(0.3, "A frame's floor plane this much above the floor seen so far is a table top or a "
                                    "counter: the known floor is used instead (needs poses)", ge=0.01, le=5.0,
                               unit="m", step=0.05)
+    wall_removal: bool = Field(True, description="Remove walls (large vertical planes with nothing seen behind "
+                                                 "them, fitted once per frame and kept in the map frame) from every box "
+                                                 "before clustering (not in the paper: furniture against a wall links "
+                                                 "to it)")
+    wall_distance: float = param(0.04, "Wall slab half-width: points this close to a wall are removed", ge=0.001,
+                                 le=0.5, unit="m", step=0.005)
+    wall_min_fraction: float = param(0.08, "Smallest fraction of the frame's depth samples on a plane for it to be "
+                                           "a wall", ge=0.0, le=1.0, step=0.01)
+    wall_min_width: float = param(1.5, "Smallest horizontal extent of a wall's points in one frame", ge=0.0, le=50.0,
+                                  unit="m", step=0.1)
+    wall_min_height: float = param(1.0, "Smallest vertical extent of a wall's points in one frame", ge=0.0, le=50.0,
+                                   unit="m", step=0.1)
     context_margin: float = param(0.1, "Context ring: the box is grown by this fraction of its size on each side "
                                        "and the ring's points clustered too, to see which clusters carry on past the "
                                        "box (0 = off, the paper)", ge=0.0, le=1.0, step=0.01)

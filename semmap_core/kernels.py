@@ -28,13 +28,14 @@ def _camera_xy(u, v, z, fx, fy, cx, cy):
 
 
 @nb.njit(**_JIT)
-def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, ground_off):
+def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, ground_off, walls, wall_dist):
     """The points of one detection's outer box (its box plus the context ring).
 
     ``outer`` and ``box`` are whole-pixel bounds (x0, y0, x1, y1), clipped to the image; pixels
     are taken every ``stride`` from the outer box's corner. A pixel is kept when 0 < z <= max_range,
     its point lies within the ``max_range`` ball (float32 squared norm, as before) and, when
-    ``ground`` is not all zero, above the plane: ground . p < ground_off.
+    ``ground`` is not all zero, above the plane: ground . p < ground_off, and outside the slab
+    |n . p - c| < wall_dist of each wall, a row (n, c) of ``walls`` (K, 4).
     Returns ``(cols (3, N) float32, inside (N,) bool, n_far, n_valid)``: ``inside`` marks the
     points of the box itself; n_far / n_valid count the box's pixels (grid from the box's own
     corner) with z > max_range and z > 0, for the "object beyond the range" test.
@@ -60,6 +61,13 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
             if not x * x + y * y + z * z <= r2:  # float32 sum; False for nan
                 continue
             if use_ground and not (ground[0] * x + ground[1] * y + ground[2] * z < ground_off):
+                continue
+            on_wall = False
+            for k in range(walls.shape[0]):
+                if abs(walls[k, 0] * x + walls[k, 1] * y + walls[k, 2] * z - walls[k, 3]) < wall_dist:
+                    on_wall = True
+                    break
+            if on_wall:
                 continue
             cols[0, n] = x
             cols[1, n] = y
@@ -637,7 +645,7 @@ def warm_up() -> float:
     t0 = time.perf_counter()
     depth = np.ones((4, 4), dtype=np.float32)
     px = np.array([0, 0, 4, 4], dtype=np.int64)
-    cols, _, _, _ = box_cloud(depth, 1.0, 1.0, 2.0, 2.0, px, 1, 5.0, px, np.zeros(3), 0.0)
+    cols, _, _, _ = box_cloud(depth, 1.0, 1.0, 2.0, 2.0, px, 1, 5.0, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
     window_mean(depth, 1.0, 1.0, 2.0, 2.0, px, 5.0)
     keys = pcl_voxel_keys(cols, 0.05)
     cent, counts, _ = voxels_of_keys(keys, cols)

@@ -328,10 +328,12 @@ class ObjectMap:
                 o.misses += 1
                 touched.add(oid)
         # Unexpected dynamic objects: predict the filter forward (the paper's "it should also
-        # disappear in the map"); unexpected static objects are left untouched.
+        # disappear in the map"); unexpected static objects are left untouched. So are dynamic
+        # objects spared a miss by an unsegmented box: a person walking off beyond the range
+        # stays inside its (unsegmented) box, and its map object must not freeze there.
         for oid in self._dynamic:
             o = self._objects[oid]
-            if not o.expected and not o.associated:
+            if not o.associated and (not o.expected or oid in seen_2d):
                 o.persistence = o.filter.predict(t)
                 touched.add(oid)
         for i, d in enumerate(dets):

@@ -8,7 +8,8 @@ min - leaf/2), one centroid per occupied voxel, in PCL's output order (linear vo
 strict ``distance < tolerance``, clusters outside [min_size, max_size] dropped whole, largest first.
 ``Segmenter`` (the stage) adds to the paper, each measured on the simulator (see ``segment_one``):
 the floor plane (``fit_ground_plane``, RANSAC once per frame, tracked in the map frame) removed
-from every box; boxes whose depth lies mostly beyond the range dropped; a context ring around the
+from every box, and so are walls (``walls.py``: vertical planes with nothing seen behind them,
+kept in the map frame); boxes whose depth lies mostly beyond the range dropped; a context ring around the
 box that marks clusters carrying on past it (a support, a wall); the support split (a cup from the
 table top under it); floor-standing furniture extended to the floor and, seen from one side
 only, to its class's least depth. Optional, off by default: a
@@ -27,6 +28,7 @@ import numpy as np
 from . import kernels
 from .frame import Detection, Frame, Segment
 from .geometry import iou_pair, iou_xyxy, pixel_bounds, voxel_keys
+from .walls import WallTracker, fit_walls
 
 
 # ---- voxel grid ---------------------------------------------------------------------------------
@@ -105,10 +107,11 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
 
     RANSAC over plane hypotheses whose normal is within ``max_tilt_deg`` of ``down``; a hypothesis'
     support is its inliers within ``distance``. The floor is not always the best-supported
-    horizontal plane (a table top seen from close by can hold more pixels), but it is the *lowest*
-    one: among the hypotheses with at least a quarter of the best support (and ``min_fraction`` of
-    the points) the lowest gives the level, the best-supported hypothesis at that level the plane,
-    which is then refitted to its inliers by least squares."""
+    horizontal plane (a table top seen from close by can hold more pixels), but it is the one with
+    nothing under it: among the hypotheses with at least a quarter of the best support (and
+    ``min_fraction`` of the points) the one with the fewest points more than ``distance`` below it
+    gives the level, the best-supported hypothesis at that level the plane, which is then refitted
+    to its inliers by least squares."""
     n_pts = len(points)
     if n_pts < 20:
         return None
@@ -127,14 +130,19 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
     c = (nrm * tri[:, 0]).sum(axis=1)
     dist = P @ nrm.T  # (N, hypotheses); in place below: the temporaries were most of the fit's time
     dist -= c
+    below = np.count_nonzero(dist > distance, axis=0)  # points under the plane
     np.abs(dist, out=dist)
     support = np.count_nonzero(dist < distance, axis=0)
     good = (support >= 0.25 * support.max()) & (support >= min_fraction * n_pts)
     if not good.any():
         return None
-    k = np.flatnonzero(good)[np.argmax(c[good])]  # the lowest well-supported plane
-    # That hypothesis may be tilted a little (lowest by its far end); the best-supported one of
-    # nearly the same plane is the floor itself.
+    # The supporting plane has (next to) nothing under it: fewest points below, then best support.
+    # ("Lowest at the camera" picked planes tilted down towards the camera through the far floor
+    # and the foot of a wall, with the far floor under them.)
+    idx = np.flatnonzero(good)
+    k = idx[np.lexsort((-support[idx], below[idx]))[0]]
+    # That hypothesis may lie a little above the floor or be tilted (noisy floor points then fall
+    # under it less often); the best-supported one of nearly the same plane is the floor itself.
     same = good & (np.abs(c - c[k]) < 3 * distance) & (nrm @ nrm[k] > np.cos(np.radians(10.0)))
     k = np.flatnonzero(same)[np.argmax(support[same])]
     n, off = nrm[k], c[k]
@@ -235,6 +243,8 @@ class Segmenter:
         self.cfg = cfg
         self.dropped: list[tuple[Detection, str]] = []  # the last call's dropped detections, with why
         self.ground: tuple[np.ndarray, float] | None = None  # the last call's supporting plane
+        self.walls = np.zeros((0, 4))  # the last call's walls (rows n, c; camera frame)
+        self._wall_tracker = WallTracker(confirm=2)
         self._floor_world: tuple[np.ndarray, float] | None = None  # the floor so far, map frame
         self._refused: tuple[np.ndarray, int] | None = None  # last fit refused for its tilt, how many in a row
         self._max_extent = _max_extent_by_id()
@@ -247,8 +257,9 @@ class Segmenter:
         self.dropped = []
         out = []
         self.ground = self.ground_plane(frame) if dets else None
+        self.walls = self.wall_planes(frame) if dets else np.zeros((0, 4))
         for det in dets:
-            seg = self.segment_one(frame, det, self.ground, to_floor=False)
+            seg = self.segment_one(frame, det, self.ground, to_floor=False, walls=self.walls)
             if isinstance(seg, str):
                 self.dropped.append((det, seg))
             else:
@@ -293,6 +304,40 @@ class Segmenter:
                 kept.append((i, vox if vox is not None else voxels(segs[i])))
         return [s for s, k in zip(segs, keep) if k]
 
+    def _samples(self, frame: Frame) -> np.ndarray | None:
+        """Camera-frame points of a sparse grid (~2,500) of the depth image within max_range, for the
+        floor and wall fits (None when fewer than 20)."""
+        depth = frame.depth
+        h, w = depth.shape[:2]
+        step = max(1, int(np.sqrt(h * w / 2500.0)))
+        vv, uu = np.mgrid[step // 2:h:step, step // 2:w:step]
+        z = depth[vv, uu].astype(np.float64)
+        ok = np.isfinite(z) & (z > 0) & (z <= self.cfg.max_range)
+        if ok.sum() < 20:
+            return None
+        intr = frame.intrinsics
+        z, uu, vv = z[ok], uu[ok], vv[ok]
+        return np.stack([(uu - intr.cx) / intr.fx * z, (vv - intr.cy) / intr.fy * z, z], axis=1)
+
+    def wall_planes(self, frame: Frame) -> np.ndarray:
+        """The walls (``walls.fit_walls`` on this frame's samples, kept by a ``WallTracker`` in the
+        map frame) as (K, 4) rows (n, c), camera frame; none without a floor (it gives the vertical)
+        or with ``wall_removal`` off."""
+        cfg = self.cfg
+        if not cfg.wall_removal or self.ground is None:
+            return np.zeros((0, 4))
+        # With a pose the tracker keeps the walls, so a fit every third frame is enough (~1.3 ms each)
+        posed = frame.world_from_camera is not None and bool(np.all(np.isfinite(frame.world_from_camera)))
+        pts = self._samples(frame) if not posed or frame.index % 3 == 0 else None
+        fits = []
+        if pts is not None:
+            n, off = self.ground
+            hgt = off - pts @ n
+            up = hgt > cfg.ground_distance
+            fits = fit_walls(pts[up], n, hgt[up], cfg.wall_distance, cfg.wall_min_fraction, cfg.wall_min_width,
+                             cfg.wall_min_height, seed=int(frame.index) & 0xFFFF)
+        return self._wall_tracker.update(fits, frame.world_from_camera, pts)
+
     def ground_plane(self, frame: Frame) -> tuple[np.ndarray, float] | None:
         """The frame's supporting plane (camera frame, see ``fit_ground_plane``) or None.
 
@@ -319,17 +364,9 @@ class Segmenter:
             if not np.all(np.isfinite(down)) or np.linalg.norm(down) < 0.5:
                 down = np.array([0.0, 1.0, 0.0])
             down /= np.linalg.norm(down)
-        depth = frame.depth
-        h, w = depth.shape[:2]
-        step = max(1, int(np.sqrt(h * w / 2500.0)))  # ~2,500 samples whatever the resolution
-        vv, uu = np.mgrid[step // 2:h:step, step // 2:w:step]
-        z = depth[vv, uu].astype(np.float64)
-        ok = np.isfinite(z) & (z > 0) & (z <= cfg.max_range)
-        if ok.sum() < 20:
+        pts = self._samples(frame)
+        if pts is None:
             return None
-        intr = frame.intrinsics
-        z, uu, vv = z[ok], uu[ok], vv[ok]
-        pts = np.stack([(uu - intr.cx) / intr.fx * z, (vv - intr.cy) / intr.fy * z, z], axis=1)
         plane = fit_ground_plane(pts, down, cfg.ground_max_tilt, cfg.ground_distance, cfg.ground_min_fraction,
                                  seed=int(frame.index) & 0xFFFF)
         return self._track_floor(plane, frame.world_from_camera)
@@ -380,10 +417,11 @@ class Segmenter:
         return n_c, float(known[1] - known[0] @ t)
 
     def segment_one(self, frame: Frame, det: Detection, ground: tuple[np.ndarray, float] | None = None,
-                    to_floor: bool = True) -> Segment | str:
+                    to_floor: bool = True, walls: np.ndarray | None = None) -> Segment | str:
         """The segment of one detection, or a string saying why there is none. ``ground`` (from
         ``ground_plane``): points within ``ground_distance`` of that plane, or below it, are
-        removed before clustering.
+        removed before clustering; so are those within ``wall_distance`` of a wall of ``walls``
+        (from ``wall_planes``).
 
         Not in the paper, the context ring: the box is grown by ``context_margin`` on every side and
         the ring's points are backprojected too (see ``_pick`` for how they count). A detector's box
@@ -410,7 +448,8 @@ class Segmenter:
         cols, inside, n_far, n_valid = kernels.box_cloud(
             frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), pixel_bounds(outer, w, h),
             stride, float(r), pixel_bounds(box, w, h), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
-            0.0 if ground is None else float(ground[1]) - cfg.ground_distance)
+            0.0 if ground is None else float(ground[1]) - cfg.ground_distance,
+            np.zeros((0, 4)) if walls is None else walls, float(cfg.wall_distance))
         if n_far > cfg.far_fraction * n_valid:
             # A detected object fills most of its box: when most of the box's depth is beyond
             # the range, so is the object, and the nearer points are something in front of it

@@ -379,6 +379,20 @@ def test_object_in_an_unsegmented_detection_box_is_not_missed():
         assert m2.get(m2.objects()[0].id).misses == 1
 
 
+def test_dynamic_object_in_an_unsegmented_box_is_predicted_out():
+    # a person walking off beyond the range stays in its (unsegmented) box: its map object is not
+    # missed there, but it must not freeze in place either (office seed 4 had one for 9 s)
+    m = ObjectMap(cfg())
+    for i in range(10):
+        m.update([seg((0, 0, 3), (0.5, 1.7, 0.4), cls=PERSON, dynamic=True)], frame(i, i / 15))
+    box = Detection(np.array([0.0, 0.0, 160.0, 120.0]), 0.8, PERSON, "sim", dynamic=True)
+    deleted, i = [], 10
+    while not deleted and i < 100:
+        objs, deleted = m.update([], frame(i, i / 15, depth=3.0), unsegmented=[box])
+        i += 1
+    assert deleted and deleted[0].object.dynamic and (i - 10) / 15 < 2.0
+
+
 def test_a_detection_does_not_join_a_neighbour_it_does_not_overlap():
     # two chairs 0.8 m apart (inside the paper's 1 m association distance); only B is detected
     a, b = (0.0, 0.0, 3.0), (0.8, 0.0, 3.0)

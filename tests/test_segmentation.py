@@ -10,7 +10,7 @@ from scipy.spatial.distance import cdist
 
 from semmap_core.config import SegmentationConfig
 from semmap_core.frame import Detection, Frame, Intrinsics
-from semmap_core.geometry import backproject, project
+from semmap_core.geometry import backproject, project, transform_points
 from semmap_core.segmentation import Segmenter, euclidean_clusters, voxel_downsample
 from semmap_core.sources.sevenscenes import SevenScenesSource
 
@@ -559,3 +559,68 @@ def test_a_tilted_first_floor_is_replaced_by_consistent_fits():
     for k in range(10):
         n, c = seg._track_floor(plane(down_w, 0.75), T)
         assert c == pytest.approx(1.2, abs=1e-6)
+
+
+# ---- walls ---------------------------------------------------------------------------------------
+def test_fit_walls_finds_the_wall_and_not_a_front_with_the_wall_behind_it():
+    from semmap_core.walls import fit_walls
+    rng = np.random.default_rng(3)
+    down = np.array([0.0, 1.0, 0.0])  # camera frame, the floor 1.2 m below the camera
+    wall = np.column_stack([rng.uniform(-2.5, 2.5, 1500), rng.uniform(-1.0, 1.15, 1500), np.full(1500, 4.0)])
+    # a 3 m wide, 1.2 m tall stack of boxes 1.5 m in front of the wall: the wall shows above it
+    stack = np.column_stack([rng.uniform(-1.5, 1.5, 900), rng.uniform(0.0, 1.15, 900), np.full(900, 2.5)])
+    wall = wall[~((np.abs(wall[:, 0]) < 1.5 * 4.0 / 2.5) & (wall[:, 1] > 0.0))]  # hidden by the stack
+    pts = np.vstack([wall, stack]) + rng.normal(0, 0.005, (len(wall) + len(stack), 3))
+    heights = 1.2 - pts[:, 1]
+    walls = fit_walls(pts, down, heights, 0.04, 0.08, 1.5, 1.0, seed=1)
+    assert len(walls) == 1
+    n, c = walls[0]
+    assert n @ np.array([0, 0, 1.0]) > 0.999 and c == pytest.approx(4.0, abs=0.01)  # normal away from the camera
+    # the stack's front alone (nothing seen behind it) would pass for a wall: the test behind it decides
+    assert len(fit_walls(stack, down, 1.2 - stack[:, 1], 0.04, 0.08, 1.5, 1.0, seed=1)) == 1
+
+
+def test_furniture_against_a_wall_is_segmented_without_the_wall():
+    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
+    fridge = ((3.3, -0.35, 0.0), (3.97, 0.35, 1.8))  # 3 cm from the wall: single linkage joins them
+    T = _pose(1.2, 20.0)
+    T[1, 3] = 1.5  # off to one side, so the fridge's side face is seen down to the wall
+    det_box = None
+    ends = {}
+    for removal in (False, True):
+        seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=removal))
+        for index in (0, 3):  # a wall is used once seen in two fits (every third frame with a pose)
+            frame, which = _scene_frame(T, [FLOOR, wall, fridge], index)
+            b = _box_of(which, 2)
+            det_box = [b[0] - 15, b[1] - 15, b[2] + 15, b[3] + 15]  # a detector's box, a little loose
+            s, = seg.segment(frame, [Detection(box=np.array(det_box), score=0.9, class_id=72, source="t")])
+        pts_w = transform_points(T, s.points)
+        ends[removal] = (pts_w[:, 0].max(), len(seg.walls))
+        print(removal, ends[removal], s.box_max)
+    assert ends[False][1] == 0 and ends[False][0] > 4.0  # the wall's slab in the fridge's segment
+    assert ends[True][1] == 1 and ends[True][0] < 3.99  # gone with the wall removed
+
+
+def test_wall_tracker_keeps_walls_and_refutes_faces_the_camera_gets_behind():
+    from semmap_core.walls import WallTracker
+    wall = (np.array([0.0, 0.0, 1.0]), 4.0)  # camera frame: the plane z = 4 ahead
+    T = np.eye(4)
+    tr = WallTracker(confirm=2)
+    assert len(tr.update([wall], T)) == 0  # one fit: not yet a wall
+    rows = tr.update([wall], T)
+    np.testing.assert_allclose(rows, [[0.0, 0.0, 1.0, 4.0]], atol=1e-9)
+    T2 = np.eye(4)
+    T2[:3, 3] = [0.0, 0.0, 1.5]  # 1.5 m nearer: the same wall, 2.5 m ahead, without a fit
+    np.testing.assert_allclose(tr.update([], T2), [[0.0, 0.0, 1.0, 2.5]], atol=1e-9)
+    # a frame showing points 1 m behind the plane: it was the front of something, not a wall
+    behind = np.column_stack([np.zeros(50), np.zeros(50), np.full(50, 3.5)])  # z = 5 in the map
+    assert len(tr.update([], T2, behind)) == 0 and tr.walls[0][3]
+    assert len(tr.update([wall], T)) == 0  # and it stays refuted
+    # the camera passing behind a plane refutes it too
+    tr2 = WallTracker(confirm=2)
+    tr2.update([wall], T), tr2.update([wall], T)
+    T3 = np.eye(4)
+    T3[:3, 3] = [0.0, 0.0, 4.5]
+    assert len(tr2.update([], T3)) == 0
+    # without a pose, only the frame's own fits
+    np.testing.assert_allclose(WallTracker().update([wall], None), [[0.0, 0.0, 1.0, 4.0]])
