@@ -371,6 +371,11 @@ class AssociationConfig(Section):
                                         "(900 frames) the mean position error fell 0.154 -> 0.132 m but the mean "
                                         "precision 0.927 -> 0.869 (segments shifted off their object start new ones)",
                                   ge=-1.0, le=5.0, unit="m", step=0.05)
+    missed_overlap_margin: float = param(0.1, "By class (step 2), a static object missed in its last expected "
+                                              "view(s) associates only with a detection whose 3D box overlaps its "
+                                              "own or comes this close (-1 = off; not in the paper: a removed chair "
+                                              "lives on through its neighbour's detections)",
+                                         ge=-1.0, le=5.0, unit="m", step=0.05)
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)
     box_rule: Literal["evidence", "mean"] = Field(

@@ -36,9 +36,10 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
     its point lies within the ``max_range`` ball (float32 squared norm, as before) and, when
     ``ground`` is not all zero, above the plane: ground . p < ground_off, and outside the slab
     |n . p - c| < wall_dist of each wall, a row (n, c) of ``walls`` (K, 4).
-    Returns ``(cols (3, N) float32, inside (N,) bool, n_far, n_valid)``: ``inside`` marks the
-    points of the box itself; n_far / n_valid count the box's pixels (grid from the box's own
-    corner) with z > max_range and z > 0, for the "object beyond the range" test.
+    Returns ``(cols (3, N) float32, inside (N,) bool, n_far, n_valid, n_wall)``: ``inside`` marks
+    the points of the box itself; n_far / n_valid count the box's pixels (grid from the box's own
+    corner) with z > max_range and z > 0, for the "object beyond the range" test; n_wall counts
+    the points of the box itself removed as a wall's.
     """
     x0, y0, x1, y1 = outer[0], outer[1], outer[2], outer[3]
     bx0, by0, bx1, by1 = box[0], box[1], box[2], box[3]
@@ -52,6 +53,7 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
     r2 = np.float32(max_range * max_range)
     use_ground = ground[0] != 0.0 or ground[1] != 0.0 or ground[2] != 0.0
     n = 0
+    n_wall = 0
     for v in range(y0, y1, stride):
         for u in range(x0, x1, stride):
             z = depth[v, u]
@@ -68,6 +70,8 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
                     on_wall = True
                     break
             if on_wall:
+                if bx0 <= u < bx1 and by0 <= v < by1:
+                    n_wall += 1
                 continue
             cols[0, n] = x
             cols[1, n] = y
@@ -83,7 +87,7 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
                 n_valid += 1
                 if z > r:
                     n_far += 1
-    return np.ascontiguousarray(cols[:, :n]), inside[:n].copy(), n_far, n_valid
+    return np.ascontiguousarray(cols[:, :n]), inside[:n].copy(), n_far, n_valid, n_wall
 
 
 @nb.njit(**_JIT)
@@ -645,7 +649,7 @@ def warm_up() -> float:
     t0 = time.perf_counter()
     depth = np.ones((4, 4), dtype=np.float32)
     px = np.array([0, 0, 4, 4], dtype=np.int64)
-    cols, _, _, _ = box_cloud(depth, 1.0, 1.0, 2.0, 2.0, px, 1, 5.0, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, _, _, _ = box_cloud(depth, 1.0, 1.0, 2.0, 2.0, px, 1, 5.0, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
     window_mean(depth, 1.0, 1.0, 2.0, 2.0, px, 5.0)
     keys = pcl_voxel_keys(cols, 0.05)
     cent, counts, _ = voxels_of_keys(keys, cols)

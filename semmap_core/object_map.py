@@ -329,8 +329,9 @@ class ObjectMap:
                 touched.add(oid)
         # Unexpected dynamic objects: predict the filter forward (the paper's "it should also
         # disappear in the map"); unexpected static objects are left untouched. So are dynamic
-        # objects spared a miss by an unsegmented box: a person walking off beyond the range
-        # stays inside its (unsegmented) box, and its map object must not freeze there.
+        # objects spared a miss by an unsegmented box: a mover's map object must not freeze
+        # there (office seed 4 had a person's for 9 s). Sparing them 1 s longer, so that a
+        # person unsegmented for a moment keeps its id, made that person a ghost for over 2 s.
         for oid in self._dynamic:
             o = self._objects[oid]
             if not o.associated and (not o.expected or oid in seen_2d):
@@ -681,6 +682,14 @@ class ObjectMap:
                 static = np.array([not o.dynamic for o in objs])
                 apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + a.overlap_margin, axis=1)
                 good &= ~(static & apart)
+            if a.missed_overlap_margin >= 0 and not d.detection.dynamic:
+                # Not in the paper: a static object just missed where it stands (misses since its
+                # last association) is not found again by a detection beside it: a removed chair
+                # otherwise lives on through its neighbour's detections, 0.7 m away.
+                missed = np.array([not o.dynamic and o.misses > 0 for o in objs])
+                if missed.any():
+                    apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + a.missed_overlap_margin, axis=1)
+                    good &= ~(missed & apart)
             for k in np.nonzero(good)[0]:
                 o = objs[k]
                 if self._compatible(o, d.detection):

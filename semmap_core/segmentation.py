@@ -177,6 +177,9 @@ MAX_EXTENT: dict[str, float] = {
 }
 
 
+# A box whose points are more than this fraction wall points keeps them (an object on the wall).
+_ON_WALL = 0.9
+
 # Largest angle between a frame's floor fit and the floor known so far (map frame) for the fit to be used.
 _FLOOR_TURN_DEG = 3.0  # 6 gave office seeds 1-5 a mean position error of 0.144 m, 3 gives 0.126 m
 _FLOOR_RESET = 5  # consistent fits refused for their tilt that replace the known floor
@@ -321,11 +324,14 @@ class Segmenter:
 
     def wall_planes(self, frame: Frame) -> np.ndarray:
         """The walls (``walls.fit_walls`` on this frame's samples, kept by a ``WallTracker`` in the
-        map frame) as (K, 4) rows (n, c), camera frame; none without a floor (it gives the vertical)
-        or with ``wall_removal`` off."""
+        map frame) as (K, 4) rows (n, c), camera frame; none with ``wall_removal`` off. New walls
+        need this frame's floor (it gives the vertical; ``ground_removal``); known walls are
+        returned without one."""
         cfg = self.cfg
-        if not cfg.wall_removal or self.ground is None:
+        if not cfg.wall_removal:
             return np.zeros((0, 4))
+        if self.ground is None:  # no vertical to fit new walls by; the known ones still stand
+            return self._wall_tracker.update([], frame.world_from_camera)
         # With a pose the tracker keeps the walls, so a fit every third frame is enough (~1.3 ms each)
         posed = frame.world_from_camera is not None and bool(np.all(np.isfinite(frame.world_from_camera)))
         pts = self._samples(frame) if not posed or frame.index % 3 == 0 else None
@@ -445,11 +451,16 @@ class Segmenter:
         # centres, which the grid keeps; at 0.05 m voxels every voxel a box sees still gets points.
         area = max(1.0, (outer[2] - outer[0]) * (outer[3] - outer[1]))
         stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
-        cols, inside, n_far, n_valid = kernels.box_cloud(
-            frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), pixel_bounds(outer, w, h),
-            stride, float(r), pixel_bounds(box, w, h), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
-            0.0 if ground is None else float(ground[1]) - cfg.ground_distance,
-            np.zeros((0, 4)) if walls is None else walls, float(cfg.wall_distance))
+        walls = np.zeros((0, 4)) if walls is None else np.ascontiguousarray(walls, dtype=np.float64).reshape(-1, 4)
+        args = (frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), pixel_bounds(outer, w, h),
+                stride, float(r), pixel_bounds(box, w, h),
+                np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
+                0.0 if ground is None else float(ground[1]) - cfg.ground_distance)
+        cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(*args, walls, float(cfg.wall_distance))
+        if n_wall > _ON_WALL * (n_wall + np.count_nonzero(inside)):
+            # Nearly all of the box is wall: the object hangs on it (a clock, a picture), and
+            # without the wall's slab it has no points at all. Keep the wall here.
+            cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(*args, np.zeros((0, 4)), 0.0)
         if n_far > cfg.far_fraction * n_valid:
             # A detected object fills most of its box: when most of the box's depth is beyond
             # the range, so is the object, and the nearer points are something in front of it
@@ -457,7 +468,7 @@ class Segmenter:
             return f"the object is beyond max_range ({r} m): most of the box's depth is"
         if not inside.any():
             return (f"no valid depth within max_range ({r} m) in the box" if ground is None
-                    else "only supporting-plane points (or none within max_range) in the box")
+                    else "only floor or wall points (or none within max_range) in the box")
         center3d = self._box_center(frame, box)
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"

@@ -126,20 +126,27 @@ class WallTracker:
         cos_same = np.cos(np.radians(self._SAME_DEG))
         for n, c in fits:
             n_w = R @ n
-            c_w = float(c + n_w @ t)
+            on = R @ (n * c) + t  # the fit's point nearest the camera, map frame
             for w in self.walls:
                 s = 1.0 if n_w @ w[0] > 0 else -1.0
-                if s * (n_w @ w[0]) > cos_same and abs(s * c_w - w[1]) < self._SAME_OFFSET:
+                # by the distance of that point from the known plane (offsets from the map's origin
+                # differ by the distance along the wall times the angle between the fits)
+                if s * (n_w @ w[0]) > cos_same and abs(w[0] @ on - w[1]) < self._SAME_OFFSET:
                     if s < 0:
                         w[3] = True  # seen from its other side
                     m = 0.9 * w[0] + 0.1 * s * n_w
                     m /= np.linalg.norm(m)
-                    on = R @ (n * c) + t  # the fit's point nearest the camera
                     w[0], w[1], w[2] = m, float(m @ on), w[2] + 1
                     break
             else:
-                if len(self.walls) < self.max_walls:
-                    self.walls.append([n_w, c_w, 1, False])
+                if len(self.walls) >= self.max_walls:
+                    # full: the oldest plane seen only once makes room (refuted ones stay, so that
+                    # they are not learnt again)
+                    once = [i for i, w in enumerate(self.walls) if w[2] == 1 and not w[3]]
+                    if not once:
+                        continue
+                    del self.walls[once[0]]
+                self.walls.append([n_w, float(n_w @ on), 1, False])
         return _rows([(R.T @ w[0], float(w[1] - w[0] @ t)) for w in self.walls if w[2] >= self.confirm and not w[3]])
 
 

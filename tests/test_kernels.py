@@ -53,18 +53,21 @@ def test_box_cloud_equals_backprojection():
     n, off = np.array([0.0, 0.6, 0.8]), 2.0
     walls = np.array([[0.8, 0.0, 0.6, 2.5], [0.0, 0.0, 1.0, 4.0]])  # two slabs, 0.1 m half-width
     for stride in (1, 3):
-        cols, inside, n_far, n_valid = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
+        cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
                                                          r, box, n, off, walls, 0.1)
         pts, pix = backproject(depth, INTR, outer.astype(float), max_range=r, stride=stride)
         on_wall = (np.abs(pts @ walls[:, :3].T - walls[:, 3]) < 0.1).any(axis=1)
         assert on_wall.sum() > 0.03 * len(pts)  # the slabs do remove points
         keep = ((pts * pts).sum(axis=1) <= r * r) & (pts @ n < off) & ~on_wall
+        u, v = pix % 640, pix // 640
+        in_box = (u >= 120) & (u < 380) & (v >= 100) & (v < 280)
+        assert n_wall == (((pts * pts).sum(axis=1) <= r * r) & (pts @ n < off) & on_wall & in_box).sum()
         np.testing.assert_array_equal(cols.T, pts[keep])
         u, v = pix[keep] % 640, pix[keep] // 640
         np.testing.assert_array_equal(inside, (u >= 120) & (u < 380) & (v >= 100) & (v < 280))
         sub = depth[100:280:stride, 120:380:stride]
         assert (n_far, n_valid) == (np.count_nonzero(sub > r), np.count_nonzero(sub > 0))
-    cols, _, _, _ = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, _, _, _ = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
     pts = backproject(depth, INTR, outer.astype(float), max_range=r)[0]
     assert cols.shape[1] == np.count_nonzero((pts * pts).sum(axis=1) <= r * r)  # no plane: only the radius
 
@@ -103,7 +106,7 @@ def test_range_limit_is_float32_as_before():
     depth = np.zeros((5, 5), dtype=np.float32)
     depth[2, 2] = 3.4  # on the optical axis: x = y = 0
     px = np.array([0, 0, 5, 5])
-    cols, _, n_far, n_valid = kernels.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, n_far, n_valid, _ = kernels.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
     z = depth[2:3, 2]
     assert (n_far, n_valid) == (np.count_nonzero(z > 3.4), 1) == (0, 1)
     assert cols.shape[1] == np.count_nonzero(z * z <= 3.4 * 3.4)

@@ -393,6 +393,21 @@ def test_dynamic_object_in_an_unsegmented_box_is_predicted_out():
     assert deleted and deleted[0].object.dynamic and (i - 10) / 15 < 2.0
 
 
+def test_a_missed_object_is_not_found_again_by_a_detection_beside_it():
+    # a removed chair, missed at its empty place, must not live on through its neighbour's
+    # detection 0.75 m away (the paper's rule, margin -1, lets it)
+    for margin, joins in ((0.1, False), (-1.0, True)):
+        m = ObjectMap(cfg(association__missed_overlap_margin=margin))
+        for i in range(5):
+            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
+        oid = m.objects()[0].id
+        m.update([], frame(5, 5 / 15, depth=4.0))  # the empty place shows the wall behind: a miss
+        assert m.get(oid).misses == 1
+        m.update([seg((0.75, 0, 3), (0.5, 0.5, 0.5))], frame(6, 6 / 15, depth=4.0))
+        assert (m.get(oid).misses == 0) == joins, margin
+        assert len(m._objects) == (1 if joins else 2)
+
+
 def test_a_detection_does_not_join_a_neighbour_it_does_not_overlap():
     # two chairs 0.8 m apart (inside the paper's 1 m association distance); only B is detected
     a, b = (0.0, 0.0, 3.0), (0.8, 0.0, 3.0)

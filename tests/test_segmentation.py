@@ -624,3 +624,28 @@ def test_wall_tracker_keeps_walls_and_refutes_faces_the_camera_gets_behind():
     assert len(tr2.update([], T3)) == 0
     # without a pose, only the frame's own fits
     np.testing.assert_allclose(WallTracker().update([wall], None), [[0.0, 0.0, 1.0, 4.0]])
+
+
+def test_wall_tracker_matches_fits_far_from_the_origin_and_makes_room_when_full():
+    from semmap_core.walls import WallTracker
+    tr = WallTracker(confirm=2, max_walls=3)
+    T = np.eye(4)
+    T[:3, 3] = [20.0, 0.0, 0.0]  # 20 m from the map's origin
+    for deg in (-2.0, 2.0, 0.0):  # one wall 4 m ahead, fitted 2 degrees off either way
+        a = np.radians(deg)
+        tr.update([(np.array([np.sin(a), 0.0, np.cos(a)]), 4.0)], T)
+    assert len(tr.walls) == 1 and tr.walls[0][2] == 3
+    for k in range(5):  # planes seen once each: the oldest one-hit plane makes room
+        tr.update([(np.array([1.0, 0.0, 0.0]), 1.0 + k)], T)
+    assert len(tr.walls) == 3 and tr.walls[0][2] == 3 and tr.walls[-1][1] == pytest.approx(25.0)
+
+
+def test_an_object_on_a_wall_keeps_the_wall_points():
+    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
+    clock = ((3.965, -0.16, 1.5), (4.0, 0.16, 1.82))  # 3.5 cm deep, inside the wall's slab
+    T = _pose(1.6, 10.0)
+    seg = Segmenter(SegmentationConfig(ground_axis="+z"))
+    for index in (0, 3):
+        frame, which = _scene_frame(T, [FLOOR, wall, clock], index)
+        out = seg.segment(frame, [Detection(box=np.array(_box_of(which, 2)), score=0.9, class_id=74, source="t")])
+    assert len(seg.walls) == 1 and len(out) == 1  # the wall is known and the clock still segmented
