@@ -405,11 +405,8 @@ class PersistenceConfig(Section):
         "exponential", description="Survival prior: exponential (paper) or log-uniform general purpose")
     p_false_alarm: float = param(0.3, "P_F: probability of a detection when the object is absent (paper 0.3)",
                                  ge=0.0, le=1.0, step=0.01)
-    p_miss: float = param(0.4, "P_M: probability of missing a present object that is expected (paper 0.6). 0.4: a "
-                               "removed object is gone after 17 expected misses at 30 Hz instead of 52 (office seeds 1-10: "
-                               "objects left 3 s after their place was seen 2 -> 0; objects deleted in view and "
-                               "mapped again 2 -> 16; precision, recall, position error as with 0.6)",
-                          ge=0.0, le=1.0, step=0.01)
+    p_miss: float = param(0.6, "P_M: probability of missing a present object (paper 0.6)", ge=0.0, le=1.0,
+                          step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
