@@ -673,23 +673,19 @@ class ObjectMap:
             dist = np.linalg.norm(P - d.position, axis=1)
             iou = _iou_sizes(S, d.size)
             good = (dist < md) & (iou > a.min_iou)
-            if a.overlap_margin >= 0 and not d.detection.dynamic:
+            if not d.detection.dynamic:
                 # Not in the paper: within max_distance (1 m) a chair whose detection was missed
                 # takes its neighbour's, and its box grows over both; an object and a detection
-                # of it overlap in space. (Not applied to step 1: SORT's id is better evidence
-                # than a segment that jumped; gating it too split objects, precision 0.88 -> 0.81
-                # on sim://office seed 3.)
-                static = np.array([not o.dynamic for o in objs])
-                apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + a.overlap_margin, axis=1)
-                good &= ~(static & apart)
-            if a.missed_overlap_margin >= 0 and not d.detection.dynamic:
-                # Not in the paper: a static object just missed where it stands (misses since its
-                # last association) is not found again by a detection beside it: a removed chair
-                # otherwise lives on through its neighbour's detections, 0.7 m away.
-                missed = np.array([not o.dynamic and o.misses > 0 for o in objs])
-                if missed.any():
-                    apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + a.missed_overlap_margin, axis=1)
-                    good &= ~(missed & apart)
+                # of it overlap in space. ``overlap_margin`` asks that of every static object,
+                # ``missed_overlap_margin`` of those missed since their last association (a
+                # removed chair otherwise lives on through its neighbour's detections, 0.7 m
+                # away). (Not applied to step 1: SORT's id is better evidence than a segment that
+                # jumped; gating it too split objects, precision 0.88 -> 0.81 on office seed 3.)
+                margin = np.array([self._overlap_margin(o) for o in objs])
+                need = margin >= 0
+                if need.any():
+                    apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + margin[:, None], axis=1)
+                    good &= ~(need & apart)
             for k in np.nonzero(good)[0]:
                 o = objs[k]
                 if self._compatible(o, d.detection):
@@ -701,6 +697,15 @@ class ObjectMap:
             pairs[i] = oid
             used.add(oid)
         return pairs
+
+    def _overlap_margin(self, o: MapObject) -> float:
+        """How close a static detection's box must come to ``o``'s box to associate by class (-1: no
+        such test): the smaller of the margins that apply to it."""
+        a = self.cfg.association
+        if o.dynamic:
+            return -1.0
+        apply = [m for m, on in ((a.overlap_margin, True), (a.missed_overlap_margin, o.misses > 0)) if on and m >= 0]
+        return min(apply) if apply else -1.0
 
     # ------------------------------------------------------------------ (4) update
     def _apply(self, o: MapObject, d: _Det, t: float) -> None:

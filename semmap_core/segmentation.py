@@ -259,8 +259,9 @@ class Segmenter:
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
         self.dropped = []
         out = []
-        self.ground = self.ground_plane(frame) if dets else None
-        self.walls = self.wall_planes(frame) if dets else np.zeros((0, 4))
+        pts = self._samples(frame) if dets else None  # one sparse grid for the floor and the walls
+        self.ground = self.ground_plane(frame, pts) if dets else None
+        self.walls = self.wall_planes(frame, pts) if dets else np.zeros((0, 4))
         for det in dets:
             seg = self.segment_one(frame, det, self.ground, to_floor=False, walls=self.walls)
             if isinstance(seg, str):
@@ -322,9 +323,10 @@ class Segmenter:
         z, uu, vv = z[ok], uu[ok], vv[ok]
         return np.stack([(uu - intr.cx) / intr.fx * z, (vv - intr.cy) / intr.fy * z, z], axis=1)
 
-    def wall_planes(self, frame: Frame) -> np.ndarray:
+    def wall_planes(self, frame: Frame, samples: np.ndarray | None = None) -> np.ndarray:
         """The walls (``walls.fit_walls`` on this frame's samples, kept by a ``WallTracker`` in the
-        map frame) as (K, 4) rows (n, c), camera frame; none with ``wall_removal`` off. New walls
+        map frame) as (K, 4) rows (n, c), camera frame (``samples``: this frame's ``_samples``,
+        computed here when not given); none with ``wall_removal`` off. New walls
         need this frame's floor (it gives the vertical; ``ground_removal``); known walls are
         returned without one."""
         cfg = self.cfg
@@ -334,7 +336,9 @@ class Segmenter:
             return self._wall_tracker.update([], frame.world_from_camera)
         # With a pose the tracker keeps the walls, so a fit every third frame is enough (~1.3 ms each)
         posed = frame.world_from_camera is not None and bool(np.all(np.isfinite(frame.world_from_camera)))
-        pts = self._samples(frame) if not posed or frame.index % 3 == 0 else None
+        pts = None
+        if not posed or frame.index % 3 == 0:
+            pts = samples if samples is not None else self._samples(frame)
         fits = []
         if pts is not None:
             n, off = self.ground
@@ -344,8 +348,9 @@ class Segmenter:
                              cfg.wall_min_height, seed=int(frame.index) & 0xFFFF)
         return self._wall_tracker.update(fits, frame.world_from_camera, pts)
 
-    def ground_plane(self, frame: Frame) -> tuple[np.ndarray, float] | None:
-        """The frame's supporting plane (camera frame, see ``fit_ground_plane``) or None.
+    def ground_plane(self, frame: Frame, samples: np.ndarray | None = None) -> tuple[np.ndarray, float] | None:
+        """The frame's supporting plane (camera frame, see ``fit_ground_plane``) or None
+        (``samples``: this frame's ``_samples``, computed here when not given).
 
         Why (not in the paper): a box around a table, chair or plant holds floor pixels, and at the
         paper's 0.1 m tolerance the floor links to the legs into one large cluster that wins eq. 1
@@ -370,7 +375,7 @@ class Segmenter:
             if not np.all(np.isfinite(down)) or np.linalg.norm(down) < 0.5:
                 down = np.array([0.0, 1.0, 0.0])
             down /= np.linalg.norm(down)
-        pts = self._samples(frame)
+        pts = samples if samples is not None else self._samples(frame)
         if pts is None:
             return None
         plane = fit_ground_plane(pts, down, cfg.ground_max_tilt, cfg.ground_distance, cfg.ground_min_fraction,

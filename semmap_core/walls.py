@@ -58,7 +58,7 @@ def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distanc
         if support[k] < min_fraction * n_all:
             break
         n, off = nrm[k], float(c[k])
-        for _ in range(2):  # refit: the least-variance horizontal direction of the inliers
+        for _ in range(2):  # refit: the normal across the inliers' main horizontal direction
             inl = P[np.abs(P @ n - off) < distance]
             flat = inl - (inl @ down)[:, None] * down[None, :]
             mu = flat.mean(axis=0)
@@ -68,13 +68,12 @@ def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distanc
             off = float(n @ mu)
         if off < 0:
             n, off = -n, -off
-        on = np.abs(P @ n - off) < distance
-        along = np.cross(n, down)
-        t = P[on] @ along
-        t_lo, t_hi = np.percentile(t, [2, 98]) if len(t) else (0.0, 0.0)
+        dist = P @ n - off
+        on = np.abs(dist) < distance
+        ta = P @ np.cross(n, down)  # position along the wall
+        t_lo, t_hi = np.percentile(ta[on], [2, 98]) if on.any() else (0.0, 0.0)
         h_lo, h_hi = np.percentile(H[on], [2, 98]) if on.any() else (0.0, 0.0)
-        ta = P @ along
-        behind = np.count_nonzero((P @ n > off + 2 * distance) & (ta >= t_lo) & (ta <= t_hi))
+        behind = np.count_nonzero((dist > 2 * distance) & (ta >= t_lo) & (ta <= t_hi))
         is_wall = (on.sum() >= min_fraction * n_all and t_hi - t_lo >= min_width and h_hi - h_lo >= min_height
                    and behind < 0.1 * on.sum())
         if is_wall:
@@ -84,11 +83,11 @@ def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distanc
 
 
 class WallTracker:
-    """The walls seen so far, in the map frame: ``[n_w, c_w, hits, crossed]`` with n_w . p = c_w and
+    """The walls seen so far, in the map frame: ``[n_w, c_w, hits, refuted]`` with n_w . p = c_w and
     the camera's side n_w . p < c_w.
 
     A frame's wall joins a known one when their normals are within ``_SAME_DEG`` (either way round)
-    and their offsets within ``_SAME_OFFSET``; the normal is then a running mean and the offset the
+    and the fit's near point lies within ``_SAME_OFFSET`` of the known plane; the normal is then a running mean and the offset the
     newest fit's. Walls seen in at least ``confirm`` fits are returned for every frame, including
     frames that do not show them whole (a wall seen at a grazing angle is hard to fit, and its slab
     is as much in the way). A wall bounds the space the camera moves in and sees: a plane that the

@@ -585,7 +585,6 @@ def test_furniture_against_a_wall_is_segmented_without_the_wall():
     fridge = ((3.3, -0.35, 0.0), (3.97, 0.35, 1.8))  # 3 cm from the wall: single linkage joins them
     T = _pose(1.2, 20.0)
     T[1, 3] = 1.5  # off to one side, so the fridge's side face is seen down to the wall
-    det_box = None
     ends = {}
     for removal in (False, True):
         seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=removal))
@@ -596,7 +595,6 @@ def test_furniture_against_a_wall_is_segmented_without_the_wall():
             s, = seg.segment(frame, [Detection(box=np.array(det_box), score=0.9, class_id=72, source="t")])
         pts_w = transform_points(T, s.points)
         ends[removal] = (pts_w[:, 0].max(), len(seg.walls))
-        print(removal, ends[removal], s.box_max)
     assert ends[False][1] == 0 and ends[False][0] > 4.0  # the wall's slab in the fridge's segment
     assert ends[True][1] == 1 and ends[True][0] < 3.99  # gone with the wall removed
 
