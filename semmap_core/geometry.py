@@ -1,6 +1,8 @@
 """Geometry shared by every stage: back-projection, rigid transforms, projection, box overlaps."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .frame import Intrinsics
@@ -34,8 +36,11 @@ def backproject(depth: np.ndarray, intr: Intrinsics, box: np.ndarray | None = No
 def pixel_bounds(box: np.ndarray, w: int, h: int) -> np.ndarray:
     """Whole-pixel bounds (x0, y0, x1, y1) int64 of an xyxy box in a w x h image, rounded outwards
     and clipped: pixel (u, v) is inside when x0 <= u < x1 and y0 <= v < y1."""
-    b = np.asarray(box, dtype=float)
-    return np.clip(np.concatenate([np.floor(b[:2]), np.ceil(b[2:4])]), 0, [w, h, w, h]).astype(np.int64)
+    x0, y0, x1, y1 = (float(v) for v in box[:4])  # scalars: np.clip on 4 values cost ~13 us a call
+    if not all(map(math.isfinite, (x0, y0, x1, y1))):
+        return np.zeros(4, dtype=np.int64)  # no pixels
+    return np.array([min(max(math.floor(x0), 0), w), min(max(math.floor(y0), 0), h),
+                     min(max(math.ceil(x1), 0), w), min(max(math.ceil(y1), 0), h)], dtype=np.int64)
 
 
 _VOXEL_OFF = 1 << 20  # keys pack three 21-bit voxel indices: +-1,048,576 voxels (+-52 km at 5 cm)

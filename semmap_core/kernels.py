@@ -1,5 +1,6 @@
 """Compiled inner loops (numba, nopython, cached on disk next to this file): the segmentation's
-per-point and per-voxel work, the object evidence's count merge, the motion detector's warp.
+per-point and per-voxel work, the floor and wall fits' RANSAC scoring, the object evidence's count merge,
+the motion detector's warp.
 
 Why compiled: a detection's box holds ~10^4 depth points and a few hundred to a few thousand
 voxels. The numpy formulation needs some 60 array calls a box, and at these sizes their call
@@ -130,6 +131,30 @@ def window_mean(depth, fx, fy, cx, cy, window, max_range):
     for a in range(3):
         mean[a] /= k
     return 0, mean
+
+
+@nb.njit(**_JIT)
+def plane_counts(points, normals, offsets, distance):
+    """For each plane hypothesis (unit ``normals`` (H, 3), ``offsets`` (H,)) over float64 (N, 3)
+    ``points``: how many lie more than ``distance`` on the normal's side (n . p - c > distance)
+    and how many within it (|n . p - c| < distance). The RANSAC scoring of the floor and wall
+    fits without the (N, H) distance matrix."""
+    h = normals.shape[0]
+    below = np.zeros(h, dtype=np.int64)
+    support = np.zeros(h, dtype=np.int64)
+    for k in range(h):
+        nx, ny, nz, c = normals[k, 0], normals[k, 1], normals[k, 2], offsets[k]
+        b = 0
+        s = 0
+        for i in range(points.shape[0]):
+            d = points[i, 0] * nx + points[i, 1] * ny + points[i, 2] * nz - c
+            if d > distance:
+                b += 1
+            if abs(d) < distance:
+                s += 1
+        below[k] = b
+        support[k] = s
+    return below, support
 
 
 @nb.njit(**_JIT)
@@ -662,6 +687,7 @@ def warm_up() -> float:
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
+    plane_counts(pts, np.eye(3), np.zeros(3), 0.1)
     z = np.zeros((2, 3, 3), dtype=np.float32)
     f32 = np.float32(1.0)
     warp_block_model(np.eye(3).ravel(), z[0], z[0], f32, z, z, z, z, z, z, f32, f32, f32, f32, f32, f32)

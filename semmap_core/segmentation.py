@@ -128,11 +128,7 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
         return None
     nrm, tri = nrm[ok], tri[ok]
     c = (nrm * tri[:, 0]).sum(axis=1)
-    dist = P @ nrm.T  # (N, hypotheses); in place below: the temporaries were most of the fit's time
-    dist -= c
-    below = np.count_nonzero(dist > distance, axis=0)  # points under the plane
-    np.abs(dist, out=dist)
-    support = np.count_nonzero(dist < distance, axis=0)
+    below, support = kernels.plane_counts(P, np.ascontiguousarray(nrm), np.ascontiguousarray(c), float(distance))
     good = (support >= 0.25 * support.max()) & (support >= min_fraction * n_pts)
     if not good.any():
         return None
@@ -175,6 +171,15 @@ MAX_EXTENT: dict[str, float] = {
     "refrigerator": 2.3, "book": 0.5, "clock": 0.7, "vase": 0.8, "bottle": 0.5, "wine glass": 0.35,
     "cup": 0.3, "bowl": 0.5, "teddy bear": 1.2, "backpack": 0.8, "handbag": 0.7, "suitcase": 1.0,
 }
+
+
+# With a pose, the walls are fitted on every WALL_FIT_EVERY-th frame with detections.
+WALL_FIT_EVERY = 3
+
+
+def _posed(frame: Frame) -> bool:
+    T = frame.world_from_camera
+    return T is not None and bool(np.all(np.isfinite(T)))
 
 
 # A box whose points are more than this fraction wall points keeps them (an object on the wall).
@@ -250,6 +255,7 @@ class Segmenter:
         self._wall_tracker = WallTracker(confirm=2)
         self._floor_world: tuple[np.ndarray, float] | None = None  # the floor so far, map frame
         self._refused: tuple[np.ndarray, int] | None = None  # last fit refused for its tilt, how many in a row
+        self._calls = 0  # segment() calls with detections (walls are fitted on every WALL_FIT_EVERY-th)
         self._max_extent = _max_extent_by_id()
         from .classes import class_id
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}
@@ -259,9 +265,17 @@ class Segmenter:
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
         self.dropped = []
         out = []
-        pts = self._samples(frame) if dets else None  # one sparse grid for the floor and the walls
-        self.ground = self.ground_plane(frame, pts) if dets else None
-        self.walls = self.wall_planes(frame, pts) if dets else np.zeros((0, 4))
+        self.ground, self.walls = None, np.zeros((0, 4))
+        if dets:
+            pts = self._samples(frame)  # one sparse grid for the floor and the walls
+            self.ground = self.ground_plane(frame, pts)
+            # With a pose the walls are kept in the map frame, so a fit on every WALL_FIT_EVERY-th
+            # call is enough (~2 ms a fit). Counted in calls, not frame indices: a player that
+            # drops frames could otherwise hit only indices that are never fitted. (Fitting the
+            # floor that seldom too cost office seeds 1-10 precision 0.983 -> 0.975 and recall
+            # 0.973 -> 0.963.)
+            self.walls = self.wall_planes(frame, pts, self._calls % WALL_FIT_EVERY == 0)
+            self._calls += 1
         for det in dets:
             seg = self.segment_one(frame, det, self.ground, to_floor=False, walls=self.walls)
             if isinstance(seg, str):
@@ -295,9 +309,10 @@ class Segmenter:
 
         boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
         iou = iou_xyxy(boxes, boxes)
+        contested = np.flatnonzero(((iou > 0.0) & (iou <= 0.7)).any(axis=1))  # only these can have rivals
         kept: list[tuple[int, np.ndarray]] = []
         keep = np.ones(len(segs), dtype=bool)
-        for i in sorted(range(len(segs)), key=lambda i: -fit(segs[i])):
+        for i in sorted(contested, key=lambda i: -fit(segs[i])):
             rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= 0.7]  # other objects' boxes that overlap
             vox = voxels(segs[i]) if rivals else None
             if rivals and any(len(np.intersect1d(vox, kv, assume_unique=True)) > 0.5 * min(len(vox), len(kv))
@@ -323,21 +338,19 @@ class Segmenter:
         z, uu, vv = z[ok], uu[ok], vv[ok]
         return np.stack([(uu - intr.cx) / intr.fx * z, (vv - intr.cy) / intr.fy * z, z], axis=1)
 
-    def wall_planes(self, frame: Frame, samples: np.ndarray | None = None) -> np.ndarray:
+    def wall_planes(self, frame: Frame, samples: np.ndarray | None = None, fit: bool = True) -> np.ndarray:
         """The walls (``walls.fit_walls`` on this frame's samples, kept by a ``WallTracker`` in the
         map frame) as (K, 4) rows (n, c), camera frame (``samples``: this frame's ``_samples``,
         computed here when not given); none with ``wall_removal`` off. New walls
         need this frame's floor (it gives the vertical; ``ground_removal``); known walls are
-        returned without one."""
+        returned without one, and without a fit when ``fit`` is false and there is a pose."""
         cfg = self.cfg
         if not cfg.wall_removal:
             return np.zeros((0, 4))
         if self.ground is None:  # no vertical to fit new walls by; the known ones still stand
             return self._wall_tracker.update([], frame.world_from_camera)
-        # With a pose the tracker keeps the walls, so a fit every third frame is enough (~1.3 ms each)
-        posed = frame.world_from_camera is not None and bool(np.all(np.isfinite(frame.world_from_camera)))
         pts = None
-        if not posed or frame.index % 3 == 0:
+        if fit or not _posed(frame):
             pts = samples if samples is not None else self._samples(frame)
         fits = []
         if pts is not None:
@@ -548,8 +561,9 @@ class Segmenter:
         n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
         hgt = np.asarray(seg.points, dtype=np.float64) @ n
         bins = np.floor(hgt / 0.02).astype(np.int64)
-        vals, cnt = np.unique(bins, return_counts=True)
-        near = np.abs(bins - vals[int(np.argmax(cnt))]) <= 1
+        b0 = int(bins.min())
+        mode = b0 + int(np.argmax(np.bincount(bins - b0)))  # the most common 2 cm level (lowest on a tie)
+        near = np.abs(bins - mode) <= 1
         if near.sum() < cfg.support_min_fraction * len(hgt):
             return seg
         level = float(np.median(hgt[near]))

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
+
 
 def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distance: float, min_fraction: float,
               min_width: float, min_height: float, max_walls: int = 2, iterations: int = 64,
@@ -50,10 +52,7 @@ def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distanc
             break
         nrm = nrm[ok] / ln[ok, None]
         c = (nrm * P[pair[ok, 0]]).sum(axis=1)
-        dist = P @ nrm.T
-        dist -= c
-        np.abs(dist, out=dist)
-        support = np.count_nonzero(dist < distance, axis=0)
+        _, support = kernels.plane_counts(P, np.ascontiguousarray(nrm), np.ascontiguousarray(c), float(distance))
         k = int(np.argmax(support))
         if support[k] < min_fraction * n_all:
             break

@@ -110,3 +110,16 @@ def test_range_limit_is_float32_as_before():
     z = depth[2:3, 2]
     assert (n_far, n_valid) == (np.count_nonzero(z > 3.4), 1) == (0, 1)
     assert cols.shape[1] == np.count_nonzero(z * z <= 3.4 * 3.4)
+
+
+def test_plane_counts_equal_the_distance_matrix():
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-3, 3, (2000, 3))
+    nrm = rng.normal(size=(40, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    c = rng.uniform(-1, 1, 40)
+    below, support = kernels.plane_counts(pts, nrm, c, 0.05)
+    dist = pts @ nrm.T - c
+    assert below.tolist() == np.count_nonzero(dist > 0.05, axis=0).tolist()
+    assert support.tolist() == np.count_nonzero(np.abs(dist) < 0.05, axis=0).tolist()
+    assert support.sum() > 0 and below.sum() > 0

@@ -588,7 +588,7 @@ def test_furniture_against_a_wall_is_segmented_without_the_wall():
     ends = {}
     for removal in (False, True):
         seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=removal))
-        for index in (0, 3):  # a wall is used once seen in two fits (every third frame with a pose)
+        for index in range(4):  # a wall is used once seen in two fits (calls 0 and 3: every third with a pose)
             frame, which = _scene_frame(T, [FLOOR, wall, fridge], index)
             b = _box_of(which, 2)
             det_box = [b[0] - 15, b[1] - 15, b[2] + 15, b[3] + 15]  # a detector's box, a little loose
@@ -643,7 +643,21 @@ def test_an_object_on_a_wall_keeps_the_wall_points():
     clock = ((3.965, -0.16, 1.5), (4.0, 0.16, 1.82))  # 3.5 cm deep, inside the wall's slab
     T = _pose(1.6, 10.0)
     seg = Segmenter(SegmentationConfig(ground_axis="+z"))
-    for index in (0, 3):
+    for index in range(4):  # walls are fitted on calls 0 and 3
         frame, which = _scene_frame(T, [FLOOR, wall, clock], index)
         out = seg.segment(frame, [Detection(box=np.array(_box_of(which, 2)), score=0.9, class_id=74, source="t")])
     assert len(seg.walls) == 1 and len(out) == 1  # the wall is known and the clock still segmented
+
+
+def test_walls_are_fitted_by_call_count_not_frame_index():
+    # a player that drops frames may pass only indices 1, 4, 7, ... (never a multiple of 3):
+    # the walls must still be fitted and confirmed
+    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
+    fridge = ((3.3, -0.35, 0.0), (3.97, 0.35, 1.8))
+    T = _pose(1.2, 20.0)
+    seg = Segmenter(SegmentationConfig(ground_axis="+z"))
+    for index in (1, 4, 7, 10):
+        frame, which = _scene_frame(T, [FLOOR, wall, fridge], index)
+        b = _box_of(which, 2)
+        seg.segment(frame, [Detection(box=np.array(b, dtype=float), score=0.9, class_id=72, source="t")])
+    assert len(seg.walls) == 1
