@@ -423,6 +423,58 @@ def cluster_table(labels, points, weights, min_size, max_size):
     return cluster_of, members, offsets, sizes, centres, weight
 
 
+_VOXEL_OFF = 1 << 20  # as geometry.voxel_keys: three 21-bit voxel indices in one int64
+
+
+@nb.njit(**_JIT)
+def unique_voxel_keys(points, leaf):
+    """Sorted distinct ``geometry.voxel_keys`` of (N, 3) points: np.unique(voxel_keys(points, leaf))."""
+    n = points.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        k = np.int64(0)
+        for a in range(3):
+            k = (k << 21) | (np.int64(np.floor(np.float64(points[i, a]) / leaf)) + _VOXEL_OFF)
+        keys[i] = k
+    keys.sort()
+    m = 0
+    for i in range(n):
+        if i == 0 or keys[i] != keys[m - 1]:
+            keys[m] = keys[i]
+            m += 1
+    return keys[:m].copy()
+
+
+@nb.njit(**_JIT)
+def supported_voxels(keys, counts, fraction, leaf):
+    """The voxels of packed ``keys`` hit at least max(1, ``fraction`` x the largest count) times:
+    ``(lo, hi, centres)``: their bounds (voxel corners, float64) and centres (float32, key order);
+    lo > hi when there are none."""
+    top = 0
+    for c in counts:
+        top = max(top, c)
+    need = max(1.0, fraction * np.float64(top))
+    m = 0
+    for c in counts:
+        if c >= need:
+            m += 1
+    cent = np.empty((m, 3), dtype=np.float32)
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    mask = np.int64((1 << 21) - 1)
+    j = 0
+    for i in range(len(keys)):
+        if counts[i] < need:
+            continue
+        for a in range(3):
+            v = ((keys[i] >> (21 * (2 - a))) & mask) - _VOXEL_OFF
+            cent[j, a] = np.float32((v + 0.5) * leaf)
+            lo[a] = min(lo[a], v * leaf)
+            hi[a] = max(hi[a], (v + 1) * leaf)
+        j += 1
+    return lo, hi, cent
+
+
 @nb.njit(**_JIT)
 def merge_counts(keys, counts, new_keys, new_counts):
     """Sorted unique ``keys`` with ``counts`` plus sorted unique ``new_keys`` with ``new_counts``:
@@ -683,6 +735,9 @@ def warm_up() -> float:
     nearest_within(pts, pts, 0.1)
     cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
     merge_counts(keys[:0], keys[:0], keys[:0], keys[:0])
+    supported_voxels(keys[:0], keys[:0], 0.2, 0.05)
+    unique_voxel_keys(cent, 0.05)
+    unique_voxel_keys(pts, 0.05)
     inside = np.arange(cols.shape[1]) % 2 == 0
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)

@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import iou_of_sizes, is_rigid, transform_points, voxel_indices, voxel_keys
+from .geometry import iou_of_sizes, is_rigid, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import voxel_downsample
@@ -91,7 +91,7 @@ class _Evidence:
     def add(self, pts: np.ndarray, leaf: float, cap: int) -> None:
         if not len(pts):
             return
-        new = np.unique(voxel_keys(pts, leaf))
+        new = kernels.unique_voxel_keys(np.ascontiguousarray(pts), float(leaf))  # np.unique(geometry.voxel_keys(pts, leaf))
         self.merge(new, np.ones(len(new), np.int64), cap)
 
     def merge(self, keys: np.ndarray, counts: np.ndarray, cap: int) -> None:
@@ -102,19 +102,12 @@ class _Evidence:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
 
-    def voxels(self, frac: float) -> np.ndarray:
-        """(M, 3) integer voxel indices of the voxels with enough hits."""
+    def supported(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The voxels hit at least max(1, ``frac`` x the best-hit voxel's count) times: their
+        bounds (lo, hi) and their centres (float32), or None when there are none."""
         if not len(self.keys):
-            return np.zeros((0, 3), np.int64)
-        sel = self.keys[self.counts >= max(1.0, frac * float(self.counts.max()))]
-        return voxel_indices(sel)
-
-    @staticmethod
-    def box_of(v: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """Bounds of ``voxels`` indices ``v`` (None when there are none)."""
-        if not len(v):
             return None
-        return v.min(axis=0) * leaf, (v.max(axis=0) + 1) * leaf
+        return kernels.supported_voxels(self.keys, self.counts, float(frac), float(leaf))
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -757,20 +750,19 @@ class ObjectMap:
             return
         leaf = self.cfg.segmentation.voxel_size
         o.evidence.add(d.points, leaf, a.max_voxels)
-        v = o.evidence.voxels(a.evidence_fraction)
-        if self._fit_evidence_box(o, v):
-            o.points = self._cap_points(((v + 0.5) * leaf).astype(np.float32))
+        centres = self._fit_evidence_box(o)
+        if centres is not None:
+            o.points = self._cap_points(centres)
 
-    def _fit_evidence_box(self, o: MapObject, v: np.ndarray | None = None) -> bool:
-        """Position and size from the box of the object's well-supported voxels ``v`` (default:
-        computed here) (False: none yet)."""
-        if v is None:
-            v = o.evidence.voxels(self.cfg.association.evidence_fraction)
-        box = _Evidence.box_of(v, self.cfg.segmentation.voxel_size)
-        if box is None:
-            return False
-        o.position, o.size = (box[0] + box[1]) / 2, box[1] - box[0]
-        return True
+    def _fit_evidence_box(self, o: MapObject) -> np.ndarray | None:
+        """Position and size from the box of the object's well-supported voxels; returns those
+        voxels' centres (None: none yet)."""
+        sup = o.evidence.supported(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
+        if sup is None or not len(sup[2]):
+            return None
+        lo, hi, centres = sup
+        o.position, o.size = (lo + hi) / 2, hi - lo
+        return centres
 
     @staticmethod
     def _class_of(o: MapObject, det: Detection) -> int:

@@ -123,3 +123,20 @@ def test_plane_counts_equal_the_distance_matrix():
     assert below.tolist() == np.count_nonzero(dist > 0.05, axis=0).tolist()
     assert support.tolist() == np.count_nonzero(np.abs(dist) < 0.05, axis=0).tolist()
     assert support.sum() > 0 and below.sum() > 0
+
+
+def test_evidence_voxel_kernels_equal_the_array_code():
+    from semmap_core.geometry import voxel_indices, voxel_keys
+    rng = np.random.default_rng(9)
+    for dtype in (np.float32, np.float64):
+        pts = rng.uniform(-40, 40, (3000, 3)).astype(dtype)
+        pts[:500] = pts[500:1000]  # repeated voxels
+        assert kernels.unique_voxel_keys(pts, 0.05).tolist() == np.unique(voxel_keys(pts, 0.05)).tolist()
+    keys = np.unique(voxel_keys(rng.uniform(-3, 3, (400, 3)), 0.05))
+    counts = rng.integers(1, 30, len(keys))
+    lo, hi, cent = kernels.supported_voxels(keys, counts, 0.4, 0.05)
+    v = voxel_indices(keys[counts >= max(1.0, 0.4 * counts.max())])
+    assert 0 < len(v) < len(keys)
+    np.testing.assert_array_equal(cent, ((v + 0.5) * 0.05).astype(np.float32))
+    np.testing.assert_array_equal(lo, v.min(axis=0) * 0.05)
+    np.testing.assert_array_equal(hi, (v.max(axis=0) + 1) * 0.05)
