@@ -407,6 +407,10 @@ class PersistenceConfig(Section):
                                  ge=0.0, le=1.0, step=0.01)
     p_miss: float = param(0.6, "P_M: probability of missing a present object (paper 0.6)", ge=0.0, le=1.0,
                           step=0.01)
+    p_miss_empty: float = param(0.1, "P_M of a miss where the depth image shows the space behind 80 % of a static "
+                                     "object's points off the floor: the place is empty (not in the paper; = p_miss "
+                                     "turns it off)",
+                                ge=0.0, le=1.0, step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",

@@ -44,6 +44,10 @@ _CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) fo
 # Half-width in pixels of the depth window read at an object's projected centre (a 5x5 median
 # is robust to single invalid or edge pixels, which a one-pixel read is not).
 _DEPTH_WINDOW = 2
+# An expected object's place is empty when this fraction of its points (at least _EMPTY_MIN of
+# them in view, those within _EMPTY_FLOOR of the floor left out: where a removed chair stood the
+# floor still shows its footprint) see depth more than _EMPTY_MARGIN behind them (``_seen_through``).
+_EMPTY_FRACTION, _EMPTY_MIN, _EMPTY_MARGIN, _EMPTY_FLOOR = 0.8, 10, 0.15, 0.1
 
 
 class _Trajectory:
@@ -227,6 +231,7 @@ class ObjectMap:
         self._dynamic: set[int] = set()  # ids of dynamic objects (predicted forward when unseen)
         self._grid = _Grid(_grid_cell(cfg))
         self._views: dict[int, ObjectView] = {}  # reported (confirmed) objects' current views
+        self._floor_w: tuple[np.ndarray, float] | None = None  # the last floor seen (map frame, n down)
         self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
         # this frame's expected objects: (u, v, centre depth z, depth seen there), from _expectation
         self._seen: dict[int, tuple[float, float, float, float]] = {}
@@ -268,11 +273,13 @@ class ObjectMap:
         """The reported map: confirmed objects (see ``_confirmed``)."""
         return list(self._views.values())
 
-    def update(self, segments: list[Segment], frame: Frame,
-               unsegmented: list[Detection] = ()) -> tuple[list[ObjectView], list[DeletedObject]]:
+    def update(self, segments: list[Segment], frame: Frame, unsegmented: list[Detection] = (),
+               floor: tuple[np.ndarray, float] | None = None) -> tuple[list[ObjectView], list[DeletedObject]]:
         """One frame. ``unsegmented``: this frame's detections that segmentation dropped; an
         expected object inside the box of a compatible one is not counted as missed (not in the
-        paper: the detector saw it, only its 3D segment failed or went to an object in front)."""
+        paper: the detector saw it, only its 3D segment failed or went to an object in front).
+        ``floor``: the frame's floor plane (camera frame ``(n, c)``, n pointing down, as
+        ``Segmenter.ground``) or None; the map keeps the last one in the map frame."""
         t = float(frame.timestamp)
         T = frame.world_from_camera
         reason = None
@@ -288,6 +295,9 @@ class ObjectMap:
             log.warning("frame %d: %s", frame.index, reason)
             return self.objects(), []
         T = np.asarray(T, dtype=float)
+        if floor is not None:
+            n_w = T[:3, :3] @ np.asarray(floor[0], dtype=float)
+            self._floor_w = (n_w, float(floor[1]) + float(n_w @ T[:3, 3]))  # n_w . p = c_w on the floor
         self.frames += 1
         self.last_time = t if self.last_time is None else max(self.last_time, t)
 
@@ -316,7 +326,10 @@ class ObjectMap:
         for oid in expected:
             o = self._objects[oid]
             if not o.associated and oid not in seen_2d:
-                o.filter.update(False, t)
+                # Not in the paper: a miss where the depth image shows the space behind the
+                # object's points is stronger evidence than a detector's miss (the place is empty)
+                empty = not o.dynamic and self._seen_through(o, frame, T)
+                o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty if empty else None)
                 o.persistence = o.filter.predict(t)
                 o.misses += 1
                 touched.add(oid)
@@ -575,6 +588,30 @@ class ObjectMap:
             self._seen = {ids[idx[j]]: (u[j], v[j], pc[j, 2], m) for j, m, vis in zip(k, med, visible) if vis}
         expected = [ids[idx[j]] for j in np.nonzero(ok)[0]]
         return expected, in_front
+
+    def _seen_through(self, o: MapObject, frame: Frame, T: np.ndarray) -> bool:
+        """The depth image shows the space behind the object: at least ``_EMPTY_FRACTION`` of its
+        stored points off the floor that project into the image with valid depth (and at least
+        ``_EMPTY_MIN`` of them) see depth more than ``_EMPTY_MARGIN`` behind them. A present object, also one
+        missed by the detector or partly hidden, shows its own surface there."""
+        if not len(o.points):
+            return False
+        intr = frame.intrinsics
+        pw = np.asarray(o.points, dtype=np.float64)
+        if self._floor_w is not None:
+            n_w, c_w = self._floor_w
+            pw = pw[c_w - pw @ n_w > _EMPTY_FLOOR]  # off the floor
+        pc = (pw - T[:3, 3]) @ T[:3, :3]
+        pc = pc[pc[:, 2] > 0.1]
+        u = np.floor(pc[:, 0] / pc[:, 2] * intr.fx + intr.cx).astype(np.int64)
+        v = np.floor(pc[:, 1] / pc[:, 2] * intr.fy + intr.cy).astype(np.int64)
+        ok = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        d = frame.depth[v[ok], u[ok]]
+        valid = d > 0
+        n = int(valid.sum())
+        if n < _EMPTY_MIN:
+            return False
+        return int(np.count_nonzero(d[valid] > pc[ok, 2][valid] + _EMPTY_MARGIN)) >= _EMPTY_FRACTION * n
 
     def _inside_boxes(self, ids: list[int], dets: list[Detection]) -> set[int]:
         """The expected objects among ``ids`` whose projected centre lies in the box of a compatible

@@ -139,7 +139,8 @@ class Pipeline:
         segments = self.segmenter.segment(frame, tracked)
         t3 = time.perf_counter()
         n_skip = len(self.map.skipped)
-        objects, deleted = self.map.update(segments, frame, [d for d, _ in self.segmenter.dropped])
+        objects, deleted = self.map.update(segments, frame, [d for d, _ in self.segmenter.dropped],
+                                           floor=self.segmenter.ground)
         t4 = time.perf_counter()
         timings["fusion"] = (t1 - t0) * 1e3
         timings["tracking"] = (t2 - t1) * 1e3

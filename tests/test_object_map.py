@@ -408,6 +408,30 @@ def test_a_missed_object_is_not_found_again_by_a_detection_beside_it():
         assert len(m._objects) == (1 if joins else 2)
 
 
+def test_a_miss_that_sees_through_the_place_counts_more():
+    # an empty place (the depth shows the wall 1 m behind) deletes within a few misses; a present
+    # object the detector misses (the depth shows its own surface) survives those misses
+    gone = {}
+    for depth in (4.0, 3.0):
+        m = ObjectMap(cfg())
+        for i in range(30):
+            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
+        deleted, i = [], 30
+        while not deleted and i < 130:
+            _, deleted = m.update([], frame(i, i / 30, depth=depth))
+            i += 1
+        gone[depth] = i - 30 if deleted else None
+    assert gone[4.0] is not None and gone[4.0] <= 8
+    assert gone[3.0] is None or gone[3.0] > 40  # the paper's P_M: about 50 misses at 30 Hz
+    # p_miss_empty = p_miss: the paper's filter, the empty place takes as long as a detector miss
+    m = ObjectMap(cfg(persistence__p_miss_empty=0.6))
+    for i in range(30):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
+    for i in range(30, 38):
+        _, deleted = m.update([], frame(i, i / 30, depth=4.0))
+        assert not deleted
+
+
 def test_a_detection_does_not_join_a_neighbour_it_does_not_overlap():
     # two chairs 0.8 m apart (inside the paper's 1 m association distance); only B is detected
     a, b = (0.0, 0.0, 3.0), (0.8, 0.0, 3.0)
@@ -421,3 +445,34 @@ def test_a_detection_does_not_join_a_neighbour_it_does_not_overlap():
         assert len(objs) == expect, margin
         if expect == 2:
             assert any(np.allclose(o.position, a, atol=1e-6) for o in objs)
+
+
+def test_the_floor_under_a_removed_object_does_not_hide_that_its_place_is_empty():
+    # a chair-like object whose stored points are 60 % footprint on the floor (y = 0.5 m below
+    # the camera): once it is gone, the depth shows the wall 1 m behind its body but the floor
+    # right at its footprint. With the floor known, the footprint is left out of the test and
+    # the empty place deletes the object within a few misses; without it, it takes the paper's ~50.
+    v = np.arange(INTR.height, dtype=np.float64)[:, None]
+    floor_z = np.where(v > INTR.cy + 0.5, 0.5 * INTR.fy / np.maximum(v - INTR.cy, 1e-6), np.inf)
+    depth = np.minimum(np.broadcast_to(floor_z, (INTR.height, INTR.width)), 4.0).astype(np.float32)
+    rng = np.random.default_rng(2)
+    body = np.column_stack([rng.uniform(-0.2, 0.2, 200), rng.uniform(0.0, 0.4, 200), rng.uniform(2.8, 3.2, 200)])
+    feet = np.column_stack([rng.uniform(-0.2, 0.2, 300), np.full(300, 0.5), rng.uniform(2.8, 3.2, 300)])
+    pts = np.vstack([body, feet])
+    det = Detection(np.array([10.0, 10.0, 50.0, 50.0]), 0.9, CHAIR, "sim")
+    gone = {}
+    for with_floor in (True, False):
+        m = ObjectMap(cfg())
+        floor = (np.array([0.0, 1.0, 0.0]), 0.5) if with_floor else None
+        for i in range(30):
+            s = Segment(det, pts.mean(0), pts.min(0), pts.max(0), pts.astype(np.float32))
+            m.update([s], frame(i, i / 30), floor=floor)
+        deleted, i = [], 30
+        while not deleted and i < 130:
+            f = frame(i, i / 30)
+            f.depth[:] = depth
+            _, deleted = m.update([], f, floor=floor)
+            i += 1
+        gone[with_floor] = i - 30 if deleted else None
+    assert gone[True] is not None and gone[True] <= 8
+    assert gone[False] is None or gone[False] > 40
