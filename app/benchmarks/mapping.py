@@ -65,9 +65,9 @@ def _core_stages(quick: bool) -> list[Figure]:
         t1 = time.perf_counter()
         segs = seg.segment(f, tracked)
         t2 = time.perf_counter()
-        omap.update(segs, f)
+        omap.update(segs, f, floor=seg.ground)  # as Pipeline.process does
         t3 = time.perf_counter()
-        omap2.update(segs, f)  # the same map without the over-segmentation merge (semantics.py)
+        omap2.update(segs, f, floor=seg.ground)  # the same map without the over-segmentation merge (semantics.py)
         t4 = time.perf_counter()
         tr.append((t1 - t0) * 1e3)
         sg.append((t2 - t1) * 1e3)
@@ -95,7 +95,10 @@ def _map_size(quick: bool) -> list[Figure]:
     frames = _frames(f"sim://stress?seed=2&frames={n}", n)
     fused = _detect_all(frames, cfg)
     sort, seg = Sort(cfg.tracking), Segmenter(cfg.segmentation)
-    segments = [seg.segment(f, sort.update(d)) for f, d in zip(frames, fused)]
+    segments, floors = [], []
+    for f, d in zip(frames, fused):
+        segments.append(seg.segment(f, sort.update(d)))
+        floors.append(seg.ground)
 
     truth = frames[0].truth
     keep = ~truth.dynamic
@@ -123,10 +126,10 @@ def _map_size(quick: bool) -> list[Figure]:
     # Interleave the two so that machine load affects both alike.
     runs = {k: copy.deepcopy(m) for k, m in maps.items()}
     times = {k: [] for k in maps}
-    for f, s in zip(frames, segments):
+    for f, s, floor in zip(frames, segments, floors):
         for k, m in runs.items():
             t0 = time.perf_counter()
-            m.update(s, f)
+            m.update(s, f, floor=floor)
             times[k].append((time.perf_counter() - t0) * 1e3)
     for k, ms in times.items():
         med[k] = float(np.median(ms))

@@ -115,7 +115,7 @@ def merge_step_ms(uri: str) -> tuple[list[float], int]:
         for f in src:
             fused = fuse({d.name: d.detect(f) for d in dets}, cfg.fusion)
             ndet.append(len(fused))
-            omap.update(seg.segment(f, sort.update(fused)), f)
+            omap.update(seg.segment(f, sort.update(fused)), f, floor=seg.ground)
     finally:
         src.close()
         for d in dets:
