@@ -328,6 +328,8 @@ class SegmentationConfig(Section):
                                         ge=0.0, le=1.0, step=0.05)
     support_min_fraction: float = param(0.3, "support_split: fraction of the cluster's voxels that must lie in one "
                                              "horizontal plane", ge=0.0, le=1.0, step=0.05)
+    trim_above_top: bool = Field(True, description="Remove from a table's segment what stands on its top "
+                                                    "(segmentation.TOP_CLASSES; not in the paper)")
     size_prior: bool = Field(False, description="Pass over clusters longer than the detected class can be "
                                                 "(segmentation.MAX_EXTENT) when another cluster fits (not in the paper: "
                                                 "a table top wins eq. 1 in the box of a chair behind it). Off by "
@@ -407,7 +409,7 @@ class PersistenceConfig(Section):
                                  ge=0.0, le=1.0, step=0.01)
     p_miss: float = param(0.6, "P_M: probability of missing a present object (paper 0.6)", ge=0.0, le=1.0,
                           step=0.01)
-    p_miss_empty: float = param(0.1, "P_M of a miss where the depth image shows the space behind 80 % of a static "
+    p_miss_empty: float = param(0.3, "P_M of a miss where the depth image shows the space behind 80 % of a static "
                                      "object's points off the floor: the place is empty (not in the paper; = p_miss "
                                      "turns it off)",
                                 ge=0.0, le=1.0, step=0.01)

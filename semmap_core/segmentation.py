@@ -191,6 +191,9 @@ _FLOOR_RESET = 5  # consistent fits refused for their tilt that replace the know
 
 # Classes whose own top is a large horizontal surface: the support split never removes it.
 SUPPORT_CLASSES = ("dining table", "bed", "bench", "couch")
+# Classes whose top is their highest surface: what stands on it is removed (``_trim_above_top``).
+TOP_CLASSES = ("dining table",)
+_MIN_TOP = 0.3  # m above the floor: a table's top is higher; its legs' feet and the floor are not a top
 # Furniture that stands on the floor: its segment reaches down to the floor plane (``floor_standing``).
 FLOOR_CLASSES = ("dining table", "bed", "bench", "couch", "chair", "refrigerator", "toilet")
 
@@ -260,6 +263,7 @@ class Segmenter:
         from .classes import class_id
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}
         self._on_floor = {class_id(name) for name in FLOOR_CLASSES}
+        self._tops = {class_id(name) for name in TOP_CLASSES}
         self._min_depth = {class_id(name): v for name, v in MIN_DEPTH.items()}
 
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
@@ -491,7 +495,40 @@ class Segmenter:
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"
         seg = self._split_support(det, cols, inside, center3d, ground)
-        return self._floor_standing(seg, ground) if to_floor and not isinstance(seg, str) else seg
+        if isinstance(seg, str):
+            return seg
+        seg = self._trim_above_top(seg, ground)
+        return self._floor_standing(seg, ground) if to_floor else seg
+
+    def _trim_above_top(self, seg: Segment, ground: tuple[np.ndarray, float] | None) -> Segment:
+        """Not in the paper: a table's cluster holds what stands on it (a laptop, cups, a bottle:
+        linked to the top at the cluster tolerance), which lifts its box 0.2-0.3 m above the top
+        (office tables' map boxes were 1.0 m tall for 0.75 m tables, their centres 0.1 m high).
+        A table's top is its highest surface, so for ``TOP_CLASSES`` the points more than
+        ``ground_distance`` above the top (the most populated 2 cm height band above ``_MIN_TOP``)
+        are removed."""
+        cfg = self.cfg
+        if ground is None or not cfg.trim_above_top or int(seg.detection.class_id) not in self._tops:
+            return seg
+        n, off = ground
+        pts = np.asarray(seg.points, dtype=np.float64)
+        hgt = off - pts @ n  # height above the floor
+        high = hgt > _MIN_TOP
+        if high.sum() < 3:
+            return seg
+        bins = np.floor(hgt[high] / 0.02).astype(np.int64)
+        b0 = int(bins.min())
+        top = (b0 + int(np.argmax(np.bincount(bins - b0))) + 1) * 0.02  # upper edge of the top's band
+        keep = hgt <= top + cfg.ground_distance
+        if keep.all() or keep.sum() < 3:
+            return seg
+        kept = pts[keep]
+        half = cfg.voxel_size / 2.0  # the points are voxel centroids: the box spans their voxels
+        seg.points = np.asarray(seg.points)[keep]
+        seg.center = kept.mean(axis=0)
+        seg.box_min = np.maximum(seg.box_min, kept.min(axis=0) - half)
+        seg.box_max = np.minimum(seg.box_max, kept.max(axis=0) + half)
+        return seg
 
     def _floor_standing(self, seg: Segment, ground: tuple[np.ndarray, float] | None) -> Segment:
         if ground is None or not self.cfg.floor_standing or int(seg.detection.class_id) not in self._on_floor:

@@ -421,7 +421,7 @@ def test_a_miss_that_sees_through_the_place_counts_more():
             _, deleted = m.update([], frame(i, i / 30, depth=depth))
             i += 1
         gone[depth] = i - 30 if deleted else None
-    assert gone[4.0] is not None and gone[4.0] <= 8
+    assert gone[4.0] is not None and gone[4.0] <= 15  # p_miss_empty 0.3: 11 misses
     assert gone[3.0] is None or gone[3.0] > 40  # the paper's P_M: about 50 misses at 30 Hz
     # p_miss_empty = p_miss: the paper's filter, the empty place takes as long as a detector miss
     m = ObjectMap(cfg(persistence__p_miss_empty=0.6))
@@ -451,7 +451,7 @@ def test_the_floor_under_a_removed_object_does_not_hide_that_its_place_is_empty(
     # a chair-like object whose stored points are 60 % footprint on the floor (y = 0.5 m below
     # the camera): once it is gone, the depth shows the wall 1 m behind its body but the floor
     # right at its footprint. With the floor known, the footprint is left out of the test and
-    # the empty place deletes the object within a few misses; without it, it takes the paper's ~50.
+    # the empty place deletes the object within ~11 misses; without it, it takes the paper's ~50.
     v = np.arange(INTR.height, dtype=np.float64)[:, None]
     floor_z = np.where(v > INTR.cy + 0.5, 0.5 * INTR.fy / np.maximum(v - INTR.cy, 1e-6), np.inf)
     depth = np.minimum(np.broadcast_to(floor_z, (INTR.height, INTR.width)), 4.0).astype(np.float32)
@@ -474,5 +474,5 @@ def test_the_floor_under_a_removed_object_does_not_hide_that_its_place_is_empty(
             _, deleted = m.update([], f, floor=floor)
             i += 1
         gone[with_floor] = i - 30 if deleted else None
-    assert gone[True] is not None and gone[True] <= 8
+    assert gone[True] is not None and gone[True] <= 15  # p_miss_empty 0.3: 11 misses
     assert gone[False] is None or gone[False] > 40

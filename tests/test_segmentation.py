@@ -490,7 +490,10 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
 
     src = open_source("sim://office?seed=2&frames=300&size=320x240")
     det = build_detectors("sim", PipelineConfig())[0]
-    full, grid = Segmenter(SegmentationConfig(max_box_pixels=0)), Segmenter(SegmentationConfig(max_box_pixels=2048))
+    # (trim_above_top off: it moves table segments by which 2 cm band holds the most points, and
+    # that band is what the grid changes most; this test is about the clusters)
+    full = Segmenter(SegmentationConfig(max_box_pixels=0, trim_above_top=False))
+    grid = Segmenter(SegmentationConfig(max_box_pixels=2048, trim_above_top=False))
     err = {"full": [], "grid": []}
     sampled = 0
     for k, frame in enumerate(src):
@@ -525,9 +528,11 @@ def test_one_cluster_one_object():
     chair = Detection(box=np.array(a), score=0.9, class_id=56, source="sim")
     table = Detection(box=np.array([min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]),
                       score=0.9, class_id=60, source="sim")
-    both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False)).segment(frame, [chair, table])
+    # (trim_above_top off: the table's segment here is the chair, whose top the trim would cut)
+    both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False, trim_above_top=False)).segment(
+        frame, [chair, table])
     assert len(both) == 2 and np.linalg.norm(both[0].center - both[1].center) < 0.05  # the chair twice
-    seg = Segmenter(SegmentationConfig(floor_standing=False))
+    seg = Segmenter(SegmentationConfig(floor_standing=False, trim_above_top=False))
     out = seg.segment(frame, [table, chair])
     assert [s.detection.class_id for s in out] == [56]
     assert seg.dropped[0][0] is table and "better-fitting" in seg.dropped[0][1]
@@ -661,3 +666,22 @@ def test_walls_are_fitted_by_call_count_not_frame_index():
         b = _box_of(which, 2)
         seg.segment(frame, [Detection(box=np.array(b, dtype=float), score=0.9, class_id=72, source="t")])
     assert len(seg.walls) == 1
+
+
+def test_what_stands_on_a_table_is_trimmed_from_its_segment():
+    # a 0.75 m table with a 0.3 m box on its top: with the trim the segment ends at the top
+    T = _pose(1.6, 30.0)
+    top = ((2.4, -0.7, 0.71), (3.2, 0.7, 0.75))
+    legs = [((x, y, 0.0), (x + 0.06, y + 0.06, 0.71)) for x in (2.45, 3.09) for y in (-0.65, 0.59)]
+    box_on_top = ((2.7, -0.15, 0.75), (2.95, 0.15, 1.05))
+    frame, which = _scene_frame(T, [FLOOR, top, *legs, box_on_top])
+    b = np.array(_box_of(which, 1), dtype=float)
+    for k in range(2, 7):  # the table's detection covers its legs and the box on it
+        bk = _box_of(which, k)
+        b = np.array([min(b[0], bk[0]), min(b[1], bk[1]), max(b[2], bk[2]), max(b[3], bk[3])], dtype=float)
+    det = Detection(box=b, score=0.9, class_id=60, source="t")  # dining table
+    tops = {}
+    for trim in (False, True):
+        s, = Segmenter(SegmentationConfig(ground_axis="+z", trim_above_top=trim)).segment(frame, [det])
+        tops[trim] = transform_points(T, s.points)[:, 2].max()
+    assert tops[False] > 1.0 and tops[True] < 0.8, tops
