@@ -30,10 +30,10 @@ class RecordingPipeline(Pipeline):
         self.seen: list[tuple[int, PipelineConfig, PipelineConfig]] = []
         update = self.map.update
 
-        def map_update(segments, frame, *rest):  # the middle of a frame
+        def map_update(segments, frame, *rest, **kw):  # the middle of a frame
             self._mid = self._config
             time.sleep(0.002)  # give a concurrent writer every chance to interfere
-            return update(segments, frame, *rest)
+            return update(segments, frame, *rest, **kw)
 
         self.map.update = map_update
 
@@ -47,9 +47,9 @@ class RecordingPipeline(Pipeline):
         self.map.update = self.map.update  # restore replaced the map: re-wrap it
         update = self.map.update
 
-        def map_update(segments, frame, *rest):
+        def map_update(segments, frame, *rest, **kw):
             self._mid = self._config
-            return update(segments, frame, *rest)
+            return update(segments, frame, *rest, **kw)
 
         self.map.update = map_update
 
