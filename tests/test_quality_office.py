@@ -6,9 +6,8 @@ is removed at 4 s and another moved at 6 s) of seed 7 at 160x120 so that renderi
 no ghosts, dynamic coverage >= 0.90, the removed object's (and the moved object's old place's) map
 object deleted within 3 s of the camera seeing the empty place, and no static object deleted while
 out of view (every deleted static object was expected in view when it went), and no static object
-lost. Precision >= 0.90 and position error <= 0.10 m are NOT met on every seed yet (this run:
-precision 0.895, position error 0.12 m; the full runs are in the closing note): they are asserted
-at about the levels reached, so that a regression fails.
+lost; precision >= 0.90 and position error <= 0.10 m (this run: 1.0 and 0.093 m; the full runs,
+where the position error is not yet met on every seed, are in the closing note).
 """
 from __future__ import annotations
 
@@ -68,9 +67,8 @@ def test_static_map_bars(run):
     assert s["static_lost"] == 0, s
     assert all(o.expected for o in deleted), [o.id for o in deleted if not o.expected]  # none out of view
     assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
-    # Levels reached (0.895, 0.12 m), not the issue's bars (0.90 and 0.10 m): regression guards only.
-    assert s["precision"] >= 0.85, s
-    assert s["position_error_m"] <= 0.15, s
+    assert s["precision"] >= 0.90, s
+    assert s["position_error_m"] <= 0.10, s
 
 
 def test_walking_persons_are_dynamic_in_the_map(run):
