@@ -288,7 +288,7 @@ class Segmenter:
                 out.append(seg)
         if self.cfg.exclusive and len(out) > 1:
             out = self._exclusive(frame, out)
-        return [self._floor_standing(s, self.ground) for s in out]
+        return [self._finish(s, self.ground) for s in out]
 
     def _exclusive(self, frame: Frame, segs: list[Segment]) -> list[Segment]:
         """Not in the paper: one cluster, one object. A table's box holds the chair in front of it,
@@ -446,7 +446,8 @@ class Segmenter:
 
     def segment_one(self, frame: Frame, det: Detection, ground: tuple[np.ndarray, float] | None = None,
                     to_floor: bool = True, walls: np.ndarray | None = None) -> Segment | str:
-        """The segment of one detection, or a string saying why there is none. ``ground`` (from
+        """The segment of one detection, or a string saying why there is none (``to_floor`` false:
+        the chosen cluster as it is, without ``_finish``'s steps). ``ground`` (from
         ``ground_plane``): points within ``ground_distance`` of that plane, or below it, are
         removed before clustering; so are those within ``wall_distance`` of a wall of ``walls``
         (from ``wall_planes``).
@@ -495,10 +496,15 @@ class Segmenter:
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"
         seg = self._split_support(det, cols, inside, center3d, ground)
-        if isinstance(seg, str):
+        if isinstance(seg, str) or not to_floor:
             return seg
-        seg = self._trim_above_top(seg, ground)
-        return self._floor_standing(seg, ground) if to_floor else seg
+        return self._finish(seg, ground)
+
+    def _finish(self, seg: Segment, ground: tuple[np.ndarray, float] | None) -> Segment:
+        """The steps after the cluster is chosen (and after ``_exclusive``, which compares the
+        clusters as chosen: trimming a table first let a chair's box keep the table's cluster
+        with what stands on it, office seed 5): the table trim, then floor-standing furniture."""
+        return self._floor_standing(self._trim_above_top(seg, ground), ground)
 
     def _trim_above_top(self, seg: Segment, ground: tuple[np.ndarray, float] | None) -> Segment:
         """Not in the paper: a table's cluster holds what stands on it (a laptop, cups, a bottle:
