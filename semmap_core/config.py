@@ -293,7 +293,7 @@ class SegmentationConfig(Section):
                                    "counter: the known floor is used instead (needs poses)", ge=0.01, le=5.0,
                               unit="m", step=0.05)
     wall_removal: bool = Field(True, description="Remove walls (large vertical planes with nothing seen behind "
-                                                 "them, fitted once per frame and kept in the map frame) from every box "
+                                                 "them, fitted every third frame with detections and kept in the map frame) from every box "
                                                  "before clustering (not in the paper: furniture against a wall links "
                                                  "to it)")
     wall_distance: float = param(0.04, "Wall slab half-width: points this close to a wall are removed", ge=0.001,

@@ -83,6 +83,12 @@ def project(points_cam: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.nd
     return np.stack([u, v], axis=1), z
 
 
+def finite_pose(T: np.ndarray | None) -> bool:
+    """A pose is given and all its entries are finite (the floor and wall trackers' test; the
+    object map also asks for a rigid one, ``is_rigid``)."""
+    return T is not None and bool(np.all(np.isfinite(T)))
+
+
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 
 

@@ -423,7 +423,10 @@ def cluster_table(labels, points, weights, min_size, max_size):
     return cluster_of, members, offsets, sizes, centres, weight
 
 
-_VOXEL_OFF = 1 << 20  # as geometry.voxel_keys: three 21-bit voxel indices in one int64
+# As geometry.voxel_keys: three 21-bit voxel indices in one int64. Defined here, not imported:
+# numba's on-disk cache does not see a change to another module's global (the kernel tests
+# compare with geometry.voxel_keys).
+_VOXEL_OFF = 1 << 20
 
 
 @nb.njit(**_JIT)

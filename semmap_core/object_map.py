@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import iou_of_sizes, is_rigid, transform_points
+from .geometry import iou_of_sizes, is_rigid, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import voxel_downsample
@@ -106,11 +106,9 @@ class _Evidence:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
 
-    def supported(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def supported(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The voxels hit at least max(1, ``frac`` x the best-hit voxel's count) times: their
-        bounds (lo, hi) and their centres (float32), or None when there are none."""
-        if not len(self.keys):
-            return None
+        bounds (lo, hi) and their centres (float32; none when there is no evidence yet)."""
         return kernels.supported_voxels(self.keys, self.counts, float(frac), float(leaf))
 
     def __len__(self) -> int:
@@ -603,8 +601,8 @@ class ObjectMap:
             pw = pw[c_w - pw @ n_w > _EMPTY_FLOOR]  # off the floor
         pc = (pw - T[:3, 3]) @ T[:3, :3]
         pc = pc[pc[:, 2] > 0.1]
-        u = np.floor(pc[:, 0] / pc[:, 2] * intr.fx + intr.cx).astype(np.int64)
-        v = np.floor(pc[:, 1] / pc[:, 2] * intr.fy + intr.cy).astype(np.int64)
+        uv = np.floor(project(pc, intr)[0]).astype(np.int64)
+        u, v = uv[:, 0], uv[:, 1]
         ok = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
         d = frame.depth[v[ok], u[ok]]
         valid = d > 0
@@ -794,10 +792,10 @@ class ObjectMap:
     def _fit_evidence_box(self, o: MapObject) -> np.ndarray | None:
         """Position and size from the box of the object's well-supported voxels; returns those
         voxels' centres (None: none yet)."""
-        sup = o.evidence.supported(self.cfg.association.evidence_fraction, self.cfg.segmentation.voxel_size)
-        if sup is None or not len(sup[2]):
+        lo, hi, centres = o.evidence.supported(self.cfg.association.evidence_fraction,
+                                               self.cfg.segmentation.voxel_size)
+        if not len(centres):
             return None
-        lo, hi, centres = sup
         o.position, o.size = (lo + hi) / 2, hi - lo
         return centres
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import kernels
 from .frame import Detection, Frame, Segment
-from .geometry import iou_pair, iou_xyxy, pixel_bounds, voxel_keys
+from .geometry import finite_pose, iou_pair, iou_xyxy, pixel_bounds, voxel_keys
 from .walls import WallTracker, fit_walls
 
 
@@ -177,9 +177,13 @@ MAX_EXTENT: dict[str, float] = {
 WALL_FIT_EVERY = 3
 
 
-def _posed(frame: Frame) -> bool:
-    T = frame.world_from_camera
-    return T is not None and bool(np.all(np.isfinite(T)))
+_BAND = 0.02  # m: height bands in which the support split and the table trim look for a horizontal surface
+
+
+def _mode(bins: np.ndarray) -> int:
+    """The most common value of non-empty int ``bins`` (the lowest on a tie)."""
+    b0 = int(bins.min())
+    return b0 + int(np.argmax(np.bincount(bins - b0)))
 
 
 # A box whose points are more than this fraction wall points keeps them (an object on the wall).
@@ -354,7 +358,7 @@ class Segmenter:
         if self.ground is None:  # no vertical to fit new walls by; the known ones still stand
             return self._wall_tracker.update([], frame.world_from_camera)
         pts = None
-        if fit or not _posed(frame):
+        if fit or not finite_pose(frame.world_from_camera):
             pts = samples if samples is not None else self._samples(frame)
         fits = []
         if pts is not None:
@@ -408,7 +412,7 @@ class Segmenter:
         seen so far, or tilted more than ``_FLOOR_TURN_DEG`` from it, is replaced by that floor; a
         plane at about its height (or lower) updates it (normal: running mean; offset: the newest
         fit), which lets it follow pose drift. Needs the pose; without one each frame stands alone."""
-        if pose is None or not np.all(np.isfinite(pose)):
+        if not finite_pose(pose):
             return plane
         R, t = np.asarray(pose[:3, :3], dtype=float), np.asarray(pose[:3, 3], dtype=float)
         known = self._floor_world
@@ -522,9 +526,7 @@ class Segmenter:
         high = hgt > _MIN_TOP
         if high.sum() < 3:
             return seg
-        bins = np.floor(hgt[high] / 0.02).astype(np.int64)
-        b0 = int(bins.min())
-        top = (b0 + int(np.argmax(np.bincount(bins - b0))) + 1) * 0.02  # upper edge of the top's band
+        top = (_mode(np.floor(hgt[high] / _BAND).astype(np.int64)) + 1) * _BAND  # upper edge of the top's band
         keep = hgt <= top + cfg.ground_distance
         if keep.all() or keep.sum() < 3:
             return seg
@@ -603,10 +605,8 @@ class Segmenter:
         # leaves nothing or the surface is not mostly horizontal: a wall, a cupboard front).
         n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
         hgt = np.asarray(seg.points, dtype=np.float64) @ n
-        bins = np.floor(hgt / 0.02).astype(np.int64)
-        b0 = int(bins.min())
-        mode = b0 + int(np.argmax(np.bincount(bins - b0)))  # the most common 2 cm level (lowest on a tie)
-        near = np.abs(bins - mode) <= 1
+        bins = np.floor(hgt / _BAND).astype(np.int64)
+        near = np.abs(bins - _mode(bins)) <= 1
         if near.sum() < cfg.support_min_fraction * len(hgt):
             return seg
         level = float(np.median(hgt[near]))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels
+from .geometry import finite_pose, transform_points
 
 
 def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distance: float, min_fraction: float,
@@ -110,10 +111,10 @@ class WallTracker:
         """Add this frame's wall ``fits`` (camera frame; ``points``: the samples they were fitted on)
         and return the walls to remove, camera frame, as an (K, 4) array of rows (n, c). Without a
         pose only this frame's fits are returned."""
-        if pose is None or not np.all(np.isfinite(pose)):
+        if not finite_pose(pose):
             return _rows(fits)
         R, t = np.asarray(pose[:3, :3], dtype=float), np.asarray(pose[:3, 3], dtype=float)
-        pw = None if points is None or not len(points) else np.asarray(points, dtype=float) @ R.T + t
+        pw = None if points is None or not len(points) else transform_points(np.asarray(pose, dtype=float), np.asarray(points, dtype=float))
         for w in self.walls:
             if w[3]:
                 continue
