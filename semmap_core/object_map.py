@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import iou_of_sizes, is_rigid, project, transform_points
+from .geometry import invert_pose, iou_of_sizes, is_rigid, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import voxel_downsample
@@ -599,7 +599,7 @@ class ObjectMap:
         if self._floor_w is not None:
             n_w, c_w = self._floor_w
             pw = pw[c_w - pw @ n_w > _EMPTY_FLOOR]  # off the floor
-        pc = (pw - T[:3, 3]) @ T[:3, :3]
+        pc = transform_points(invert_pose(T), pw)
         pc = pc[pc[:, 2] > 0.1]
         uv = np.floor(project(pc, intr)[0]).astype(np.int64)
         u, v = uv[:, 0], uv[:, 1]
