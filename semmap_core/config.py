@@ -457,10 +457,15 @@ class SemanticsConfig(Section):
         0.5, "merge_class_check: smallest cosine similarity of each object's class distribution to the box's for "
               "the pair to be counted", ge=0.0, le=1.0, step=0.01)
     merge_weak_fraction: float = param(
-        0.0, "merge_class_check: an object whose class differs from the box's still pairs with a class-similar "
-              "object of the box when its Gamma is below this fraction of that object's (a few mis-segmented "
-              "views gave a piece of it a wrong label); 0 = off, the default: at 0.25 the simulator's office lost a "
-              "small object on two of four seeds", ge=0.0, le=1.0, step=0.05)
+        0.4, "merge_class_check: an object whose class differs from the box's still pairs with a class-similar "
+             "object of the box when its Gamma is below this fraction of that object's and their 3D boxes overlap "
+             "(merge_weak_iou): the same thing mapped twice, once from a few wrong segmentations (a chair object "
+             "made of a table's top); 0 = off", ge=0.0, le=1.0, step=0.05)
+    merge_weak_iou: float = param(
+        0.3, "merge_weak_fraction: smallest 3D-box IoU of a weak object and the class-similar one it pairs with. "
+             "Without it (0) the cups and laptops on a table paired with the table (at merge_weak_fraction 0.25 the "
+             "office lost a small object on two of four seeds; at 0.1, recall 0.973 -> 0.959 on seeds 1-10)",
+        ge=0.0, le=1.0, step=0.05)
     box_margin: float = param(
         0.05, "Eq. 7: a box of B_high is grown by this fraction of its width / height on each side before "
               "counting an object's label pixels inside it (detector boxes are noisy, the label image is coarse; "

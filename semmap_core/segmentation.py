@@ -27,7 +27,7 @@ import numpy as np
 
 from . import kernels
 from .frame import Detection, Frame, Segment
-from .geometry import finite_pose, iou_pair, iou_xyxy, pixel_bounds, voxel_keys
+from .geometry import finite_pose, iou_pair, iou_xyxy, pixel_bounds
 from .walls import WallTracker, fit_walls
 
 
@@ -313,7 +313,7 @@ class Segmenter:
             return iou_pair(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
 
         def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel keys of the segment's points
-            return np.unique(voxel_keys(seg.points, leaf))
+            return kernels.unique_voxel_keys(np.ascontiguousarray(seg.points), float(leaf))
 
         boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
         iou = iou_xyxy(boxes, boxes)

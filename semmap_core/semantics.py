@@ -24,7 +24,7 @@ import numpy as np
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES
 from .frame import Detection, Frame
-from .geometry import invert_pose, transform_points, voxel_keys
+from .geometry import invert_pose, iou_aabb, transform_points, voxel_keys
 
 __all__ = ["detection_distribution", "fuse_class_probs", "class_similarity", "merge_class_probs",
            "top_classes", "top_score", "OverSegmentationMerger", "semantic_state_bytes"]
@@ -231,7 +231,8 @@ class OverSegmentationMerger:
       association's ``min_similarity``: at 0.25 tables took in whole chair objects on
       sim://office?parts=1 seeds 2 and 5) to the box's: a box around a table contains the cup on it,
       and the cup touches the table, but it is not a piece of the table. ``merge_weak_fraction``
-      (off by default) relaxes this for pieces with little class evidence (``_weak``).
+      relaxes this for an object with little class evidence whose 3D box overlaps a class-similar
+      one's (``_weak``, ``_overlapping``).
     - Dynamic objects are not rendered and never merged: their stored points lag behind them.
     - Counts survive frames in which an object is out of view (``objects`` may be just the
       objects near the camera); they are forgotten FORGET_STEPS calls after an object was last
@@ -402,12 +403,14 @@ class OverSegmentationMerger:
         """(N, B) bool: object n's class evidence is weak next to box b's class-similar objects:
         its Gamma is below ``merge_weak_fraction`` x the largest Gamma among them.
 
-        Not in the paper (which merges whatever the classes). A piece of a chair that a few
-        detections of something else segmented wrongly (a plant behind the chair back, a box
-        whose object is out of range) carries their label with a small Gamma, while the chair's
-        own object has been fused from many detections; a cup on a table is detected as a cup
-        about as often as the table as a table. So a dissimilar object may still pair with a
-        similar one when its Gamma is much smaller. Objects without a ``gamma`` are never weak."""
+        Not in the paper (which merges whatever the classes). An object that a few detections
+        of something else segmented wrongly (a chair's box whose winning cluster was the table
+        top behind it) carries their label with a small Gamma, while the table's own object has
+        been fused from many detections. So a dissimilar object may still pair with a similar one
+        when its Gamma is much smaller, and (``_overlapping``) their 3D boxes overlap: a cup or a
+        laptop on a table is weak next to it too (on sim://office a cup object has a Gamma of
+        5-25 against the table's 100-500), but it is a separate thing beside the table's top, not
+        the table mapped a second time. Objects without a ``gamma`` are never weak."""
         f = float(self.cfg.merge_weak_fraction)
         if f <= 0 or not sim.any():
             return np.zeros_like(sim)
@@ -471,6 +474,7 @@ class OverSegmentationMerger:
         row_of = {int(o.id): r for r, o in enumerate(static)}
         id_rows = np.array([row_of[int(i)] for i in ids], dtype=np.int64)
         out: set[tuple[int, int]] = set()
+        by_id = {int(o.id): o for o in static}
         for b in keep_b:
             # Eq. 7, top < y < bottom: label pixel (i, j) has its centre at ((j + .5) k, (i + .5) k);
             # the pixels strictly inside the box form one sub-image.
@@ -485,10 +489,24 @@ class OverSegmentationMerger:
             anchor = sim[id_rows[ok], b].tolist()
             for i in range(len(members)):
                 for j in range(i + 1, len(members)):
-                    if anchor[i] or anchor[j]:  # a weak object pairs only with a class-similar one
-                        a, c = members[i], members[j]
-                        out.add((a, c) if a < c else (c, a))
+                    if not (anchor[i] or anchor[j]):  # a weak object pairs only with a class-similar one
+                        continue
+                    a, c = members[i], members[j]
+                    if not (anchor[i] and anchor[j]) and not self._overlapping(by_id[a], by_id[c]):
+                        continue
+                    out.add((a, c) if a < c else (c, a))
         return out
+
+    def _overlapping(self, a: Any, b: Any) -> bool:
+        """The 3D boxes of a weak object and a class-similar one overlap by ``merge_weak_iou`` (IoU):
+        a chair object made of a table's top overlaps the table's box by ~0.5, a cup on the table
+        by < 0.01, a chair pushed under it by ~0.25."""
+        f = float(self.cfg.merge_weak_iou)
+        if f <= 0:
+            return True
+        pa, sa = np.asarray(a.position, float), np.asarray(a.size, float)
+        pb, sb = np.asarray(b.position, float), np.asarray(b.size, float)
+        return iou_aabb(pa - sa / 2, pa + sa / 2, pb - sb / 2, pb + sb / 2) >= f
 
     def close_enough(self, a: Any, b: Any) -> bool:
         """Eq. 8: the closest stored points of a and b are nearer than sigma_dist. Objects without

@@ -350,11 +350,30 @@ def test_weak_dissimilar_piece_pairs_only_with_a_strong_similar_object():
     seat, back = chair_parts(chair)
     seat.gamma, back.class_probs, back.gamma = 40.0, plant, 3.0  # the back: a few wrong views
     box = det(CHAIR, 0.9, box_of(seat, back))
-    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes([seat, back], [box], frame()) == set()  # off
-    m = OverSegmentationMerger(CFG.model_copy(update={"merge_weak_fraction": 0.25}), VOXEL)
+    off = OverSegmentationMerger(CFG.model_copy(update={"merge_weak_fraction": 0.0}), VOXEL)
+    assert off.pairs_in_boxes([seat, back], [box], frame()) == set()
+    # seat and back touch but their boxes do not overlap: no pair under the default IoU gate
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes([seat, back], [box], frame()) == set()
+    m = OverSegmentationMerger(CFG.model_copy(update={"merge_weak_fraction": 0.25, "merge_weak_iou": 0.0}), VOXEL)
     assert m.pairs_in_boxes([seat, back], [box], frame()) == {(1, 2)}
     back.gamma = 30.0  # seen as a plant about as often as the chair as a chair: a separate object
     assert m.pairs_in_boxes([seat, back], [box], frame()) == set()
+
+
+def test_weak_object_pairs_only_with_the_similar_object_whose_box_it_overlaps():
+    # A table, a "chair" object made of its front (a few chair boxes whose winning cluster was the
+    # table) and a cup standing on its top: both weak next to the table, only the chair overlaps it.
+    table_p = detection_distribution(det(TABLE, 0.9))
+    table = Obj(1, slab((-0.5, 0.0, 2.2), (0.5, 0.3, 2.8)), table_p, gamma=40.0)
+    dup = Obj(2, slab((-0.4, 0.0, 2.1), (0.4, 0.3, 2.6)), detection_distribution(det(CHAIR, 0.9)), gamma=3.0)
+    cup = Obj(3, slab((0.0, -0.12, 2.3), (0.1, -0.05, 2.4)), detection_distribution(det(CUP, 0.9)), gamma=3.0)
+    box = det(TABLE, 0.9, box_of(table, dup, cup))
+    objs = [table, dup, cup]
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes(objs, [box], frame()) == {(1, 2)}
+    any_overlap = OverSegmentationMerger(CFG.model_copy(update={"merge_weak_iou": 0.0}), VOXEL)
+    assert any_overlap.pairs_in_boxes(objs, [box], frame()) == {(1, 2), (1, 3)}
+    dup.gamma = 20.0  # as strong as half the table's evidence: not weak, a separate object
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes(objs, [box], frame()) == set()
 
 
 def test_distance_check_follows_replaced_points():
