@@ -24,7 +24,7 @@ import numpy as np
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES
 from .frame import Detection, Frame
-from .geometry import invert_pose, iou_aabb, transform_points, voxel_keys
+from .geometry import invert_pose, transform_points, voxel_keys
 
 __all__ = ["detection_distribution", "fuse_class_probs", "class_similarity", "merge_class_probs",
            "top_classes", "top_score", "OverSegmentationMerger", "semantic_state_bytes"]
@@ -232,7 +232,7 @@ class OverSegmentationMerger:
       sim://office?parts=1 seeds 2 and 5) to the box's: a box around a table contains the cup on it,
       and the cup touches the table, but it is not a piece of the table. ``merge_weak_fraction``
       relaxes this for an object with little class evidence whose 3D box overlaps a class-similar
-      one's (``_weak``, ``_overlapping``).
+      one's (``_weak``, ``_overlaps``).
     - Dynamic objects are not rendered and never merged: their stored points lag behind them.
     - Counts survive frames in which an object is out of view (``objects`` may be just the
       objects near the camera); they are forgotten FORGET_STEPS calls after an object was last
@@ -407,7 +407,7 @@ class OverSegmentationMerger:
         of something else segmented wrongly (a chair's box whose winning cluster was the table
         top behind it) carries their label with a small Gamma, while the table's own object has
         been fused from many detections. So a dissimilar object may still pair with a similar one
-        when its Gamma is much smaller, and (``_overlapping``) their 3D boxes overlap: a cup or a
+        when its Gamma is much smaller, and (``_overlaps``) their 3D boxes overlap: a cup or a
         laptop on a table is weak next to it too (on sim://office a cup object has a Gamma of
         5-25 against the table's 100-500), but it is a separate thing beside the table's top, not
         the table mapped a second time. Objects without a ``gamma`` are never weak."""
@@ -446,11 +446,15 @@ class OverSegmentationMerger:
         # member of sim (see ``_weak``). Without the class check every object is in sim.
         sim = np.ones_like(cand)
         weak = np.zeros_like(cand)
+        overlap = np.ones((len(static), len(static)), dtype=bool)  # only weak objects' pairs consult it
         if cfg.merge_class_check:
             # The class check depends on the object and the box only, so it is applied before
             # rendering: a table's box over the chairs around it then needs no render at all.
             sim = cand & self._similar(static, boxes)
             weak = cand & ~sim & self._weak(static, sim)
+            if weak.any():
+                overlap = self._overlaps(static)
+                weak &= (overlap.astype(np.int64) @ sim.astype(np.int64)) > 0  # a similar object it overlaps is in the box
             cand = sim | weak
         useful = (sim.sum(axis=0) >= 2) | ((sim.sum(axis=0) >= 1) & weak.any(axis=0))  # boxes that could hold a pair
         if not useful.any():
@@ -458,7 +462,7 @@ class OverSegmentationMerger:
         keep_b = np.flatnonzero(useful)
         rows = np.flatnonzero(cand[:, keep_b].any(axis=1))
         static = [static[i] for i in rows]
-        cand, sim = cand[rows], sim[rows]
+        cand, sim, overlap = cand[rows], sim[rows], overlap[np.ix_(rows, rows)]
         labels, k = self.render(static, frame)
         self.last_label_image = labels
         flat = labels.ravel()
@@ -474,7 +478,6 @@ class OverSegmentationMerger:
         row_of = {int(o.id): r for r, o in enumerate(static)}
         id_rows = np.array([row_of[int(i)] for i in ids], dtype=np.int64)
         out: set[tuple[int, int]] = set()
-        by_id = {int(o.id): o for o in static}
         for b in keep_b:
             # Eq. 7, top < y < bottom: label pixel (i, j) has its centre at ((j + .5) k, (i + .5) k);
             # the pixels strictly inside the box form one sub-image.
@@ -492,21 +495,27 @@ class OverSegmentationMerger:
                     if not (anchor[i] or anchor[j]):  # a weak object pairs only with a class-similar one
                         continue
                     a, c = members[i], members[j]
-                    if not (anchor[i] and anchor[j]) and not self._overlapping(by_id[a], by_id[c]):
+                    if not (anchor[i] and anchor[j]) and not overlap[row_of[a], row_of[c]]:
                         continue
                     out.add((a, c) if a < c else (c, a))
         return out
 
-    def _overlapping(self, a: Any, b: Any) -> bool:
-        """The 3D boxes of a weak object and a class-similar one overlap by ``merge_weak_iou`` (IoU):
-        a chair object made of a table's top overlaps the table's box by ~0.5, a cup on the table
-        by < 0.01, a chair pushed under it by ~0.25."""
+    def _overlaps(self, objects: Sequence[Any]) -> np.ndarray:
+        """(N, N) bool: the 3D boxes of objects m and n overlap by ``merge_weak_iou`` (IoU; all True
+        at 0). A weak object pairs only with a class-similar object it overlaps: a chair object
+        made of a table's top overlaps the table's box by ~0.5, a cup on the table by < 0.01, a
+        chair pushed under it by ~0.25."""
         f = float(self.cfg.merge_weak_iou)
+        n = len(objects)
         if f <= 0:
-            return True
-        pa, sa = np.asarray(a.position, float), np.asarray(a.size, float)
-        pb, sb = np.asarray(b.position, float), np.asarray(b.size, float)
-        return iou_aabb(pa - sa / 2, pa + sa / 2, pb - sb / 2, pb + sb / 2) >= f
+            return np.ones((n, n), dtype=bool)
+        P = np.array([np.asarray(o.position, dtype=np.float64) for o in objects]).reshape(n, 3)
+        S = np.array([np.asarray(o.size, dtype=np.float64) for o in objects]).reshape(n, 3)
+        lo, hi = P - S / 2, P + S / 2
+        inter = np.prod(np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None), axis=2)
+        vol = np.prod(S, axis=1)
+        union = vol[:, None] + vol[None] - inter
+        return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0) >= f
 
     def close_enough(self, a: Any, b: Any) -> bool:
         """Eq. 8: the closest stored points of a and b are nearer than sigma_dist. Objects without
