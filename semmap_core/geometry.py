@@ -152,8 +152,9 @@ def iou_of_sizes(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
         return np.where(union > 0, inter / union, 0.0)
 
 
-def iou_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
-    """3D IoU of two axis-aligned boxes given by their corners."""
-    inter = np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None))
-    union = np.prod(max_a - min_a) + np.prod(max_b - min_b) - inter
-    return float(inter / union) if union > 0 else 0.0
+def iou_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> np.ndarray:
+    """3D IoU of axis-aligned boxes given by their corners (xyz on the last axis), broadcast over
+    the leading axes (0 where both boxes are empty)."""
+    inter = np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None), axis=-1)
+    union = np.prod(max_a - min_a, axis=-1) + np.prod(max_b - min_b, axis=-1) - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)

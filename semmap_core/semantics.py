@@ -24,7 +24,7 @@ import numpy as np
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES
 from .frame import Detection, Frame
-from .geometry import invert_pose, transform_points, voxel_keys
+from .geometry import invert_pose, iou_aabb, transform_points, voxel_keys
 
 __all__ = ["detection_distribution", "fuse_class_probs", "class_similarity", "merge_class_probs",
            "top_classes", "top_score", "OverSegmentationMerger", "semantic_state_bytes"]
@@ -512,10 +512,7 @@ class OverSegmentationMerger:
         P = np.array([np.asarray(o.position, dtype=np.float64) for o in objects]).reshape(n, 3)
         S = np.array([np.asarray(o.size, dtype=np.float64) for o in objects]).reshape(n, 3)
         lo, hi = P - S / 2, P + S / 2
-        inter = np.prod(np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None), axis=2)
-        vol = np.prod(S, axis=1)
-        union = vol[:, None] + vol[None] - inter
-        return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0) >= f
+        return iou_aabb(lo[:, None], hi[:, None], lo[None], hi[None]) >= f
 
     def close_enough(self, a: Any, b: Any) -> bool:
         """Eq. 8: the closest stored points of a and b are nearer than sigma_dist. Objects without
