@@ -326,6 +326,11 @@ class SegmentationConfig(Section):
                                                   "the paper)")
     support_continuation: float = param(0.5, "support_split: the chosen cluster's continuation that triggers it",
                                         ge=0.0, le=1.0, step=0.05)
+    support_continuation_floor: float = param(0.2, "support_split for furniture that stands on the floor and is no "
+                                                   "support itself (a chair, a fridge): its threshold (a table top "
+                                                   "crossing the box of a chair seen behind the table carries on "
+                                                   "past the box less than a table under a cup)",
+                                              ge=0.0, le=1.0, step=0.05)
     support_min_fraction: float = param(0.3, "support_split: fraction of the cluster's voxels that must lie in one "
                                              "horizontal plane", ge=0.0, le=1.0, step=0.05)
     trim_above_top: bool = Field(True, description="Remove from a table's segment what stands on its top "

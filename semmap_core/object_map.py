@@ -45,8 +45,9 @@ _CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) fo
 # is robust to single invalid or edge pixels, which a one-pixel read is not).
 _DEPTH_WINDOW = 2
 # An expected object's place is empty when this fraction of its points (at least _EMPTY_MIN of
-# them in view, those within _EMPTY_FLOOR of the floor left out: where a removed chair stood the
-# floor still shows its footprint) see depth more than _EMPTY_MARGIN behind them (``_seen_through``).
+# them in view and not hidden, those within _EMPTY_FLOOR of the floor left out: where a removed
+# chair stood the floor still shows its footprint) see depth more than _EMPTY_MARGIN behind them
+# (``_seen_through``).
 _EMPTY_FRACTION, _EMPTY_MIN, _EMPTY_MARGIN, _EMPTY_FLOOR = 0.8, 10, 0.15, 0.1
 
 
@@ -589,9 +590,10 @@ class ObjectMap:
 
     def _seen_through(self, o: MapObject, frame: Frame, T: np.ndarray) -> bool:
         """The depth image shows the space behind the object: at least ``_EMPTY_FRACTION`` of its
-        stored points off the floor that project into the image with valid depth (and at least
-        ``_EMPTY_MIN`` of them) see depth more than ``_EMPTY_MARGIN`` behind them. A present object, also one
-        missed by the detector or partly hidden, shows its own surface there."""
+        stored points off the floor that project into the image with valid depth not hidden by
+        something in front of it (and at least ``_EMPTY_MIN`` of them) see depth more than
+        ``_EMPTY_MARGIN`` behind them. A present object, also one missed by the detector or
+        partly hidden, shows its own surface there."""
         if not len(o.points):
             return False
         intr = frame.intrinsics
@@ -605,7 +607,13 @@ class ObjectMap:
         u, v = uv[:, 0], uv[:, 1]
         ok = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
         d = frame.depth[v[ok], u[ok]]
-        valid = d > 0
+        # Points hidden by something in front of the whole object (the table in front of a chair
+        # seen across it: depth nearer than the object's box) say nothing either way, so they are
+        # left out of the count; with them, the place of a removed chair behind a table never
+        # showed empty (office seed 1 kept it 3 s after the camera saw the place). Points hidden
+        # by the object's own surface (a laptop's keyboard behind its screen) still count.
+        corners = transform_points(invert_pose(T), o.position + o.size * _CORNERS)
+        valid = (d > 0) & (d >= corners[:, 2].min() - _EMPTY_MARGIN)
         n = int(valid.sum())
         if n < _EMPTY_MIN:
             return False

@@ -594,8 +594,14 @@ class Segmenter:
                        ground: tuple[np.ndarray, float] | None) -> Segment | str:
         cfg = self.cfg
         seg = self._pick(det, cols, inside, center3d)
-        if (isinstance(seg, str) or not cfg.support_split or seg.continuation < cfg.support_continuation
-                or int(det.class_id) in self._supports):
+        cls = int(det.class_id)
+        # Furniture on the floor has no support but the floor (removed with the ground), so a
+        # horizontal plane that carries on past its box is something else: the top of a table in
+        # front of it or over it. Such a top crosses a chair's box, which is narrow, so it carries
+        # on less than the table under a cup does (0.35-0.46 on office?parts=1, where eq. 1 chose
+        # the top for 17 of 491 chair boxes on seed 3; 3 at 0.2).
+        limit = cfg.support_continuation_floor if cls in self._on_floor else cfg.support_continuation
+        if isinstance(seg, str) or not cfg.support_split or seg.continuation < limit or cls in self._supports:
             return seg
         # Support split (not in the paper): the winner still carries on past the box, so it is the
         # object's support (a laptop, cup or book on a table links to the top at 0.1 m tolerance)
@@ -616,7 +622,7 @@ class Segmenter:
             # when the chairs pushed under it, linked to it, stick out)
             on = np.abs(h_all - level) < cfg.ground_distance
             ring_share = 1.0 - inside.mean()
-            if (on & ~inside).sum() / max(1, on.sum()) < cfg.support_continuation * ring_share:
+            if (on & ~inside).sum() / max(1, on.sum()) < limit * ring_share:
                 return seg
         above = np.abs(h_all - level) >= cfg.ground_distance  # off the plane: above (a cup) or below (a chair)
         if not (above & inside).any():

@@ -432,6 +432,27 @@ def test_a_miss_that_sees_through_the_place_counts_more():
         assert not deleted
 
 
+def test_points_hidden_by_something_in_front_do_not_hide_that_the_place_is_empty():
+    # a chair seen across a table: the lower 40 % of its points (image rows >= 62) are hidden by
+    # the table 1 m in front of it. Once the chair is gone, its visible points see the wall 1 m
+    # behind: the place is empty, although only 60 % of all its points see behind it. A chair
+    # still there shows its own surface (3 m) above the table and survives the detector's misses.
+    gone = {}
+    for back in (4.0, 3.0):
+        m = ObjectMap(cfg())
+        for i in range(30):
+            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
+        deleted, i = [], 30
+        while not deleted and i < 130:
+            f = frame(i, i / 30, depth=back)
+            f.depth[62:] = 2.0  # the table top in front
+            _, deleted = m.update([], f)
+            i += 1
+        gone[back] = i - 30 if deleted else None
+    assert gone[4.0] is not None and gone[4.0] <= 15  # p_miss_empty 0.3: 11 misses
+    assert gone[3.0] is None or gone[3.0] > 40
+
+
 def test_a_detection_does_not_join_a_neighbour_it_does_not_overlap():
     # two chairs 0.8 m apart (inside the paper's 1 m association distance); only B is detected
     a, b = (0.0, 0.0, 3.0), (0.8, 0.0, 3.0)

@@ -6,7 +6,7 @@ is removed at 4 s and another moved at 6 s) of seed 7 at 160x120 so that renderi
 no ghosts, dynamic coverage >= 0.90, the removed object's (and the moved object's old place's) map
 object deleted within 3 s of the camera seeing the empty place, and no static object deleted while
 out of view (every deleted static object was expected in view when it went), and no static object
-lost; precision >= 0.90. The position error (this run 0.104 m) is asserted at about the level
+lost; precision >= 0.90. The position error (this run 0.097 m) is asserted at about the level
 reached, not at the issue's 0.10 m, which the full runs do not yet meet on every seed (the closing
 note has them), so that a regression fails.
 """
@@ -69,7 +69,7 @@ def test_static_map_bars(run):
     assert all(o.expected for o in deleted), [o.id for o in deleted if not o.expected]  # none out of view
     assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
     assert s["precision"] >= 0.90, s
-    assert s["position_error_m"] <= 0.12, s  # a regression guard (level 0.104 m), not the bar
+    assert s["position_error_m"] <= 0.12, s  # a regression guard (level 0.097 m), not the bar
 
 
 def test_walking_persons_are_dynamic_in_the_map(run):

@@ -417,6 +417,31 @@ def test_cup_on_a_table_is_split_from_the_table_top():
     assert s.continuation < 0.5
 
 
+def test_table_top_crossing_the_box_of_a_chair_behind_it_is_split_off():
+    # a chair seen across a table (side on: its back a thin strip, its seat hidden by the top, its
+    # legs seen under the top); the top crosses the chair's box and carries on past it on one side
+    # (continuation 0.4): eq. 1 picks the top, the larger cluster
+    from semmap_core.classes import class_id
+
+    T = _pose(1.4, 25.0)
+    top = ((1.6, -1.2, 0.72), (2.4, 0.14, 0.75))
+    chair = [((2.45, -0.22, 0.45), (2.88, -0.19, 0.95)), ((2.45, -0.22, 0.43), (2.88, 0.22, 0.46))]
+    chair += [((x - 0.02, y - 0.02, 0.0), (x + 0.02, y + 0.02, 0.43)) for x in (2.47, 2.86) for y in (-0.2, 0.2)]
+    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 3.0))
+    frame, which = _scene_frame(T, [FLOOR, top, wall] + chair)
+    vs, us = np.nonzero(which >= 3)
+    box = np.array([us.min(), vs.min(), us.max() + 1, vs.max() + 1], dtype=float)
+
+    def x_of(cls, **kw):
+        det = Detection(box=box, score=0.9, class_id=class_id(cls), source="sim")
+        s = Segmenter(SegmentationConfig(**kw)).segment(frame, [det])[0]
+        return (T[:3, :3] @ s.center + T[:3, 3])[0]
+
+    assert x_of("chair", support_continuation_floor=0.5) < 2.4  # the general threshold: the top
+    assert 2.45 < x_of("chair") < 2.9  # furniture on the floor: the top is split off, the chair stays
+    assert x_of("potted plant") < 2.4  # not floor furniture: a plant may stand on the table
+
+
 def test_context_ring_prefers_the_object_to_a_surface_that_carries_on():
     # a box on the floor in front of a wide wall; the detector's box is tight around the object,
     # the wall fills the rest of it and carries on past it
