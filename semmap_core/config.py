@@ -394,6 +394,11 @@ class AssociationConfig(Section):
     evidence_fraction: float = param(0.2, "box_rule 'evidence': a voxel belongs to the object when at least this "
                                           "fraction of the best-seen voxel's detections saw it", ge=0.0, le=1.0,
                                      step=0.05)
+    evidence_link: float = param(0.2, "box_rule 'evidence', floor known: the supported voxels' footprints are "
+                                      "parted into single-linkage groups at this distance (<=) and the most-seen group "
+                                      "is the object (a neighbour that came along in its clusters, or the old place "
+                                      "of one that moved, is another group; not for support furniture such as "
+                                      "tables); 0 keeps them all", ge=0.0, le=2.0, unit="m", step=0.05)
     max_voxels: int = param(4000, "box_rule 'evidence': voxels counted per object (the least seen are dropped)",
                             ge=10, le=10**6, unit="voxels", step=100)
     merge_duplicates: bool = Field(True, description="Merge two static objects of one class when each one's centre "

@@ -479,6 +479,87 @@ def supported_voxels(keys, counts, fraction, leaf):
 
 
 @nb.njit(**_JIT)
+def supported_footprint(keys, counts, fraction, leaf, up, link):
+    """``supported_voxels``, then, with ``link`` > 0, only the voxels whose footprint lies in the
+    single-linkage group of footprints (distance <= ``link``) with the most hits (the first such
+    group on a tie): ``(lo, hi, centres)``. A footprint is the ``leaf`` cell, on the plane normal
+    to the unit ``up``, that a voxel centre projects into: the voxels of a column share one, so
+    the linkage runs on the cells (a table's 1,000 voxels stand on ~200), not on every voxel."""
+    lo, hi, cent = supported_voxels(keys, counts, fraction, leaf)
+    m = cent.shape[0]
+    if link <= 0.0 or m < 2:
+        return lo, hi, cent
+    top = 0
+    for c in counts:
+        top = max(top, c)
+    need = max(1.0, fraction * np.float64(top))
+    w = np.empty(m)
+    j = 0
+    for i in range(len(keys)):
+        if counts[i] >= need:
+            w[j] = counts[i]
+            j += 1
+    # an orthonormal basis (e1, e2) of the plane normal to up
+    k = 0 if abs(up[0]) <= abs(up[1]) and abs(up[0]) <= abs(up[2]) else (1 if abs(up[1]) <= abs(up[2]) else 2)
+    e1 = np.zeros(3)
+    e1[k] = 1.0
+    d = e1[0] * up[0] + e1[1] * up[1] + e1[2] * up[2]
+    for a in range(3):
+        e1[a] -= d * up[a]
+    e1 /= np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
+    e2 = np.array([up[1] * e1[2] - up[2] * e1[1], up[2] * e1[0] - up[0] * e1[2], up[0] * e1[1] - up[1] * e1[0]])
+    cell = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        a = np.int64(np.floor((cent[j, 0] * e1[0] + cent[j, 1] * e1[1] + cent[j, 2] * e1[2]) / leaf))
+        b = np.int64(np.floor((cent[j, 0] * e2[0] + cent[j, 1] * e2[1] + cent[j, 2] * e2[2]) / leaf))
+        cell[j] = ((a + _VOXEL_OFF) << 21) | (b + _VOXEL_OFF)
+    order = np.argsort(cell)
+    of = np.empty(m, dtype=np.int64)  # voxel -> footprint index
+    nf = 0
+    for r in range(m):
+        if r == 0 or cell[order[r]] != cell[order[r - 1]]:
+            nf += 1
+        of[order[r]] = nf - 1
+    if nf < 2:
+        return lo, hi, cent
+    mask = np.int64((1 << 21) - 1)
+    foot = np.zeros((nf, 3))
+    for j in range(m):
+        f = of[j]
+        foot[f, 0] = (((cell[j] >> 21) & mask) - _VOXEL_OFF + 0.5) * leaf
+        foot[f, 1] = ((cell[j] & mask) - _VOXEL_OFF + 0.5) * leaf
+    # cell centres lie on the leaf lattice, so a gap of exactly ``link`` is common: it links
+    # (distance <= link up to rounding), as it does between voxel centres seen under a slight tilt
+    labels = components(foot, link + 1e-6)
+    tot = np.zeros(nf)
+    for j in range(m):
+        tot[labels[of[j]]] += w[j]
+    best = 0
+    for f in range(nf):
+        if tot[f] > tot[best]:
+            best = f
+    n = 0
+    for j in range(m):
+        if labels[of[j]] == best:
+            n += 1
+    if n == m:
+        return lo, hi, cent
+    out = np.empty((n, 3), dtype=np.float32)
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    n = 0
+    for j in range(m):
+        if labels[of[j]] != best:
+            continue
+        for a in range(3):
+            out[n, a] = cent[j, a]
+            lo[a] = min(lo[a], np.float64(cent[j, a]) - leaf / 2)
+            hi[a] = max(hi[a], np.float64(cent[j, a]) + leaf / 2)
+        n += 1
+    return lo, hi, out
+
+
+@nb.njit(**_JIT)
 def merge_counts(keys, counts, new_keys, new_counts):
     """Sorted unique ``keys`` with ``counts`` plus sorted unique ``new_keys`` with ``new_counts``:
     the sorted union, counts added where a key is in both (one linear merge)."""
@@ -739,6 +820,7 @@ def warm_up() -> float:
     cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
     merge_counts(keys[:0], keys[:0], keys[:0], keys[:0])
     supported_voxels(keys[:0], keys[:0], 0.2, 0.05)
+    supported_footprint(keys, counts.astype(np.int64), 0.2, 0.05, np.array([0.0, 0.0, 1.0]), 0.2)
     unique_voxel_keys(cent, 0.05)
     unique_voxel_keys(pts, 0.05)
     inside = np.arange(cols.shape[1]) % 2 == 0

@@ -29,13 +29,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels, semantics
-from .classes import MOVING_OBJECT
+from .classes import MOVING_OBJECT, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
 from .geometry import invert_pose, iou_of_sizes, is_rigid, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
-from .segmentation import voxel_downsample
+from .segmentation import SUPPORT_CLASSES, voxel_downsample
 
 log = logging.getLogger("semmap.map")
 
@@ -107,10 +107,21 @@ class _Evidence:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
 
-    def supported(self, frac: float, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def supported(self, frac: float, leaf: float, link: float = 0.0,
+                  up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The voxels hit at least max(1, ``frac`` x the best-hit voxel's count) times: their
-        bounds (lo, hi) and their centres (float32; none when there is no evidence yet)."""
-        return kernels.supported_voxels(self.keys, self.counts, float(frac), float(leaf))
+        bounds (lo, hi) and their centres (float32; none when there is no evidence yet).
+
+        With ``link`` > 0 and the vertical ``up`` (unit, map frame) known, only the voxels whose
+        footprint (the ``leaf`` cell its centre projects into along ``up``) lies in the most-hit
+        single-linkage group of footprints (distance <= ``link``) are kept. Why: a chair's clusters often hold some of the
+        chair beside it (both touch the table) often enough for those voxels to pass ``frac``, but
+        that chair stands on a footprint of its own. Footprints, not 3D groups: a chair's seat and
+        its back, or its legs, stand over one another even where few of their voxels are supported."""
+        if link <= 0 or up is None:
+            return kernels.supported_voxels(self.keys, self.counts, float(frac), float(leaf))
+        return kernels.supported_footprint(self.keys, self.counts, float(frac), float(leaf),
+                                           np.ascontiguousarray(up, dtype=np.float64), float(link))
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -231,6 +242,7 @@ class ObjectMap:
         self._grid = _Grid(_grid_cell(cfg))
         self._views: dict[int, ObjectView] = {}  # reported (confirmed) objects' current views
         self._floor_w: tuple[np.ndarray, float] | None = None  # the last floor seen (map frame, n down)
+        self._supports = {class_id(name) for name in SUPPORT_CLASSES}  # no footprint groups (evidence_link)
         self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
         # this frame's expected objects: (u, v, centre depth z, depth seen there), from _expectation
         self._seen: dict[int, tuple[float, float, float, float]] = {}
@@ -800,8 +812,13 @@ class ObjectMap:
     def _fit_evidence_box(self, o: MapObject) -> np.ndarray | None:
         """Position and size from the box of the object's well-supported voxels; returns those
         voxels' centres (None: none yet)."""
-        lo, hi, centres = o.evidence.supported(self.cfg.association.evidence_fraction,
-                                               self.cfg.segmentation.voxel_size)
+        a = self.cfg.association
+        # Not for support furniture (tables, couches...): its legs and its top's ends are far
+        # apart and seen unequally, and the groups would cut it (a table against a wall kept
+        # 0.55 of its 1.2 m, office seed 5).
+        link = 0.0 if o.class_id in self._supports or self._floor_w is None else a.evidence_link
+        lo, hi, centres = o.evidence.supported(a.evidence_fraction, self.cfg.segmentation.voxel_size, link,
+                                               None if self._floor_w is None else self._floor_w[0])
         if not len(centres):
             return None
         o.position, o.size = (lo + hi) / 2, hi - lo

@@ -335,6 +335,30 @@ def test_evidence_box_ignores_what_only_some_views_contain():
     assert len(m.get(o.id).points) > 0
 
 
+def test_evidence_box_keeps_the_footprint_group_seen_most():
+    """A chair's segments hold part of the chair beside it (both touch a table) in 4 of 10 views:
+    with the floor known, the box is the chair's own footprint; without footprint groups (or for
+    a table, whose legs and top ends stand apart) it spans both."""
+    floor = (np.array([0.0, 1.0, 0.0]), 0.5)  # camera frame = map frame here: y down, floor 0.5 m below
+
+    def fit(cls, link):
+        m = ObjectMap(cfg(association__evidence_link=link))
+        for i in range(10):
+            s = seg((0, 0.1, 3), (0.45, 0.8, 0.45), cls=cls, n=8)
+            if i % 5 < 2:  # the neighbour's near half, 0.8 m away
+                extra = seg((0.7, 0.1, 3), (0.25, 0.8, 0.45), cls=cls, n=8).points
+                s.points = np.vstack([s.points, extra]).astype(np.float32)
+                s.box_max = s.points.max(0)
+                s.center = s.points.mean(0)
+            objs, _ = m.update([s], frame(i, i / 15), floor=floor)
+        return objs[0]
+
+    own = fit(CHAIR, 0.2)
+    assert own.size[0] < 0.6 and abs(own.position[0]) < 0.05
+    assert fit(CHAIR, 0.0).size[0] > 0.9
+    assert fit(class_id("dining table"), 0.2).size[0] > 0.9
+
+
 def test_duplicates_of_one_class_inside_each_other_merge():
     # two detections of one chair in one frame (one-to-one association) found two objects
     dup = [seg((0.0, 0, 3), (0.8, 0.8, 0.8)), seg((0.15, 0, 3), (0.6, 0.6, 0.6))]
