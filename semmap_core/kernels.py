@@ -449,14 +449,20 @@ def unique_voxel_keys(points, leaf):
 
 
 @nb.njit(**_JIT)
+def _support_need(counts, fraction):
+    """The hits a voxel needs to be supported: max(1, ``fraction`` x the largest count)."""
+    top = 0
+    for c in counts:
+        top = max(top, c)
+    return max(1.0, fraction * np.float64(top))
+
+
+@nb.njit(**_JIT)
 def supported_voxels(keys, counts, fraction, leaf):
     """The voxels of packed ``keys`` hit at least max(1, ``fraction`` x the largest count) times:
     ``(lo, hi, centres)``: their bounds (voxel corners, float64) and centres (float32, key order);
     lo > hi when there are none."""
-    top = 0
-    for c in counts:
-        top = max(top, c)
-    need = max(1.0, fraction * np.float64(top))
+    need = _support_need(counts, fraction)
     m = 0
     for c in counts:
         if c >= need:
@@ -489,10 +495,7 @@ def supported_footprint(keys, counts, fraction, leaf, up, link):
     m = cent.shape[0]
     if link <= 0.0 or m < 2:
         return lo, hi, cent
-    top = 0
-    for c in counts:
-        top = max(top, c)
-    need = max(1.0, fraction * np.float64(top))
+    need = _support_need(counts, fraction)
     w = np.empty(m)
     j = 0
     for i in range(len(keys)):

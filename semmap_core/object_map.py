@@ -613,7 +613,8 @@ class ObjectMap:
         if self._floor_w is not None:
             n_w, c_w = self._floor_w
             pw = pw[c_w - pw @ n_w > _EMPTY_FLOOR]  # off the floor
-        pc = transform_points(invert_pose(T), pw)
+        cam_from_world = invert_pose(T)
+        pc = transform_points(cam_from_world, pw)
         pc = pc[pc[:, 2] > 0.1]
         uv = np.floor(project(pc, intr)[0]).astype(np.int64)
         u, v = uv[:, 0], uv[:, 1]
@@ -624,7 +625,7 @@ class ObjectMap:
         # left out of the count; with them, the place of a removed chair behind a table never
         # showed empty (office seed 1 kept it 3 s after the camera saw the place). Points hidden
         # by the object's own surface (a laptop's keyboard behind its screen) still count.
-        corners = transform_points(invert_pose(T), o.position + o.size * _CORNERS)
+        corners = transform_points(cam_from_world, o.position + o.size * _CORNERS)
         valid = (d > 0) & (d >= corners[:, 2].min() - _EMPTY_MARGIN)
         n = int(valid.sum())
         if n < _EMPTY_MIN:
@@ -816,7 +817,7 @@ class ObjectMap:
         # Not for support furniture (tables, couches...): its legs and its top's ends are far
         # apart and seen unequally, and the groups would cut it (a table against a wall kept
         # 0.55 of its 1.2 m, office seed 5).
-        link = 0.0 if o.class_id in self._supports or self._floor_w is None else a.evidence_link
+        link = 0.0 if o.class_id in self._supports else a.evidence_link
         lo, hi, centres = o.evidence.supported(a.evidence_fraction, self.cfg.segmentation.voxel_size, link,
                                                None if self._floor_w is None else self._floor_w[0])
         if not len(centres):

@@ -432,19 +432,24 @@ def test_a_missed_object_is_not_found_again_by_a_detection_beside_it():
         assert len(m._objects) == (1 if joins else 2)
 
 
+def _misses_to_delete(m, depth, segment=None, floor=None, seen=30, limit=100):
+    """Misses (frames with no detection, each showing ``depth``) until ``m`` deletes the object
+    that ``segment`` (default: a 0.5 m box 3 m ahead) made over ``seen`` frames; None: not within ``limit``."""
+    for i in range(seen):
+        m.update([seg((0, 0, 3), (0.5, 0.5, 0.5)) if segment is None else segment()], frame(i, i / 30),
+                 floor=floor)
+    for i in range(seen, seen + limit):
+        f = frame(i, i / 30)
+        f.depth[:] = depth
+        if m.update([], f, floor=floor)[1]:
+            return i - seen + 1
+    return None
+
+
 def test_a_miss_that_sees_through_the_place_counts_more():
     # an empty place (the depth shows the wall 1 m behind) deletes within a few misses; a present
     # object the detector misses (the depth shows its own surface) survives those misses
-    gone = {}
-    for depth in (4.0, 3.0):
-        m = ObjectMap(cfg())
-        for i in range(30):
-            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
-        deleted, i = [], 30
-        while not deleted and i < 130:
-            _, deleted = m.update([], frame(i, i / 30, depth=depth))
-            i += 1
-        gone[depth] = i - 30 if deleted else None
+    gone = {depth: _misses_to_delete(ObjectMap(cfg()), depth) for depth in (4.0, 3.0)}
     assert gone[4.0] is not None and gone[4.0] <= 15  # p_miss_empty 0.3: 11 misses
     assert gone[3.0] is None or gone[3.0] > 40  # the paper's P_M: about 50 misses at 30 Hz
     # p_miss_empty = p_miss: the paper's filter, the empty place takes as long as a detector miss
@@ -463,16 +468,9 @@ def test_points_hidden_by_something_in_front_do_not_hide_that_the_place_is_empty
     # still there shows its own surface (3 m) above the table and survives the detector's misses.
     gone = {}
     for back in (4.0, 3.0):
-        m = ObjectMap(cfg())
-        for i in range(30):
-            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
-        deleted, i = [], 30
-        while not deleted and i < 130:
-            f = frame(i, i / 30, depth=back)
-            f.depth[62:] = 2.0  # the table top in front
-            _, deleted = m.update([], f)
-            i += 1
-        gone[back] = i - 30 if deleted else None
+        depth = np.full((INTR.height, INTR.width), back, np.float32)
+        depth[62:] = 2.0  # the table top in front
+        gone[back] = _misses_to_delete(ObjectMap(cfg()), depth)
     assert gone[4.0] is not None and gone[4.0] <= 15  # p_miss_empty 0.3: 11 misses
     assert gone[3.0] is None or gone[3.0] > 40
 
@@ -507,17 +505,9 @@ def test_the_floor_under_a_removed_object_does_not_hide_that_its_place_is_empty(
     det = Detection(np.array([10.0, 10.0, 50.0, 50.0]), 0.9, CHAIR, "sim")
     gone = {}
     for with_floor in (True, False):
-        m = ObjectMap(cfg())
         floor = (np.array([0.0, 1.0, 0.0]), 0.5) if with_floor else None
-        for i in range(30):
-            s = Segment(det, pts.mean(0), pts.min(0), pts.max(0), pts.astype(np.float32))
-            m.update([s], frame(i, i / 30), floor=floor)
-        deleted, i = [], 30
-        while not deleted and i < 130:
-            f = frame(i, i / 30)
-            f.depth[:] = depth
-            _, deleted = m.update([], f, floor=floor)
-            i += 1
-        gone[with_floor] = i - 30 if deleted else None
+        gone[with_floor] = _misses_to_delete(
+            ObjectMap(cfg()), depth, floor=floor,
+            segment=lambda: Segment(det, pts.mean(0), pts.min(0), pts.max(0), pts.astype(np.float32)))
     assert gone[True] is not None and gone[True] <= 15  # p_miss_empty 0.3: 11 misses
     assert gone[False] is None or gone[False] > 40
