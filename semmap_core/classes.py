@@ -34,6 +34,10 @@ MOVING_OBJECT = _ID_OF["moving object"]
 UNKNOWN = _ID_OF["unknown"]
 PERSON = _ID_OF["person"]
 
+# Furniture whose own top is a large horizontal surface that other things stand on (the
+# segmentation's support split never removes it; the merge never takes in what lies in its box).
+SUPPORT_CLASSES: tuple[str, ...] = ("dining table", "bed", "bench", "couch")
+
 
 def class_id(name: str) -> int:
     """Id of a class name; raises KeyError naming the class if it is not registered."""

@@ -476,6 +476,12 @@ class SemanticsConfig(Section):
              "Without it (0) the cups and laptops on a table paired with the table (at merge_weak_fraction 0.25 the "
              "office lost a small object on two of four seeds; at 0.1, recall 0.973 -> 0.959 on seeds 1-10)",
         ge=0.0, le=1.0, step=0.05)
+    merge_weak_inside: float = param(
+        0.8, "merge_weak_fraction: a weak object whose 3D box lies this much (share of its volume) inside the box of "
+             "a class-similar object also pairs with it, unless that object is support furniture "
+             "(segmentation.SUPPORT_CLASSES: cups stand on tables): the top of a chair's back seen over a table and "
+             "taken for a plant lies inside the chair's box but overlaps it by an IoU of 0.07; 0 = off",
+        ge=0.0, le=1.0, step=0.05)
     box_margin: float = param(
         0.05, "Eq. 7: a box of B_high is grown by this fraction of its width / height on each side before "
               "counting an object's label pixels inside it (detector boxes are noisy, the label image is coarse; "

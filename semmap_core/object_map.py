@@ -29,13 +29,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels, semantics
-from .classes import MOVING_OBJECT, class_id
+from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
 from .geometry import invert_pose, iou_of_sizes, is_rigid, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
-from .segmentation import SUPPORT_CLASSES, voxel_downsample
+from .segmentation import voxel_downsample
 
 log = logging.getLogger("semmap.map")
 

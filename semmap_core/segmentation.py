@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels
+from .classes import SUPPORT_CLASSES
 from .frame import Detection, Frame, Segment
 from .geometry import finite_pose, iou_pair, iou_xyxy, pixel_bounds
 from .walls import WallTracker, fit_walls
@@ -193,8 +194,6 @@ _ON_WALL = 0.9
 _FLOOR_TURN_DEG = 3.0  # 6 gave office seeds 1-5 a mean position error of 0.144 m, 3 gives 0.126 m
 _FLOOR_RESET = 5  # consistent fits refused for their tilt that replace the known floor
 
-# Classes whose own top is a large horizontal surface: the support split never removes it.
-SUPPORT_CLASSES = ("dining table", "bed", "bench", "couch")
 # Classes whose top is their highest surface: what stands on it is removed (``_trim_above_top``).
 TOP_CLASSES = ("dining table",)
 _MIN_TOP = 0.3  # m above the floor: a table's top is higher; its legs' feet and the floor are not a top

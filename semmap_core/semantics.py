@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES
+from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES, SUPPORT_CLASSES, class_id
 from .frame import Detection, Frame
 from .geometry import invert_pose, iou_aabb, transform_points, voxel_keys
 
@@ -152,6 +152,15 @@ def merge_class_probs(pa: np.ndarray | None, ga: float, pb: np.ndarray | None,
     return (p / total if total > 0 else p), ga + gb
 
 
+def _class_of(o: Any) -> int:
+    """An object's class id: its ``class_id``, else the arg-max of its ``class_probs`` (-1: none)."""
+    cid = getattr(o, "class_id", None)
+    if cid is not None:
+        return int(cid)
+    p = getattr(o, "class_probs", None)
+    return int(np.argmax(p)) if p is not None else -1
+
+
 def top_classes(probs: np.ndarray | None, k: int = 3) -> list[tuple[str, float]]:
     """The k most probable (class name, probability), for labels and the map file."""
     if probs is None:
@@ -232,7 +241,7 @@ class OverSegmentationMerger:
       sim://office?parts=1 seeds 2 and 5) to the box's: a box around a table contains the cup on it,
       and the cup touches the table, but it is not a piece of the table. ``merge_weak_fraction``
       relaxes this for an object with little class evidence whose 3D box overlaps a class-similar
-      one's (``_weak``, ``_overlaps``).
+      one's, or lies inside it (``_weak``, ``_overlaps``).
     - Dynamic objects are not rendered and never merged: their stored points lag behind them.
     - Counts survive frames in which an object is out of view (``objects`` may be just the
       objects near the camera); they are forgotten FORGET_STEPS calls after an object was last
@@ -243,6 +252,7 @@ class OverSegmentationMerger:
         self.cfg = cfg
         self.voxel_size = float(voxel_size)
         self.counts: dict[tuple[int, int], int] = {}
+        self._supports = [class_id(name) for name in SUPPORT_CLASSES]
         self._last_step: dict[int, int] = {}  # object id -> the last step it was passed in
         self._steps = 0
         # object id -> (points array they were made from, points to splat, splat half-size): kept
@@ -495,16 +505,19 @@ class OverSegmentationMerger:
                     if not (anchor[i] or anchor[j]):  # a weak object pairs only with a class-similar one
                         continue
                     a, c = members[i], members[j]
-                    if not (anchor[i] and anchor[j]) and not overlap[row_of[a], row_of[c]]:
+                    weak_one, similar = (a, c) if not anchor[i] else (c, a)
+                    if not (anchor[i] and anchor[j]) and not overlap[row_of[weak_one], row_of[similar]]:
                         continue
                     out.add((a, c) if a < c else (c, a))
         return out
 
     def _overlaps(self, objects: Sequence[Any]) -> np.ndarray:
-        """(N, N) bool: the 3D boxes of objects m and n overlap by ``merge_weak_iou`` (IoU; all True
-        at 0). A weak object pairs only with a class-similar object it overlaps: a chair object
-        made of a table's top overlaps the table's box by ~0.5, a cup on the table by < 0.01, a
-        chair pushed under it by ~0.25."""
+        """(N, N) bool: weak object m may pair with class-similar object n: their 3D boxes overlap
+        by ``merge_weak_iou`` (IoU; all True at 0), or m's box lies ``merge_weak_inside`` (share of
+        its volume) inside n's and n is no support furniture. A chair object made of a table's top
+        overlaps the table's box by ~0.5, a cup on the table by < 0.01, a chair pushed under it by
+        ~0.25; the top of a chair's back seen over a table lies inside the chair's box, but is a
+        tenth of its volume."""
         f = float(self.cfg.merge_weak_iou)
         n = len(objects)
         if f <= 0:
@@ -512,7 +525,15 @@ class OverSegmentationMerger:
         P = np.array([np.asarray(o.position, dtype=np.float64) for o in objects]).reshape(n, 3)
         S = np.array([np.asarray(o.size, dtype=np.float64) for o in objects]).reshape(n, 3)
         lo, hi = P - S / 2, P + S / 2
-        return iou_aabb(lo[:, None], hi[:, None], lo[None], hi[None]) >= f
+        out = iou_aabb(lo[:, None], hi[:, None], lo[None], hi[None]) >= f
+        g = float(self.cfg.merge_weak_inside)
+        if g > 0:
+            common = np.prod(np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0.0, None),
+                             axis=2)
+            own = np.prod(np.maximum(S, 1e-12), axis=1)
+            holder = ~np.isin([_class_of(o) for o in objects], self._supports)  # (N,) n may hold m
+            out |= (common >= g * own[:, None]) & holder[None, :]
+        return out
 
     def close_enough(self, a: Any, b: Any) -> bool:
         """Eq. 8: the closest stored points of a and b are nearer than sigma_dist. Objects without

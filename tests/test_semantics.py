@@ -376,6 +376,25 @@ def test_weak_object_pairs_only_with_the_similar_object_whose_box_it_overlaps():
     assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes(objs, [box], frame()) == set()
 
 
+def test_weak_piece_inside_a_similar_objects_box_pairs_unless_that_object_is_support_furniture():
+    # A chair object (seat and back) and the top of its back mapped apart from a few "plant" boxes
+    # (seen over a table): the piece lies inside the chair's 3D box, at an IoU of ~0.02.
+    chair_p = detection_distribution(det(CHAIR, 0.9))
+    chair = Obj(1, np.concatenate([slab((-0.2, 0.2, 2.0), (0.25, 0.25, 2.45)),
+                                   slab((-0.2, -0.5, 2.45), (0.25, 0.15, 2.5))]), chair_p, gamma=40.0)
+    plant_p = detection_distribution(det(class_id("potted plant"), 0.9))
+    piece = Obj(2, slab((-0.15, -0.5, 2.45), (0.2, -0.35, 2.5)), plant_p, gamma=3.0)
+    objs = [chair, piece]
+    box = det(CHAIR, 0.9, box_of(chair, piece))
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes(objs, [box], frame()) == {(1, 2)}
+    iou_only = OverSegmentationMerger(CFG.model_copy(update={"merge_weak_inside": 0.0}), VOXEL)
+    assert iou_only.pairs_in_boxes(objs, [box], frame()) == set()
+    # the same shapes as a table and a cup standing in its box: things stand on a table
+    chair.class_probs = detection_distribution(det(TABLE, 0.9))
+    piece.class_probs = detection_distribution(det(CUP, 0.9))
+    assert OverSegmentationMerger(CFG, VOXEL).pairs_in_boxes(objs, [det(TABLE, 0.9, box.box)], frame()) == set()
+
+
 def test_distance_check_follows_replaced_points():
     seat = Obj(1, slab((-0.2, 0.0, 2.0), (0.2, 0.2, 2.3)))
     other = Obj(2, slab((-0.2, -0.6, 2.6), (0.2, -0.35, 2.9)))  # too far apart (46 cm)
