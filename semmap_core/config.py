@@ -342,6 +342,10 @@ class SegmentationConfig(Section):
                                                 "0.76 -> 0.69 and raised the position error 0.16 -> 0.18-0.21 m")
     size_prior_scale: float = param(1.0, "size_prior: the class limits are multiplied by this", ge=0.1, le=10.0,
                                     step=0.05)
+    explained: float = param(0.8, "In the box of support furniture (a table, a couch), a cluster with this share of "
+                                  "its voxels projecting inside the box of another, smaller detection of the frame "
+                                  "is that detection's object: eq. 1 passes it over when another cluster is left (a "
+                                  "chair in front of a table; not in the paper); 0 = off", ge=0.0, le=1.0, step=0.05)
 
 
 class AssociationConfig(Section):

@@ -283,8 +283,9 @@ class Segmenter:
             # 0.973 -> 0.963.)
             self.walls = self.wall_planes(frame, pts, self._calls % WALL_FIT_EVERY == 0)
             self._calls += 1
-        for det in dets:
-            seg = self.segment_one(frame, det, self.ground, to_floor=False, walls=self.walls)
+        smaller = self._smaller_boxes(dets)
+        for det, others in zip(dets, smaller):
+            seg = self.segment_one(frame, det, self.ground, to_floor=False, walls=self.walls, others=others)
             if isinstance(seg, str):
                 self.dropped.append((det, seg))
             else:
@@ -292,6 +293,31 @@ class Segmenter:
         if self.cfg.exclusive and len(out) > 1:
             out = self._exclusive(frame, out)
         return [self._finish(s, self.ground) for s in out]
+
+    def _smaller_boxes(self, dets: list[Detection]) -> list[np.ndarray | None]:
+        """For each detection of support furniture (``SUPPORT_CLASSES``), the boxes (M, 4) of the
+        frame's other detections that overlap it and are smaller (area), leaving out near-equal
+        boxes (IoU > 0.7: one object under two classes); None for other classes, when there are
+        none or with ``explained`` off. See ``_pick``. Only support furniture: a table's or a
+        couch's box holds the chairs in front and what stands on it, and its own top and legs are
+        still there to choose; a chair's box whose winning cluster is a bottle on the table behind
+        it has only fragments left (office seed 6: chair position errors 0.02-0.09 -> 0.21-0.23 m
+        when every class passed explained clusters over)."""
+        out: list[np.ndarray | None] = [None] * len(dets)
+        if self.cfg.explained <= 0 or len(dets) < 2:
+            return out
+        boxes = np.array([np.asarray(d.box, dtype=float) for d in dets])
+        if not np.isfinite(boxes).all():
+            return out
+        area = np.maximum(boxes[:, 2] - boxes[:, 0], 0.0) * np.maximum(boxes[:, 3] - boxes[:, 1], 0.0)
+        iou = iou_xyxy(boxes, boxes)
+        for i in range(len(dets)):
+            if int(dets[i].class_id) not in self._supports:
+                continue
+            j = np.flatnonzero((iou[i] > 0.0) & (iou[i] <= 0.7) & (area < area[i]))
+            if len(j):
+                out[i] = boxes[j]
+        return out
 
     def _exclusive(self, frame: Frame, segs: list[Segment]) -> list[Segment]:
         """Not in the paper: one cluster, one object. A table's box holds the chair in front of it,
@@ -448,12 +474,14 @@ class Segmenter:
         return n_c, float(known[1] - known[0] @ t)
 
     def segment_one(self, frame: Frame, det: Detection, ground: tuple[np.ndarray, float] | None = None,
-                    to_floor: bool = True, walls: np.ndarray | None = None) -> Segment | str:
+                    to_floor: bool = True, walls: np.ndarray | None = None,
+                    others: np.ndarray | None = None) -> Segment | str:
         """The segment of one detection, or a string saying why there is none (``to_floor`` false:
         the chosen cluster as it is, without ``_finish``'s steps). ``ground`` (from
         ``ground_plane``): points within ``ground_distance`` of that plane, or below it, are
         removed before clustering; so are those within ``wall_distance`` of a wall of ``walls``
-        (from ``wall_planes``).
+        (from ``wall_planes``). ``others``: boxes (M, 4) of smaller detections whose objects' clusters
+        eq. 1 passes over (see ``_pick``).
 
         Not in the paper, the context ring: the box is grown by ``context_margin`` on every side and
         the ring's points are backprojected too (see ``_pick`` for how they count). A detector's box
@@ -498,7 +526,8 @@ class Segmenter:
         center3d = self._box_center(frame, box)
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"
-        seg = self._split_support(det, cols, inside, center3d, ground)
+        explain = None if others is None else (others, (float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)))
+        seg = self._split_support(det, cols, inside, center3d, ground, explain)
         if isinstance(seg, str) or not to_floor:
             return seg
         return self._finish(seg, ground)
@@ -590,9 +619,9 @@ class Segmenter:
         return seg
 
     def _split_support(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
-                       ground: tuple[np.ndarray, float] | None) -> Segment | str:
+                       ground: tuple[np.ndarray, float] | None, explain=None) -> Segment | str:
         cfg = self.cfg
-        seg = self._pick(det, cols, inside, center3d)
+        seg = self._pick(det, cols, inside, center3d, explain=explain)
         cls = int(det.class_id)
         # Furniture on the floor has no support but the floor (removed with the ground), so a
         # horizontal plane that carries on past its box is something else: the top of a table in
@@ -627,16 +656,24 @@ class Segmenter:
         if not (above & inside).any():
             return seg
         again = self._pick(det, np.compress(above, cols, axis=1), inside[above], center3d,
-                           n_box=int(inside.sum()))
+                           n_box=int(inside.sum()), explain=explain)
         return seg if isinstance(again, str) else again
 
     def _pick(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
-              n_box: int | None = None) -> Segment | str:
+              n_box: int | None = None, explain=None) -> Segment | str:
         """Cluster the box's points (``cols`` (3, N) where ``inside``; the rest is the context
         ring) and return the segment of the best-scoring cluster. ``n_box`` is q_P, the box's point
         count (default: the box points given). Clusters are found on the box's points alone (the
         paper's clusters: ring points would bridge a cup to the table top beside it); a ring point
-        counts for the cluster of the nearest box voxel within the tolerance of its voxel."""
+        counts for the cluster of the nearest box voxel within the tolerance of its voxel.
+
+        Not in the paper, ``explain`` = (boxes (M, 4), (fx, fy, cx, cy)): the boxes of smaller
+        detections overlapping this one. A cluster with an ``explained`` share of its voxels
+        projecting inside one of them is that detection's object (a chair in front of a table fills
+        the lower part of the table's box and wins eq. 1 there on size), so it is passed over when a
+        cluster is left that is not (a cup's cluster in a table's box is explained by the cup's box
+        too). ``_exclusive`` only catches the same cluster chosen twice: a chair made of a seat and
+        a back gave its seat to the table's box and its back to its own."""
         cfg = self.cfg
         n_in = int(np.count_nonzero(inside))
         box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation = \
@@ -656,11 +693,28 @@ class Segmenter:
             fits = np.array([oriented_extent(cent[c]) <= cfg.size_prior_scale * limit for c in clusters])
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
+        if explain is not None and k > 1:
+            mine = ~self._explained(cent, clusters, *explain)
+            if mine.any() and not mine.all():
+                scores = np.where(mine, scores, scores - 2.0)
         best = int(np.argmax(scores))
         lo, hi = kernels.cluster_bounds(box_cols, point_voxel, cluster_of, best)
         return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=cent[clusters[best]],
                        clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best,
                        continuation=float(continuation[best]))
+
+    def _explained(self, cent: np.ndarray, clusters: list[np.ndarray], boxes: np.ndarray,
+                   intr: tuple[float, float, float, float]) -> np.ndarray:
+        """(k,) bool: cluster c (voxel centroids ``cent[clusters[c]]``, camera frame) has an
+        ``explained`` share of its voxels projecting inside one of ``boxes``."""
+        fx, fy, cx, cy = intr
+        z = np.maximum(cent[:, 2].astype(np.float64), 1e-6)
+        u = cent[:, 0] / z * fx + cx
+        v = cent[:, 1] / z * fy + cy
+        inb = ((u[None] >= boxes[:, 0:1]) & (u[None] <= boxes[:, 2:3]) & (v[None] >= boxes[:, 1:2])
+               & (v[None] <= boxes[:, 3:4]))  # (M, V)
+        need = self.cfg.explained
+        return np.array([bool((inb[:, c].mean(axis=1) >= need).any()) for c in clusters])
 
     def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray | None:
         """Mean of the box cloud's points (valid, within max_range) in the window of

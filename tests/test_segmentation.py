@@ -553,17 +553,40 @@ def test_one_cluster_one_object():
     chair = Detection(box=np.array(a), score=0.9, class_id=56, source="sim")
     table = Detection(box=np.array([min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]),
                       score=0.9, class_id=60, source="sim")
-    # (trim_above_top off: the table's segment here is the chair, whose top the trim would cut)
-    both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False, trim_above_top=False)).segment(
-        frame, [chair, table])
+    # (trim_above_top off: the table's segment here is the chair, whose top the trim would cut;
+    # explained off: it would pass the chair over, see the test below)
+    both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False, trim_above_top=False,
+                                        explained=0.0)).segment(frame, [chair, table])
     assert len(both) == 2 and np.linalg.norm(both[0].center - both[1].center) < 0.05  # the chair twice
-    seg = Segmenter(SegmentationConfig(floor_standing=False, trim_above_top=False))
+    seg = Segmenter(SegmentationConfig(floor_standing=False, trim_above_top=False, explained=0.0))
     out = seg.segment(frame, [table, chair])
     assert [s.detection.class_id for s in out] == [56]
     assert seg.dropped[0][0] is table and "better-fitting" in seg.dropped[0][1]
     # two boxes of one object (two classes, nearly the same box) are both kept
     couch = Detection(box=np.array(a) + [2, 0, -2, 0], score=0.5, class_id=57, source="sim")
     assert len(Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [chair, couch])) == 2
+
+
+def test_a_cluster_inside_a_smaller_detections_box_is_passed_over():
+    # the scene above: the chair in front fills the table's box and wins eq. 1 there; lying inside
+    # the chair's own (smaller) box, it is the chair's object, and the table's box takes the top
+    T = _pose(1.2, 20.0)
+    chair_box = ((2.0, -0.3, 0.0), (2.3, 0.3, 0.9))
+    table_top = ((2.4, -1.2, 0.7), (3.4, 1.2, 0.75))
+    frame, which = _scene_frame(T, [FLOOR, chair_box, table_top])
+    a, b = _box_of(which, 1), _box_of(which, 2)
+    chair = Detection(box=np.array(a), score=0.9, class_id=56, source="sim")
+    table = Detection(box=np.array([min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]),
+                      score=0.9, class_id=60, source="sim")
+    cfg = SegmentationConfig(floor_standing=False, trim_above_top=False)
+    out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [table, chair])}
+    assert sorted(out) == [56, 60]
+    world = {c: T[:3, :3] @ s.center + T[:3, 3] for c, s in out.items()}
+    assert 2.0 < world[56][0] < 2.3 and world[56][2] < 0.9  # the chair
+    assert world[60][0] > 2.38 and abs(world[60][2] - 0.725) < 0.05  # on the table top (seen as strips here)
+    # alone (no smaller box explains the chair), the table's box still gives the chair
+    alone = Segmenter(cfg).segment(frame, [table])
+    assert len(alone) == 1 and np.linalg.norm(alone[0].center - out[56].center) < 0.05
 
 
 def test_a_tilted_first_floor_is_replaced_by_consistent_fits():
