@@ -429,6 +429,10 @@ class PersistenceConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
+    max_extent_scale: float = param(1.0, "A static object whose box is longer along the floor than this x its class's "
+                                         "largest plausible extent (segmentation.MAX_EXTENT) is deleted: it holds more "
+                                         "than its object (a chair object that took in the table behind it); 0 = off",
+                                    ge=0.0, le=10.0, step=0.05)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
                                     ge=1.01, le=1e6, step=1.0)
     confirm_updates: int = param(4, "Associations before a new object is reported in the map (paper 1; 4 against 3 "

@@ -35,7 +35,7 @@ from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
 from .geometry import invert_pose, iou_of_sizes, is_rigid, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
-from .segmentation import voxel_downsample
+from .segmentation import MAX_EXTENT, voxel_downsample
 
 log = logging.getLogger("semmap.map")
 
@@ -243,6 +243,7 @@ class ObjectMap:
         self._views: dict[int, ObjectView] = {}  # reported (confirmed) objects' current views
         self._floor_w: tuple[np.ndarray, float] | None = None  # the last floor seen (map frame, n down)
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}  # no footprint groups (evidence_link)
+        self._max_extent = {class_id(name): v for name, v in MAX_EXTENT.items()}  # see _implausible
         self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
         # this frame's expected objects: (u, v, centre depth z, depth seen there), from _expectation
         self._seen: dict[int, tuple[float, float, float, float]] = {}
@@ -367,7 +368,12 @@ class ObjectMap:
         for oid in list(touched):
             o = self._objects[oid]
             confirmed = self._confirmed(o)
-            if o.persistence < pc.delete_below or (not confirmed and o.misses >= pc.tentative_misses):
+            implausible = self._implausible(o)
+            if implausible and confirmed and not self._stand_in(o):
+                # the only object there: rebuilt from the next detections rather than lost
+                o.evidence, implausible = _Evidence(), False
+            if (o.persistence < pc.delete_below or (not confirmed and o.misses >= pc.tentative_misses)
+                    or implausible):
                 view = self._remove(oid)
                 if confirmed and view is not None:
                     deleted.append(DeletedObject(view, frame.index, t))
@@ -878,6 +884,31 @@ class ObjectMap:
             # Even stride: deterministic and spatially spread (the points are voxel-sorted).
             pts = pts[np.linspace(0, len(pts) - 1, cap).astype(int)]
         return pts
+
+    def _implausible(self, o: MapObject) -> bool:
+        """A static object longer along the floor than ``max_extent_scale`` x its class's largest
+        plausible extent (``segmentation.MAX_EXTENT``; needs the floor): its evidence holds more
+        than one object, and the next detections rebuild it."""
+        scale = self.cfg.persistence.max_extent_scale
+        limit = self._max_extent.get(int(o.class_id))
+        if o.dynamic or scale <= 0 or limit is None or self._floor_w is None:
+            return False
+        along = np.abs(self._floor_w[0]) < 0.5  # the box's axes that lie along the floor
+        return bool(along.any() and np.max(np.asarray(o.size)[along]) > scale * limit)
+
+    def _stand_in(self, o: MapObject) -> bool:
+        """Another reported static object of a compatible class has its centre in ``o``'s box."""
+        lo, hi = o.position - o.size / 2, o.position + o.size / 2
+        for j in self._grid.query_box(lo, hi):
+            p = self._objects.get(j)
+            if (p is None or j == o.id or p.dynamic or j not in self._views
+                    or np.any(p.position < lo) or np.any(p.position > hi)):
+                continue
+            if p.class_id == o.class_id or (o.class_probs is not None and p.class_probs is not None and
+                                            semantics.class_similarity(o.class_probs, p.class_probs)
+                                            >= self.cfg.semantics.min_similarity):
+                return True
+        return False
 
     def _confirmed(self, o: MapObject) -> bool:
         """An object is reported once associated ``confirm_updates`` times (not in the paper: it

@@ -359,6 +359,40 @@ def test_evidence_box_keeps_the_footprint_group_seen_most():
     assert fit(class_id("dining table"), 0.2).size[0] > 0.9
 
 
+def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
+    """A "chair" 1.4 m along the floor (a chair's box whose cluster was the table behind it) holds
+    more than a chair: a tentative one is dropped; a reported one is deleted when another chair
+    object stands inside its box, and otherwise rebuilt from the next detections (not lost)."""
+    floor = (np.array([0.0, 1.0, 0.0]), 0.5)  # camera frame = map frame: y down, floor 0.5 m below
+    wide = dict(size=(1.4, 0.8, 0.45), n=16)  # points 0.09 m apart: one footprint group
+    m = ObjectMap(cfg())
+    for i in range(6):
+        objs, _ = m.update([seg((0, 0.1, 3), **wide)], frame(i, i / 15), floor=floor)
+        assert objs == []
+    off = ObjectMap(cfg(persistence__max_extent_scale=0.0))
+    for i in range(6):
+        objs, _ = off.update([seg((0, 0.1, 3), **wide)], frame(i, i / 15), floor=floor)
+    assert len(objs) == 1 and objs[0].size[0] > 1.3
+    # reported as a chair first, then the chair's detections take in the table: the only chair there
+    m = ObjectMap(cfg())
+    for i in range(4):
+        objs, _ = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=7)], frame(i, i / 15), floor=floor)
+    oid = objs[0].id
+    for i in range(4, 10):
+        objs, deleted = m.update([seg((0.45, 0.1, 3), track=7, **wide)], frame(i, i / 15), floor=floor)
+        assert [o.id for o in objs] == [oid] and deleted == []
+    # two chairs; the second one's detections (track 7) take in the table over the first: deleted
+    m = ObjectMap(cfg())
+    for i in range(4):
+        objs, _ = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=3),
+                            seg((0.9, 0.1, 3), (0.45, 0.8, 0.45), track=7)], frame(i, i / 15), floor=floor)
+    assert len(objs) == 2
+    objs, deleted = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=3), seg((0.45, 0.1, 3), track=7, **wide)],
+                             frame(4, 4 / 15), floor=floor)
+    assert len(objs) == 1 and abs(objs[0].position[0]) < 0.05
+    assert len(deleted) == 1 and deleted[0].object.position[0] > 0.3
+
+
 def test_duplicates_of_one_class_inside_each_other_merge():
     # two detections of one chair in one frame (one-to-one association) found two objects
     dup = [seg((0.0, 0, 3), (0.8, 0.8, 0.8)), seg((0.15, 0, 3), (0.6, 0.6, 0.6))]
