@@ -429,9 +429,11 @@ class PersistenceConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
-    max_extent_scale: float = param(1.0, "A static object whose box is longer along the floor than this x its class's "
-                                         "largest plausible extent (segmentation.MAX_EXTENT) is deleted: it holds more "
-                                         "than its object (a chair object that took in the table behind it); 0 = off",
+    max_extent_scale: float = param(1.0, "A static object whose box is longer along the floor than this x its "
+                                         "class's largest plausible extent (segmentation.MAX_EXTENT) holds more than "
+                                         "its object (a chair object that took in the table behind it): dropped when "
+                                         "tentative or when another object of its class stands in its box, else "
+                                         "rebuilt from the next detections; 0 = off",
                                     ge=0.0, le=10.0, step=0.05)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
                                     ge=1.01, le=1e6, step=1.0)
@@ -487,7 +489,7 @@ class SemanticsConfig(Section):
     merge_weak_inside: float = param(
         0.8, "merge_weak_fraction: a weak object whose 3D box lies this much (share of its volume) inside the box of "
              "a class-similar object also pairs with it, unless that object is support furniture "
-             "(segmentation.SUPPORT_CLASSES: cups stand on tables): the top of a chair's back seen over a table and "
+             "(classes.SUPPORT_CLASSES: cups stand on tables): the top of a chair's back seen over a table and "
              "taken for a plant lies inside the chair's box but overlaps it by an IoU of 0.07; 0 = off",
         ge=0.0, le=1.0, step=0.05)
     box_margin: float = param(

@@ -526,7 +526,8 @@ class Segmenter:
         center3d = self._box_center(frame, box)
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"
-        explain = None if others is None else (others, (float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)))
+        explain = None if others is None else (others, (float(intr.fx), float(intr.fy), float(intr.cx),
+                                                        float(intr.cy)))
         seg = self._split_support(det, cols, inside, center3d, ground, explain)
         if isinstance(seg, str) or not to_floor:
             return seg
@@ -619,7 +620,7 @@ class Segmenter:
         return seg
 
     def _split_support(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
-                       ground: tuple[np.ndarray, float] | None, explain=None) -> Segment | str:
+                       ground: tuple[np.ndarray, float] | None, explain: tuple | None = None) -> Segment | str:
         cfg = self.cfg
         seg = self._pick(det, cols, inside, center3d, explain=explain)
         cls = int(det.class_id)
@@ -660,7 +661,7 @@ class Segmenter:
         return seg if isinstance(again, str) else again
 
     def _pick(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
-              n_box: int | None = None, explain=None) -> Segment | str:
+              n_box: int | None = None, explain: tuple | None = None) -> Segment | str:
         """Cluster the box's points (``cols`` (3, N) where ``inside``; the rest is the context
         ring) and return the segment of the best-scoring cluster. ``n_box`` is q_P, the box's point
         count (default: the box points given). Clusters are found on the box's points alone (the
