@@ -35,7 +35,7 @@ from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
 from .geometry import invert_pose, iou_of_sizes, is_rigid, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
-from .segmentation import MAX_EXTENT, voxel_downsample
+from .segmentation import max_extent_by_id, voxel_downsample
 
 log = logging.getLogger("semmap.map")
 
@@ -114,9 +114,9 @@ class _Evidence:
 
         With ``link`` > 0 and the vertical ``up`` (unit, map frame) known, only the voxels whose
         footprint (the ``leaf`` cell its centre projects into along ``up``) lies in the most-hit
-        single-linkage group of footprints (distance <= ``link``) are kept. Why: a chair's clusters often hold some of the
-        chair beside it (both touch the table) often enough for those voxels to pass ``frac``, but
-        that chair stands on a footprint of its own. Footprints, not 3D groups: a chair's seat and
+        single-linkage group of footprints (distance <= ``link``) are kept. Why: a chair's clusters
+        often hold some of the chair beside it (both touch the table) often enough for those voxels
+        to pass ``frac``, but that chair stands on a footprint of its own. Footprints, not 3D groups: a chair's seat and
         its back, or its legs, stand over one another even where few of their voxels are supported."""
         if link <= 0 or up is None:
             return kernels.supported_voxels(self.keys, self.counts, float(frac), float(leaf))
@@ -243,7 +243,7 @@ class ObjectMap:
         self._views: dict[int, ObjectView] = {}  # reported (confirmed) objects' current views
         self._floor_w: tuple[np.ndarray, float] | None = None  # the last floor seen (map frame, n down)
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}  # no footprint groups (evidence_link)
-        self._max_extent = {class_id(name): v for name, v in MAX_EXTENT.items()}  # see _implausible
+        self._max_extent = max_extent_by_id()  # see _implausible
         self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
         # this frame's expected objects: (u, v, centre depth z, depth seen there), from _expectation
         self._seen: dict[int, tuple[float, float, float, float]] = {}

@@ -187,6 +187,10 @@ def _mode(bins: np.ndarray) -> int:
     return b0 + int(np.argmax(np.bincount(bins - b0)))
 
 
+# Two detections' boxes overlapping by more than this IoU are one object under two classes: they
+# never rival each other (``_exclusive``) nor explain each other's clusters (``_smaller_boxes``).
+_SAME_BOX_IOU = 0.7
+
 # A box whose points are more than this fraction wall points keeps them (an object on the wall).
 _ON_WALL = 0.9
 
@@ -209,7 +213,8 @@ MIN_DEPTH: dict[str, float] = {
 }
 
 
-def _max_extent_by_id() -> dict[int, float]:
+def max_extent_by_id() -> dict[int, float]:
+    """``MAX_EXTENT`` keyed by class id."""
     from .classes import class_id
     return {class_id(name): v for name, v in MAX_EXTENT.items()}
 
@@ -262,7 +267,7 @@ class Segmenter:
         self._floor_world: tuple[np.ndarray, float] | None = None  # the floor so far, map frame
         self._refused: tuple[np.ndarray, int] | None = None  # last fit refused for its tilt, how many in a row
         self._calls = 0  # segment() calls with detections (walls are fitted on every WALL_FIT_EVERY-th)
-        self._max_extent = _max_extent_by_id()
+        self._max_extent = max_extent_by_id()
         from .classes import class_id
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}
         self._on_floor = {class_id(name) for name in FLOOR_CLASSES}
@@ -314,7 +319,7 @@ class Segmenter:
         for i in range(len(dets)):
             if int(dets[i].class_id) not in self._supports:
                 continue
-            j = np.flatnonzero((iou[i] > 0.0) & (iou[i] <= 0.7) & (area < area[i]))
+            j = np.flatnonzero((iou[i] > 0.0) & (iou[i] <= _SAME_BOX_IOU) & (area < area[i]))
             if len(j):
                 out[i] = boxes[j]
         return out
@@ -342,11 +347,12 @@ class Segmenter:
 
         boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
         iou = iou_xyxy(boxes, boxes)
-        contested = np.flatnonzero(((iou > 0.0) & (iou <= 0.7)).any(axis=1))  # only these can have rivals
+        contested = np.flatnonzero(((iou > 0.0) & (iou <= _SAME_BOX_IOU)).any(axis=1))  # only these can have rivals
         kept: list[tuple[int, np.ndarray]] = []
         keep = np.ones(len(segs), dtype=bool)
         for i in sorted(contested, key=lambda i: -fit(segs[i])):
-            rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= 0.7]  # other objects' boxes that overlap
+            # other objects' boxes that overlap
+            rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= _SAME_BOX_IOU]
             vox = voxels(segs[i]) if rivals else None
             if rivals and any(len(np.intersect1d(vox, kv, assume_unique=True)) > 0.5 * min(len(vox), len(kv))
                               for _, kv in rivals):

@@ -542,9 +542,9 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
     assert np.median(err["grid"]) <= np.median(err["full"]) + 0.02, (np.median(err["grid"]), np.median(err["full"]))
 
 
-def test_one_cluster_one_object():
-    # a chair-like box in front of a wide table top; the table's box holds the chair, which wins
-    # eq. 1 in both boxes: the table's detection (whose box fits that cluster worse) is dropped
+def _chair_before_table():
+    """A chair-like box in front of a wide table top: (pose, frame, chair detection, table
+    detection); the table's box is the union of both objects' pixels, so it holds the chair."""
     T = _pose(1.2, 20.0)
     chair_box = ((2.0, -0.3, 0.0), (2.3, 0.3, 0.9))
     table_top = ((2.4, -1.2, 0.7), (3.4, 1.2, 0.75))
@@ -553,6 +553,13 @@ def test_one_cluster_one_object():
     chair = Detection(box=np.array(a), score=0.9, class_id=56, source="sim")
     table = Detection(box=np.array([min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]),
                       score=0.9, class_id=60, source="sim")
+    return T, frame, chair, table
+
+
+def test_one_cluster_one_object():
+    # a chair-like box in front of a wide table top; the table's box holds the chair, which wins
+    # eq. 1 in both boxes: the table's detection (whose box fits that cluster worse) is dropped
+    _, frame, chair, table = _chair_before_table()
     # (trim_above_top off: the table's segment here is the chair, whose top the trim would cut;
     # explained off: it would pass the chair over, see the test below)
     both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False, trim_above_top=False,
@@ -563,21 +570,14 @@ def test_one_cluster_one_object():
     assert [s.detection.class_id for s in out] == [56]
     assert seg.dropped[0][0] is table and "better-fitting" in seg.dropped[0][1]
     # two boxes of one object (two classes, nearly the same box) are both kept
-    couch = Detection(box=np.array(a) + [2, 0, -2, 0], score=0.5, class_id=57, source="sim")
+    couch = Detection(box=np.asarray(chair.box) + [2, 0, -2, 0], score=0.5, class_id=57, source="sim")
     assert len(Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [chair, couch])) == 2
 
 
 def test_a_cluster_inside_a_smaller_detections_box_is_passed_over():
     # the scene above: the chair in front fills the table's box and wins eq. 1 there; lying inside
     # the chair's own (smaller) box, it is the chair's object, and the table's box takes the top
-    T = _pose(1.2, 20.0)
-    chair_box = ((2.0, -0.3, 0.0), (2.3, 0.3, 0.9))
-    table_top = ((2.4, -1.2, 0.7), (3.4, 1.2, 0.75))
-    frame, which = _scene_frame(T, [FLOOR, chair_box, table_top])
-    a, b = _box_of(which, 1), _box_of(which, 2)
-    chair = Detection(box=np.array(a), score=0.9, class_id=56, source="sim")
-    table = Detection(box=np.array([min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]),
-                      score=0.9, class_id=60, source="sim")
+    T, frame, chair, table = _chair_before_table()
     cfg = SegmentationConfig(floor_standing=False, trim_above_top=False)
     out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [table, chair])}
     assert sorted(out) == [56, 60]
