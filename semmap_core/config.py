@@ -492,6 +492,11 @@ class SemanticsConfig(Section):
              "(classes.SUPPORT_CLASSES: cups stand on tables): the top of a chair's back seen over a table and "
              "taken for a plant lies inside the chair's box but overlaps it by an IoU of 0.07; 0 = off",
         ge=0.0, le=1.0, step=0.05)
+    merge_apart: int = param(
+        2, "Frames in which two objects were updated by two detections of similar classes (merge_similarity) "
+           "whose boxes are apart (less than half of the smaller inside the other) before they are two objects "
+           "that are never merged: a near table's box holds the table behind it; 0 = off (not in the paper)",
+        ge=0, le=10000, unit="frames", step=1)
     box_margin: float = param(
         0.05, "Eq. 7: a box of B_high is grown by this fraction of its width / height on each side before "
               "counting an object's label pixels inside it (detector boxes are noisy, the label image is coarse; "

@@ -334,6 +334,9 @@ class ObjectMap:
         for i, oid in pairs.items():
             self._apply(self._objects[oid], dets[i], t)
             touched.add(oid)
+        if self.cfg.semantics.merge_enabled:
+            self.merger.count_apart([(oid, dets[i].detection) for i, oid in pairs.items()
+                                     if not self._objects[oid].dynamic])
         seen_2d = self._inside_boxes([oid for oid in expected if not self._objects[oid].associated], unsegmented)
         for oid in expected:
             o = self._objects[oid]

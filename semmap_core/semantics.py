@@ -259,6 +259,7 @@ class OverSegmentationMerger:
         # until the object map replaces the array (it never edits one in place)
         self._render_pts: dict[int, tuple[Any, np.ndarray, float]] = {}
         self._close: dict[tuple[int, int], tuple[Any, Any, bool]] = {}  # pair -> (points a, points b, eq. 8)
+        self.apart: dict[tuple[int, int], int] = {}  # pair -> frames seen as two objects (``count_apart``)
         self.last_label_image: np.ndarray | None = None  # (h, w) int64 object ids, -1 = none (debug/tests)
 
     @property
@@ -267,6 +268,7 @@ class OverSegmentationMerger:
 
     def reset(self) -> None:
         self.counts.clear()
+        self.apart.clear()
         self._last_step.clear()
         self._render_pts.clear()
         self._close.clear()
@@ -558,6 +560,37 @@ class OverSegmentationMerger:
         gap = np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))
         return bool(np.linalg.norm(gap) < d)
 
+    def count_apart(self, updated: Sequence[tuple[int, Detection]]) -> None:
+        """Count the pairs of objects seen as two in this frame: ``updated`` holds (object id, the
+        detection it was updated with). Two objects updated by two detections of similar classes
+        (``merge_similarity``) whose boxes are apart (less than half of the smaller one inside the
+        other) are two things of one kind side by side; after ``merge_apart`` such frames the pair
+        is never merged. Not in the paper: eq. 6 also counts a far object that projects into a
+        near one's box, and two tables end to end, seen along their length, both lie inside the
+        near one's box (office seed 11: two 1.5 m tables became one 3.4 m table)."""
+        if self.cfg.merge_apart <= 0 or len(updated) < 2:
+            return
+        ids = np.array([oid for oid, _ in updated], dtype=np.int64)
+        boxes = np.array([np.asarray(d.box, dtype=np.float64) for _, d in updated])
+        Q = np.array([detection_distribution(d) for _, d in updated])
+        Q /= np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-300)
+        similar = Q @ Q.T >= float(self.cfg.merge_similarity)
+        area = np.maximum(boxes[:, 2] - boxes[:, 0], 0.0) * np.maximum(boxes[:, 3] - boxes[:, 1], 0.0)
+        ow = np.minimum(boxes[:, None, 2], boxes[None, :, 2]) - np.maximum(boxes[:, None, 0], boxes[None, :, 0])
+        oh = np.minimum(boxes[:, None, 3], boxes[None, :, 3]) - np.maximum(boxes[:, None, 1], boxes[None, :, 1])
+        common = np.maximum(ow, 0.0) * np.maximum(oh, 0.0)
+        apart = similar & (common < 0.5 * np.minimum(area[:, None], area[None, :]))
+        for i, j in zip(*np.nonzero(np.triu(apart, 1))):
+            a, b = int(ids[i]), int(ids[j])
+            if a != b:
+                pair = (a, b) if a < b else (b, a)
+                self.apart[pair] = self.apart.get(pair, 0) + 1
+
+    def seen_apart(self, a: int, b: int) -> bool:
+        """Objects a and b have been seen as two (``count_apart``) in ``merge_apart`` frames."""
+        n = self.cfg.merge_apart
+        return n > 0 and self.apart.get((a, b) if a < b else (b, a), 0) >= n
+
     def step(self, objects: Sequence[Any], detections: Sequence[Detection],
              frame: Frame) -> list[tuple[int, int]]:
         """One frame: update the pair counts m(a, b) and return the (keep_id, drop_id) pairs to
@@ -579,6 +612,7 @@ class OverSegmentationMerger:
                 self._render_pts.pop(i, None)
             self.counts = {p: c for p, c in self.counts.items() if p[0] not in stale and p[1] not in stale}
             self._close = {p: c for p, c in self._close.items() if p in self.counts}
+            self.apart = {p: c for p, c in self.apart.items() if p[0] not in stale and p[1] not in stale}
         for pair in self.pairs_in_boxes(objects, detections, frame):
             self.counts[pair] = self.counts.get(pair, 0) + 1
         ready = sorted((p for p, c in self.counts.items()
@@ -594,7 +628,7 @@ class OverSegmentationMerger:
         merges: list[tuple[int, int]] = []
         for a, b in ready:
             ra, rb = root(a), root(b)
-            if ra == rb:
+            if ra == rb or self.seen_apart(a, b) or self.seen_apart(ra, rb):
                 continue
             oa, ob = present[a], present[b]
             # Pairs over sigma_merge that are not close are re-checked every frame; the answer
@@ -618,4 +652,5 @@ class OverSegmentationMerger:
                 self._render_pts.pop(i, None)
             self.counts = {p: c for p, c in self.counts.items() if p[0] not in dropped and p[1] not in dropped}
             self._close = {p: c for p, c in self._close.items() if p in self.counts}
+            self.apart = {p: c for p, c in self.apart.items() if p[0] not in dropped and p[1] not in dropped}
         return merges

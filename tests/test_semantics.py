@@ -241,6 +241,31 @@ def test_pair_too_far_apart_is_counted_but_not_merged():
     assert run(m2, [seat, other], [det(CHAIR, 0.9, box_of(seat, other))], 11)[-1] == [(1, 2)]
 
 
+def test_objects_seen_apart_by_two_detections_of_a_class_are_never_merged():
+    # two tables end to end, seen along their length: both inside the near table's box
+    table = detection_distribution(det(TABLE, 0.9))
+    near = Obj(1, slab((-0.4, 0.2, 2.0), (0.4, 0.25, 2.8)), table, updates=40)
+    far = Obj(2, slab((-0.4, 0.1, 2.95), (0.4, 0.15, 3.7)), table, updates=30)  # 16 cm gap: < sigma_dist
+    boxes = [det(TABLE, 0.9, box_of(near, far))]
+    # a side view: each table in its own box, the boxes apart
+    side = [det(TABLE, 0.9, (100, 200, 300, 300)), det(TABLE, 0.9, (310, 200, 500, 300))]
+    m = OverSegmentationMerger(CFG, VOXEL)
+    for _ in range(CFG.merge_apart):
+        m.count_apart([(1, side[0]), (2, side[1])])
+    assert m.seen_apart(2, 1)
+    res = run(m, [near, far], boxes, CFG.sigma_merge + 5)
+    assert m.counts[(1, 2)] == CFG.sigma_merge + 5 and all(r == [] for r in res)
+    # seen apart once fewer, or by a table and a chair, or in boxes one inside the other, they merge
+    for updated in ([(1, side[0]), (2, side[1])][:CFG.merge_apart - 1],
+                    [(1, side[0]), (2, det(CHAIR, 0.9, (310, 200, 500, 300)))],
+                    [(1, side[0]), (2, det(TABLE, 0.9, (150, 220, 250, 290)))]):
+        m2 = OverSegmentationMerger(CFG, VOXEL)
+        for _ in range(CFG.merge_apart):
+            m2.count_apart(updated)
+        assert not m2.seen_apart(1, 2)
+        assert run(m2, [near, far], boxes, CFG.sigma_merge + 1)[-1] == [(1, 2)]
+
+
 def test_depth_order_hidden_object_is_not_rendered():
     front = Obj(1, slab((-0.5, -0.5, 1.5), (0.5, 0.5, 1.55)))  # a wall-like board in front
     hidden = Obj(2, slab((-0.1, -0.1, 2.5), (0.1, 0.1, 2.7)))  # entirely behind it
