@@ -314,6 +314,10 @@ class SegmentationConfig(Section):
     exclusive: bool = Field(True, description="One cluster, one object: when two detections (boxes not nearly "
                                               "equal) chose the same cluster, the one whose box fits it best keeps it "
                                               "and the other takes its next cluster or is dropped (not in the paper)")
+    split_touching: bool = Field(True, description="Two objects side by side, linked into one cluster (a plant 2 cm "
+                                                   "from a couch's end): where two detections' boxes overlap, each "
+                                                   "segment's points there go to the segment whose points outside the "
+                                                   "overlap reach them first along the cloud (not in the paper)")
     floor_standing: bool = Field(True, description="Furniture that stands on the floor (segmentation.FLOOR_CLASSES: "
                                                    "tables, chairs, couches...) gets its box extended down to the floor "
                                                    "plane and its centre half-way up (not in the paper: only a table's "

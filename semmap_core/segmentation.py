@@ -297,7 +297,43 @@ class Segmenter:
                 out.append(seg)
         if self.cfg.exclusive and len(out) > 1:
             out = self._exclusive(frame, out)
+        if self.cfg.split_touching and len(out) > 1:
+            self._split_touching(frame, out)
         return [self._finish(s, self.ground) for s in out]
+
+    def _split_touching(self, frame: Frame, segs: list[Segment]) -> None:
+        """Not in the paper: two objects side by side that the cluster tolerance links into one
+        cluster (a potted plant 2.5 cm from a couch's end) each take part of the other where
+        their boxes overlap, which pulls both boxes towards the other object (office plants
+        beside a couch were mapped 0.2-0.3 m off). For two detections whose boxes overlap
+        (IoU <= 0.7: two objects), a segment's points that project into the other box are
+        contested, the rest is its own core; each contested point goes to the segment whose
+        core reaches it first along the two segments' points (``kernels.geodesic_owner``, links
+        under the cluster tolerance) and is removed from the other. Skipped when a segment lies
+        wholly in the other's box (a cup on a table: no core to grow from; ``explained`` and
+        ``_exclusive`` handle those). Centres and boxes follow the points that are left."""
+        boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
+        if not np.isfinite(boxes).all():
+            return
+        iou = iou_xyxy(boxes, boxes)
+        pairs = np.ascontiguousarray(np.argwhere(np.triu((iou > 0.0) & (iou <= _SAME_BOX_IOU), 1)), dtype=np.int64)
+        if not len(pairs):
+            return
+        pts = [np.asarray(s.points, dtype=np.float64).reshape(-1, 3) for s in segs]
+        offsets = np.cumsum([0] + [len(p) for p in pts])
+        intr = frame.intrinsics
+        keep_all = kernels.split_touching(np.concatenate(pts), offsets, boxes, float(intr.fx), float(intr.fy),
+                                          float(intr.cx), float(intr.cy), pairs, float(self.cfg.cluster_tolerance))
+        keep = [keep_all[offsets[k]:offsets[k + 1]] for k in range(len(segs))]
+        half = self.cfg.voxel_size / 2.0  # the points are voxel centroids: the box spans their voxels
+        for s, p, k in zip(segs, pts, keep):
+            if k.all() or k.sum() < max(3, int(self.cfg.min_cluster_size)):
+                continue
+            kept = p[k]
+            s.points = np.asarray(s.points)[k]
+            s.center = kept.mean(axis=0)
+            s.box_min = np.maximum(s.box_min, kept.min(axis=0) - half)
+            s.box_max = np.minimum(s.box_max, kept.max(axis=0) + half)
 
     def _smaller_boxes(self, dets: list[Detection]) -> list[np.ndarray | None]:
         """For each detection of support furniture (``SUPPORT_CLASSES``), the boxes (M, 4) of the

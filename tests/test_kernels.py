@@ -45,6 +45,25 @@ def test_nearest_within_equals_brute_force():
     assert kernels.nearest_within(np.zeros((0, 3)), queries, 0.1).tolist() == [-1] * len(queries)
 
 
+def test_geodesic_owner_equals_dijkstra_on_the_link_graph():
+    from scipy.sparse.csgraph import dijkstra
+
+    rng = np.random.default_rng(7)
+    for _ in range(25):
+        pts = rng.random((90, 3))
+        owner = np.where(rng.random(90) < 0.3, rng.integers(0, 2, 90), -1)
+        got = kernels.geodesic_owner(pts, owner, 0.25)
+        d = cdist(pts, pts)
+        w = np.where(d < 0.25, d, 0.0)
+        w[:, owner >= 0] = 0.0  # a seed is never passed through: it is a start of its own
+        seeds = np.flatnonzero(owner >= 0)
+        dist = dijkstra(w, directed=True, indices=seeds)
+        want = np.where(np.isfinite(dist.min(0)), owner[seeds][dist.argmin(0)], -1)
+        want[seeds] = owner[seeds]
+        assert np.array_equal(got, want)
+    assert np.array_equal(kernels.geodesic_owner(pts, np.full(90, -1), 0.25), np.full(90, -1))  # no seed
+
+
 def test_box_cloud_equals_backprojection():
     rng = np.random.default_rng(8)
     depth = rng.uniform(0.5, 7.0, size=(480, 640)).astype(np.float32)

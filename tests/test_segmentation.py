@@ -733,3 +733,27 @@ def test_what_stands_on_a_table_is_trimmed_from_its_segment():
         s, = Segmenter(SegmentationConfig(ground_axis="+z", trim_above_top=trim)).segment(frame, [det])
         tops[trim] = transform_points(T, s.points)[:, 2].max()
     assert tops[False] > 1.0 and tops[True] < 0.8, tops
+
+
+def test_two_touching_objects_each_keep_their_own_points():
+    # a couch-like block and a plant-like block 2.5 cm apart (linked into one cluster at the 0.1 m
+    # tolerance), each with its detector box a little larger than its pixels, so the boxes overlap
+    T = _pose(1.2, 20.0)
+    couch_blk = ((2.5, -1.2, 0.0), (3.3, -0.025, 0.85))
+    plant_blk = ((2.6, 0.0, 0.0), (3.1, 0.5, 0.85))
+    frame, which = _scene_frame(T, [FLOOR, couch_blk, plant_blk])
+    grow = np.array([-30.0, -12.0, 30.0, 12.0])
+    couch = Detection(box=np.array(_box_of(which, 1)) + grow, score=0.9, class_id=57, source="sim")
+    plant = Detection(box=np.array(_box_of(which, 2)) + grow, score=0.9, class_id=58, source="sim")
+
+    def world_y(cfg):
+        out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [couch, plant])}
+        assert sorted(out) == [57, 58]
+        return {c: (T[:3, :3] @ np.asarray(s.points, float).T).T[:, 1] + T[1, 3] for c, s in out.items()}
+
+    base = SegmentationConfig(floor_standing=False, split_touching=False)
+    linked = world_y(base)
+    assert np.mean(linked[58] < -0.02) > 0.15  # the plant's segment took a strip of the couch
+    split = world_y(base.model_copy(update={"split_touching": True}))
+    assert np.mean(split[58] < -0.02) < 0.02 and split[57].max() < 0.0  # each its own side of the gap
+    assert len(split[58]) > 0.8 * np.count_nonzero(linked[58] > -0.0125)  # the plant kept its own points

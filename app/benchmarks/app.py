@@ -97,7 +97,9 @@ def _fps_figures(quick: bool) -> list[Figure]:
     model = _model()
     if not kitchen.is_dir() or model is None:
         return [Figure(AREA, "run 7-Scenes fps", float("nan"), "frames/s", "skipped: 7-Scenes or YOLOX model not found")]
-    n = 10 if quick else 120
+    # The whole recording (400 frames): a short run weighs the logger process's start (~1.5 s,
+    # overlapped with the model's loading but not always hidden by it) far more than a user's run.
+    n = 10 if quick else sum(1 for _ in (kitchen / "frames").glob("*.color.*")) or 400
     rounds = 1 if quick else 2  # variants alternate, best of the rounds: machine-load swings hit all alike
     # (label, --save, overlapped detection, logger in a child process)
     variants = (("no sink", False, True, None), ("--save", True, True, True),
