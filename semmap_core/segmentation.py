@@ -9,11 +9,11 @@ strict ``distance < tolerance``, clusters outside [min_size, max_size] dropped w
 ``Segmenter`` (the stage) adds to the paper, each measured on the simulator (see ``segment_one``):
 the floor plane (``fit_ground_plane``, RANSAC once per frame, tracked in the map frame) removed
 from every box, and so are walls (``walls.py``: vertical planes with nothing seen behind them,
-kept in the map frame); boxes whose depth lies mostly beyond the range dropped; a context ring around the
-box that marks clusters carrying on past it (a support, a wall); the support split (a cup from the
-table top under it); floor-standing furniture extended to the floor and, seen from one side
-only, to its class's least depth. Optional, off by default: a
-class size prior (``MAX_EXTENT``).
+kept in the map frame); boxes whose depth lies mostly beyond the range dropped; a context ring
+around the box that marks clusters carrying on past it (a support, a wall); the support split (a
+cup from the table top under it); touching objects parted where their boxes overlap
+(``_split_touching``); floor-standing furniture extended to the floor and, seen from one side
+only, to its class's least depth. Optional, off by default: a class size prior (``MAX_EXTENT``).
 
 Speed: the per-point and per-voxel loops (a box's cloud, its voxel grid, the clusters, the ring's
 nearest voxels, the box's 3D centre) are compiled (``kernels``); at ~10^4 points a box, numpy's
