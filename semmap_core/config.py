@@ -414,6 +414,11 @@ class AssociationConfig(Section):
                                                      "never joins a duplicate again)")
     duplicate_shrink: float = param(1.0, "merge_duplicates: the boxes are scaled by this before the containment test",
                                     ge=0.0, le=2.0, step=0.05)
+    duplicate_inside: float = param(0.8, "merge_duplicates: two static objects of one class are also one when the "
+                                         "smaller one's box lies this much (share of its volume) inside the other's "
+                                         "(a chair's back mapped again beside its chair); never when the "
+                                         "over-segmentation merge has seen them apart; 0 = off", ge=0.0, le=1.0,
+                                    step=0.05)
 
 
 class PersistenceConfig(Section):

@@ -473,13 +473,25 @@ class ObjectMap:
                 if p.dynamic or p.class_id != o.class_id:
                     continue
                 dp = np.abs(p.position - o.position)
-                if np.all(dp <= f * o.size) and np.all(dp <= f * p.size):
+                if (np.all(dp <= f * o.size) and np.all(dp <= f * p.size)) or self._inside_other(o, p):
                     keep, drop = (oid, j) if (o.updates, -oid) >= (p.updates, -j) else (j, oid)
                     out.append((keep, drop))
                     gone.add(drop)
                     if drop == oid:
                         break
         return out
+
+    def _inside_other(self, o: MapObject, p: MapObject) -> bool:
+        """The smaller of two static objects of one class lies ``duplicate_inside`` (share of its
+        box's volume) inside the other's box, and the over-segmentation merge has not seen the two
+        apart: a piece of the other mapped again (a chair's back 0.1 m deep, beside its chair)."""
+        g = self.cfg.association.duplicate_inside
+        if g <= 0 or self.merger.seen_apart(o.id, p.id):
+            return False
+        small, big = (o, p) if np.prod(o.size) <= np.prod(p.size) else (p, o)
+        lo = np.maximum(small.position - small.size / 2, big.position - big.size / 2)
+        hi = np.minimum(small.position + small.size / 2, big.position + big.size / 2)
+        return float(np.prod(np.clip(hi - lo, 0.0, None))) >= g * float(np.prod(np.maximum(small.size, 1e-12)))
 
     def _merge_duplicate(self, keep_id: int, drop_id: int) -> None:
         """Merge two views of one static object: voxel evidence summed (the box then comes from

@@ -206,7 +206,9 @@ def test_motion_only_box_keeps_the_class_of_a_moving_object():
 
 
 def test_min_iou_and_best_iou_one_to_one():
-    m = ObjectMap(cfg(association__box_rule="mean"))
+    # (duplicate_inside off: the tiny object made below lies inside the first one's box, and that
+    # rule would then merge it into it, see test_a_piece_inside_an_objects_box_is_a_duplicate...)
+    m = ObjectMap(cfg(association__box_rule="mean", association__duplicate_inside=0.0))
     for i in range(3):
         m.update([seg((0, 0, 3), (0.4, 0.4, 0.4)), seg((0.6, 0, 3), (1.0, 1.0, 1.0))], frame(i, i / 15))
     a, b = sorted(m.objects(), key=lambda o: o.position[0])
@@ -410,6 +412,28 @@ def test_duplicates_of_one_class_inside_each_other_merge():
             seg((0.05, 0, 3), (0.5, 0.5, 0.5), cls=TV)]
     run(m, [(frame(i, i / 15), side) for i in range(3)])
     assert len(m) == 3
+
+
+def test_a_piece_inside_an_objects_box_is_a_duplicate_unless_seen_apart():
+    # a chair and its back mapped again as a thin object inside the chair's box: the chair's
+    # centre is not inside the piece's box, so only the inside rule joins them
+    both = [seg((0.0, 0, 3), (0.45, 0.9, 0.45)), seg((0.0, 0, 3.17), (0.45, 0.9, 0.1))]
+    maps = {}
+    for name in ("seen apart", "not seen apart"):
+        m = ObjectMap(cfg(association__duplicate_inside=0.0))
+        run(m, [(frame(i, i / 15), both) for i in range(3)])
+        assert len(m) == 2
+        if name == "seen apart":  # two chair detections in boxes apart updated them, twice
+            ids = [o.id for o in m.objects()]
+            left, right = (Detection(np.array(b, float), 0.9, CHAIR, "sim") for b in ([0, 0, 40, 80], [60, 0, 100, 80]))
+            for _ in range(m.cfg.semantics.merge_apart):
+                m.merger.count_apart([(ids[0], left), (ids[1], right)])
+        m.cfg.association.duplicate_inside = 0.8
+        run(m, [(frame(i, i / 15), both) for i in range(3, 5)])
+        maps[name] = m
+    assert len(maps["seen apart"]) == 2
+    (o,) = maps["not seen apart"].objects()
+    assert abs(o.position[2] - 3.0) < 0.05 and o.size[2] > 0.4  # the chair, not the piece
 
 
 def test_object_in_an_unsegmented_detection_box_is_not_missed():
