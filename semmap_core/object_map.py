@@ -454,9 +454,10 @@ class ObjectMap:
         neighbour in this view, so the IoU of sizes or the distance failed, or another detection
         took the object in this frame) founds a second object on top of the first, and the
         paper never joins them again. Two static, class-compatible objects are duplicates when
-        each one's centre lies inside the other's box (shrunk by ``duplicate_shrink``): two
-        distinct neighbours (chairs around a table) are side by side, not inside each other.
-        The one with more updates is kept."""
+        each one's centre lies inside the other's box (shrunk by ``duplicate_shrink``), or the
+        smaller box lies inside the larger (``_inside_other``): two distinct neighbours (chairs
+        around a table) are side by side, not inside each other. The one with more updates is
+        kept."""
         a = self.cfg.association
         f = 0.5 * a.duplicate_shrink
         out: list[tuple[int, int]] = []
