@@ -256,11 +256,11 @@ def test_objects_seen_apart_by_two_detections_of_a_class_are_never_merged():
     res = run(m, [near, far], boxes, CFG.sigma_merge + 5)
     assert m.counts[(1, 2)] == CFG.sigma_merge + 5 and all(r == [] for r in res)
     # seen apart once fewer, or by a table and a chair, or in boxes one inside the other, they merge
-    for updated in ([(1, side[0]), (2, side[1])][:CFG.merge_apart - 1],
-                    [(1, side[0]), (2, det(CHAIR, 0.9, (310, 200, 500, 300)))],
-                    [(1, side[0]), (2, det(TABLE, 0.9, (150, 220, 250, 290)))]):
+    for updated, times in (([(1, side[0]), (2, side[1])], CFG.merge_apart - 1),
+                           ([(1, side[0]), (2, det(CHAIR, 0.9, (310, 200, 500, 300)))], CFG.merge_apart),
+                           ([(1, side[0]), (2, det(TABLE, 0.9, (150, 220, 250, 290)))], CFG.merge_apart)):
         m2 = OverSegmentationMerger(CFG, VOXEL)
-        for _ in range(CFG.merge_apart):
+        for _ in range(times):
             m2.count_apart(updated)
         assert not m2.seen_apart(1, 2)
         assert run(m2, [near, far], boxes, CFG.sigma_merge + 1)[-1] == [(1, 2)]
