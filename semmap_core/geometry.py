@@ -118,15 +118,22 @@ def quaternion_to_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarr
     ])
 
 
-def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU (N, M) of xyxy boxes, with no +1 in widths."""
+def intersection_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise intersection areas (N, M) of xyxy boxes."""
     a = np.asarray(a, dtype=float).reshape(-1, 4)
     b = np.asarray(b, dtype=float).reshape(-1, 4)
     ix0 = np.maximum(a[:, None, 0], b[None, :, 0])
     iy0 = np.maximum(a[:, None, 1], b[None, :, 1])
     ix1 = np.minimum(a[:, None, 2], b[None, :, 2])
     iy1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(ix1 - ix0, 0, None) * np.clip(iy1 - iy0, 0, None)
+    return np.clip(ix1 - ix0, 0, None) * np.clip(iy1 - iy0, 0, None)
+
+
+def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU (N, M) of xyxy boxes, with no +1 in widths."""
+    a = np.asarray(a, dtype=float).reshape(-1, 4)
+    b = np.asarray(b, dtype=float).reshape(-1, 4)
+    inter = intersection_xyxy(a, b)
     area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
     area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
     union = area_a[:, None] + area_b[None, :] - inter
@@ -152,9 +159,15 @@ def iou_of_sizes(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
         return np.where(union > 0, inter / union, 0.0)
 
 
+def overlap_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> np.ndarray:
+    """Volume of the intersection of axis-aligned boxes given by their corners (xyz on the last
+    axis), broadcast over the leading axes."""
+    return np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None), axis=-1)
+
+
 def iou_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> np.ndarray:
     """3D IoU of axis-aligned boxes given by their corners (xyz on the last axis), broadcast over
     the leading axes (0 where both boxes are empty)."""
-    inter = np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None), axis=-1)
+    inter = overlap_aabb(min_a, max_a, min_b, max_b)
     union = np.prod(max_a - min_a, axis=-1) + np.prod(max_b - min_b, axis=-1) - inter
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)

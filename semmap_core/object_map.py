@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import invert_pose, iou_of_sizes, is_rigid, project, transform_points
+from .geometry import invert_pose, iou_of_sizes, is_rigid, overlap_aabb, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import max_extent_by_id, voxel_downsample
@@ -490,9 +490,9 @@ class ObjectMap:
         if g <= 0 or self.merger.seen_apart(o.id, p.id):
             return False
         small, big = (o, p) if np.prod(o.size) <= np.prod(p.size) else (p, o)
-        lo = np.maximum(small.position - small.size / 2, big.position - big.size / 2)
-        hi = np.minimum(small.position + small.size / 2, big.position + big.size / 2)
-        return float(np.prod(np.clip(hi - lo, 0.0, None))) >= g * float(np.prod(np.maximum(small.size, 1e-12)))
+        common = overlap_aabb(small.position - small.size / 2, small.position + small.size / 2,
+                              big.position - big.size / 2, big.position + big.size / 2)
+        return float(common) >= g * float(np.prod(np.maximum(small.size, 1e-12)))
 
     def _merge_duplicate(self, keep_id: int, drop_id: int) -> None:
         """Merge two views of one static object: voxel evidence summed (the box then comes from

@@ -324,16 +324,10 @@ class Segmenter:
         intr = frame.intrinsics
         keep_all = kernels.split_touching(np.concatenate(pts), offsets, boxes, float(intr.fx), float(intr.fy),
                                           float(intr.cx), float(intr.cy), pairs, float(self.cfg.cluster_tolerance))
-        keep = [keep_all[offsets[k]:offsets[k + 1]] for k in range(len(segs))]
-        half = self.cfg.voxel_size / 2.0  # the points are voxel centroids: the box spans their voxels
-        for s, p, k in zip(segs, pts, keep):
-            if k.all() or k.sum() < max(3, int(self.cfg.min_cluster_size)):
-                continue
-            kept = p[k]
-            s.points = np.asarray(s.points)[k]
-            s.center = kept.mean(axis=0)
-            s.box_min = np.maximum(s.box_min, kept.min(axis=0) - half)
-            s.box_max = np.minimum(s.box_max, kept.max(axis=0) + half)
+        for k, s in enumerate(segs):
+            keep = keep_all[offsets[k]:offsets[k + 1]]
+            if not keep.all() and keep.sum() >= max(3, int(self.cfg.min_cluster_size)):
+                self._keep_points(s, keep)
 
     def _smaller_boxes(self, dets: list[Detection]) -> list[np.ndarray | None]:
         """For each detection of support furniture (``SUPPORT_CLASSES``), the boxes (M, 4) of the
@@ -601,8 +595,13 @@ class Segmenter:
         keep = hgt <= top + cfg.ground_distance
         if keep.all() or keep.sum() < 3:
             return seg
-        kept = pts[keep]
-        half = cfg.voxel_size / 2.0  # the points are voxel centroids: the box spans their voxels
+        return self._keep_points(seg, keep)
+
+    def _keep_points(self, seg: Segment, keep: np.ndarray) -> Segment:
+        """``seg`` with only its points where ``keep``: the centre is their mean, the box shrinks
+        to their voxels (the points are voxel centroids)."""
+        kept = np.asarray(seg.points, dtype=np.float64)[keep]
+        half = self.cfg.voxel_size / 2.0
         seg.points = np.asarray(seg.points)[keep]
         seg.center = kept.mean(axis=0)
         seg.box_min = np.maximum(seg.box_min, kept.min(axis=0) - half)

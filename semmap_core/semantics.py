@@ -24,7 +24,7 @@ import numpy as np
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES, SUPPORT_CLASSES, class_id
 from .frame import Detection, Frame
-from .geometry import invert_pose, iou_aabb, transform_points, voxel_keys
+from .geometry import intersection_xyxy, invert_pose, iou_aabb, overlap_aabb, transform_points, voxel_keys
 
 __all__ = ["detection_distribution", "fuse_class_probs", "class_similarity", "merge_class_probs",
            "top_classes", "top_score", "OverSegmentationMerger", "semantic_state_bytes"]
@@ -530,8 +530,7 @@ class OverSegmentationMerger:
         out = iou_aabb(lo[:, None], hi[:, None], lo[None], hi[None]) >= f
         g = float(self.cfg.merge_weak_inside)
         if g > 0:
-            common = np.prod(np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0.0, None),
-                             axis=2)
+            common = overlap_aabb(lo[:, None], hi[:, None], lo[None], hi[None])
             own = np.prod(np.maximum(S, 1e-12), axis=1)
             holder = ~np.isin([_class_of(o) for o in objects], self._supports)  # (N,) n may hold m
             out |= (common >= g * own[:, None]) & holder[None, :]
@@ -576,10 +575,7 @@ class OverSegmentationMerger:
         Q /= np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-300)
         similar = Q @ Q.T >= float(self.cfg.merge_similarity)
         area = np.maximum(boxes[:, 2] - boxes[:, 0], 0.0) * np.maximum(boxes[:, 3] - boxes[:, 1], 0.0)
-        ow = np.minimum(boxes[:, None, 2], boxes[None, :, 2]) - np.maximum(boxes[:, None, 0], boxes[None, :, 0])
-        oh = np.minimum(boxes[:, None, 3], boxes[None, :, 3]) - np.maximum(boxes[:, None, 1], boxes[None, :, 1])
-        common = np.maximum(ow, 0.0) * np.maximum(oh, 0.0)
-        apart = similar & (common < 0.5 * np.minimum(area[:, None], area[None, :]))
+        apart = similar & (intersection_xyxy(boxes, boxes) < 0.5 * np.minimum(area[:, None], area[None, :]))
         for i, j in zip(*np.nonzero(np.triu(apart, 1))):
             a, b = int(ids[i]), int(ids[j])
             if a != b:
