@@ -22,10 +22,11 @@ How:
   is the only queue between the processes; when it is full the sender (the runner's sink
   thread) blocks, with the GIL released, until the child has taken the next frame, so a slow
   child slows the run down as the in-process logger did and no frame is dropped.
-- Cost (7-Scenes 640x480, results replayed without the pipeline): the parent's ``log()`` ~1 ms
+- Cost (7-Scenes 640x480, results replayed without the pipeline): the parent's ``log()`` ~0.4 ms
   CPU a frame, most of it the kernel copying into the socket with the GIL released; the child
-  12-14 ms a frame in all its threads against 11-13 ms for the in-process logger and Rerun's
-  threads. Startup: the child's imports overlap the model loading, but take longer (2.8 s
+  6-8 ms a frame in all its threads against ~3.5 ms for the in-process logger and Rerun's
+  threads (the recording's JPEG and PNG bytes travel instead of the arrays: 0.15 MB a frame;
+  with the arrays, 2.1 MB, the child took 10-12 ms). Startup: the child's imports overlap the model loading, but take longer (2.8 s
   against 1.3 s to the first frame, measured at load average ~10); the child is a second
   interpreter with Rerun, OpenCV and scipy loaded (~150 MB RSS before it logs anything).
 - Errors: the child reports an exception (bad path, disk full, a Rerun error in strict mode) as
@@ -67,6 +68,7 @@ ENV_SWITCH = "SEMMAP_LOGGER_PROCESS"  # "0" keeps the logging of file-only runs 
 OUT_OF_BAND_BYTES = 1 << 16  # arrays at least this big travel outside the pickle stream
 SOCKET_BUFFER = 4 << 20  # bytes; Linux caps it at net.core.wmem_max (4 MiB here)
 _EMPTY_POINTS = np.zeros((0, 3), np.float32)
+_NO_IMAGE = np.zeros((0, 0), np.uint8)
 
 
 def enabled(explicit: bool | None = None) -> bool:
@@ -78,11 +80,18 @@ def enabled(explicit: bool | None = None) -> bool:
 
 def slim(result: FrameResult) -> FrameResult:
     """A shallow copy of ``result`` without what ``RerunLogger`` never reads: the simulator's
-    ground truth (~2.5 MB a 640x480 frame), the detectors' per-class score vectors, and a
-    segment's chosen-cluster points when its clusters (which include them) are there. The
+    ground truth (~2.5 MB a 640x480 frame), the colour and depth arrays when the frame has
+    their files' bytes, the detectors' per-class score vectors, and a segment's chosen-cluster
+    points when its clusters (which include them) are there. The
     result itself is not changed: other sinks read it after."""
     frame = copy.copy(result.frame)  # copy.copy skips __post_init__: no re-validation
     frame.truth = None
+    # The logger logs a recording's own JPEG / PNG bytes instead of the arrays when the frame
+    # has them: 7-Scenes sends ~0.15 MB a frame instead of 2.1 MB.
+    if frame.rgb_jpeg is not None:
+        frame.rgb = _NO_IMAGE
+    if frame.depth_png is not None:
+        frame.depth = _NO_IMAGE
 
     def det(d):
         return d if d.class_scores is None else dataclasses.replace(d, class_scores=None)

@@ -9,9 +9,11 @@ Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these pat
 
 - ``world/camera``                       Transform3D, world_from_camera
 - ``world/camera/image``                 Pinhole (RDF = OpenCV optical frame)
-- ``world/camera/image/rgb``             colour (JPEG-encoded: keeps .rrd files and memory small)
-- ``world/camera/image/depth``           depth, uint16 mm: DepthImage (``depth_encoding="raw"``) or
-                                         EncodedDepthImage PNG (``"png"``)
+- ``world/camera/image/rgb``             colour, JPEG (the recording's own file when it is one:
+                                         ``Frame.rgb_jpeg``; keeps .rrd files and memory small)
+- ``world/camera/image/depth``           depth: the recording's own 16-bit PNG when it has one
+                                         (``Frame.depth_png``), else uint16 mm: DepthImage
+                                         (``depth_encoding="raw"``) or EncodedDepthImage PNG (``"png"``)
 - ``world/camera/image/detections/<d>``  Boxes2D, raw boxes of detector <d>
 - ``world/camera/image/fused``           Boxes2D after fusion
 - ``world/camera/image/tracked``         Boxes2D labelled with SORT track ids
@@ -34,9 +36,11 @@ frame's batch: that is how "cleared when deleted" shows (and the deletion is a t
 
 Cost (measured on the 7-Scenes frames, 640x480, see ``semmap bench app``): logging runs on the
 runner's sink thread beside detection and mapping, but on 2 cores every millisecond of CPU it
-takes is taken from them, so each frame's logging is kept to a few ms: colour JPEG-encoded once
-(~1 ms), depth as raw uint16 mm (0.5 ms to convert; Rerun's file writer LZ4-compresses it in its
-own thread, ~3 ms, against ~7 ms for a zlib PNG), the ~20 time series sent as columns in batches
+takes is taken from them, so each frame's logging is kept to a few ms: a recording's own JPEG
+and PNG files logged as they are (7-Scenes: 3.3 ms a frame for the whole logger with Rerun's
+threads, against 6.6-8.7 ms when it encoded them), otherwise colour JPEG-encoded once (~1 ms)
+and depth as raw uint16 mm (0.5 ms to convert; Rerun's file writer LZ4-compresses it in its own
+thread, ~3 ms, against ~7 ms for a zlib PNG), the ~20 time series sent as columns in batches
 instead of ~20 ``log`` calls a frame, and the camera pinhole and annotation context only when
 they change.
 """
@@ -314,22 +318,29 @@ class RerunLogger:
 
     def _log_images(self, result: FrameResult) -> None:
         f = result.frame
-        # cvtColor, not rgb[:, :, ::-1] + a contiguous copy: 0.1 ms against 1-2 ms at 640x480.
-        ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        if ok:
-            self.rec.log(RGB, rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
-        if self.depth:
-            mm = depth_mm(f.depth)
-            if self.depth_encoding == "raw":
-                self.rec.log(DEPTH, rr.DepthImage(mm, meter=1000.0))
-                return
-            # zlib's RLE strategy: on Kinect depth 7 ms and 106 KB against 10 ms and 120 KB at level 1.
-            ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1,
-                                                cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+        if f.rgb_jpeg is not None:  # the recording's own JPEG: exactly the frame's colour, no encoding
+            self.rec.log(RGB, rr.EncodedImage(contents=f.rgb_jpeg, media_type="image/jpeg"))
+        else:
+            # cvtColor, not rgb[:, :, ::-1] + a contiguous copy: 0.1 ms against 1-2 ms at 640x480.
+            ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR),
+                                   [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if ok:
-                self.rec.log(DEPTH, rr.EncodedDepthImage(blob=png.tobytes(), media_type="image/png",
-                                                         meter=1000.0))
+                self.rec.log(RGB, rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
+        if not self.depth:
+            return
+        if f.depth_png is not None:  # the recording's own 16-bit PNG, lossless and already compressed
+            self.rec.log(DEPTH, rr.EncodedDepthImage(blob=f.depth_png, media_type="image/png",
+                                                     meter=float(f.depth_png_units)))
+            return
+        mm = depth_mm(f.depth)
+        if self.depth_encoding == "raw":
+            self.rec.log(DEPTH, rr.DepthImage(mm, meter=1000.0))
+            return
+        # zlib's RLE strategy: on Kinect depth 7 ms and 106 KB against 10 ms and 120 KB at level 1.
+        ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                                            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+        if ok:
+            self.rec.log(DEPTH, rr.EncodedDepthImage(blob=png.tobytes(), media_type="image/png", meter=1000.0))
 
     def _log_detections(self, result: FrameResult) -> None:
         rec = self.rec

@@ -51,6 +51,11 @@ class Frame:
     ``world_from_camera`` is None when the recording has no pose for this frame.
     ``truth`` carries simulator ground truth (``semmap_core.sim.FrameTruth``) and is None for
     real recordings; nothing but the simulated detectors and the evaluation may read it.
+    ``rgb_jpeg`` / ``depth_png`` are the recording's own files when they hold exactly what
+    ``rgb`` / ``depth`` hold (a JPEG that decodes to ``rgb``; a 16-bit PNG whose values are
+    ``depth`` x ``depth_png_units``), set by the file readers so that a logger can pass them on
+    instead of encoding the arrays again; None otherwise. Whoever changes ``rgb`` or ``depth``
+    must drop them.
     """
 
     index: int
@@ -60,6 +65,9 @@ class Frame:
     intrinsics: Intrinsics
     world_from_camera: np.ndarray | None = None
     truth: Any = None
+    rgb_jpeg: bytes | None = None
+    depth_png: bytes | None = None
+    depth_png_units: float = 1000.0
 
     def __post_init__(self) -> None:
         if self.rgb.ndim != 3 or self.rgb.shape[2] != 3 or self.rgb.dtype != np.uint8:

@@ -48,10 +48,12 @@ def frames_of(rows: dict, entity: str) -> list[int]:
     return sorted({f for f, _ in rows.get(entity, []) if f is not None})
 
 
-def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: dict) -> None:
+def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: dict,
+                 depth: str = "DepthImage:buffer") -> None:
     """Every stage on its entity with its archetype, once per frame; the map at the last frame
-    equals the exported map."""
-    per_frame = {L.CAMERA: "Transform3D:translation", L.RGB: "EncodedImage:blob", L.DEPTH: "DepthImage:buffer",
+    equals the exported map. ``depth``: the depth image's component (a recording's own PNGs
+    are logged as they are, an ``EncodedDepthImage``)."""
+    per_frame = {L.CAMERA: "Transform3D:translation", L.RGB: "EncodedImage:blob", L.DEPTH: depth,
                  L.FUSED: "Boxes2D:half_sizes", L.TRACKED: "Boxes2D:half_sizes", L.CHOSEN: "Points3D:positions",
                  L.REJECTED: "Points3D:positions", L.SEGMENT_BOXES: "Boxes3D:half_sizes",
                  L.OBJECTS: "Boxes3D:centers", L.TRAJECTORIES: "LineStrips3D:strips",
@@ -94,7 +96,14 @@ def test_run_7scenes_yolox_rrd_has_every_stage(shared, tmp_path):
     rows = read_rrd(rrd)
     m = json.loads(out.read_text())
     assert m["frames"] == 6 and m["objects"]
-    check_stages(rows, list(range(6)), ["yolox", "motion"], m)
+    check_stages(rows, list(range(6)), ["yolox", "motion"], m, depth="EncodedDepthImage:blob")
+    # The recording's own JPEG and PNG files are what the viewer gets, byte for byte.
+    frames_dir = shared / "data" / "7scenes-redkitchen" / "frames"
+    jpeg = np.asarray(at_frame(rows, L.RGB, "EncodedImage:blob", 4)[0], dtype=np.uint8).tobytes()
+    assert jpeg == (frames_dir / "frame-000004.color.jpg").read_bytes()
+    png = np.asarray(at_frame(rows, L.DEPTH, "EncodedDepthImage:blob", 4)[0], dtype=np.uint8).tobytes()
+    assert png == (frames_dir / "frame-000004.depth.png").read_bytes()
+    assert at_frame(rows, L.DEPTH, "EncodedDepthImage:meter", 4) == [1000.0]
     # Frame 0 (shared README): dining table 0.838, chair 0.741, cup 0.667, chair 0.530.
     yolox0 = at_frame(rows, f"{L.DETECTIONS}/yolox", "Boxes2D:labels", 0)
     assert sorted(lbl.rsplit(" ", 1)[0] for lbl in yolox0) == ["chair", "chair", "cup", "dining table"]

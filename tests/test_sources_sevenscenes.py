@@ -47,6 +47,25 @@ def test_frame0_intrinsics_pose_depth(kitchen):
     assert np.array_equal(f.rgb, bgr[:, :, ::-1])
 
 
+def test_frames_keep_their_files_bytes_when_they_hold_the_frame(kitchen, tmp_path):
+    """A logger passes a recording's own JPEG / PNG on (Frame.rgb_jpeg, depth_png), but only
+    while they hold exactly the frame's colour and depth."""
+    import cv2
+
+    seq = small_copy(kitchen, tmp_path / "seq", 2)
+    frames = seq / "frames"
+    depth1 = cv2.imread(str(frames / "frame-000001.depth.png"), cv2.IMREAD_UNCHANGED)
+    depth1[10, 20] = 65535  # Kinect's "no reading": the frame holds 0 there, the file does not
+    cv2.imwrite(str(frames / "frame-000001.depth.png"), depth1)
+    src = open_source(seq)
+    f0, f1 = src.read(0), src.read(1)
+    assert f0.rgb_jpeg == (frames / "frame-000000.color.jpg").read_bytes()
+    assert f0.depth_png == (frames / "frame-000000.depth.png").read_bytes() and f0.depth_png_units == 1000.0
+    png = cv2.imdecode(np.frombuffer(f0.depth_png, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(png.astype(np.float32) / np.float32(1000.0), f0.depth)
+    assert f1.rgb_jpeg is not None and f1.depth_png is None and f1.depth[10, 20] == 0.0
+
+
 def test_iteration_and_info(kitchen, tmp_path):
     src = open_source(small_copy(kitchen, tmp_path / "seq", 4))
     frames = list(src)

@@ -78,6 +78,7 @@ def test_reads_depth_poses_intrinsics(tum):
         # depth 5000 units/m: the 7-Scenes millimetres come back exactly (mm * 5 is an integer)
         assert np.array_equal(f.depth, r.depth)
         assert np.array_equal(f.rgb, r.rgb)  # PNG is lossless
+        assert f.rgb_jpeg is None and f.depth_png is not None and f.depth_png_units == 5000.0  # a logger's bytes
         if i % 2 == 0:
             # 1e-4: the 7-Scenes rotations are orthonormal only to ~6e-5; the quaternion we
             # wrote is of the nearest rotation

@@ -34,9 +34,8 @@ def _check_complete(path: Path, data: bytes, frame: int | None) -> None:
         raise RecordingError(path, "truncated PNG (no IEND chunk)", frame)
 
 
-def _decode(path: Path, frame: int | None, what: str) -> np.ndarray:
-    """Read, check for truncation and decode an image file as stored (no colour conversion)."""
-    data = _read_bytes(path, frame)
+def _decode(path: Path, data: bytes, frame: int | None, what: str) -> np.ndarray:
+    """Check a file's bytes for truncation and decode them as stored (no colour conversion)."""
     _check_complete(path, data, frame)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -44,27 +43,31 @@ def _decode(path: Path, frame: int | None, what: str) -> np.ndarray:
     return img
 
 
-def read_color(path: str | Path, frame: int | None = None) -> np.ndarray:
-    """RGB uint8 HxWx3 of a colour image file (JPEG, PNG, PPM, ...)."""
+def read_color_file(path: str | Path, frame: int | None = None) -> tuple[np.ndarray, bytes | None]:
+    """RGB uint8 HxWx3 of a colour image file (JPEG, PNG, PPM, ...), and the file's bytes when
+    it is a colour JPEG (``Frame.rgb_jpeg``)."""
     path = Path(path)
-    img = _decode(path, frame, "image")
+    data = _read_bytes(path, frame)
+    img = _decode(path, data, frame, "image")
     if img.dtype != np.uint8:
         raise RecordingError(path, f"colour image must be 8-bit, got {img.dtype}", frame)
     if img.ndim == 2:
-        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB), None
     if img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB), None
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), (data if data[:3] == b"\xff\xd8\xff" else None)
 
 
-def read_depth_image(path: str | Path, frame: int | None = None) -> np.ndarray:
-    """Raw single-channel depth of a 16-bit PNG/PGM (units decided by the reader's scale)."""
+def read_depth_file(path: str | Path, frame: int | None = None) -> tuple[np.ndarray, bytes | None]:
+    """Raw single-channel depth of a 16-bit PNG/PGM (units decided by the reader's scale), and
+    the file's bytes when it is a PNG (``Frame.depth_png``)."""
     path = Path(path)
-    img = _decode(path, frame, "depth image")
+    data = _read_bytes(path, frame)
+    img = _decode(path, data, frame, "depth image")
     if img.ndim != 2 or img.dtype != np.uint16:
         raise RecordingError(path, f"depth image must be single-channel 16-bit, got "
                                    f"{img.dtype} with shape {img.shape}", frame)
-    return img
+    return img, (data if data[:8] == b"\x89PNG\r\n\x1a\n" else None)
 
 
 def depth_to_metres(raw: np.ndarray, units_per_metre: float) -> np.ndarray:

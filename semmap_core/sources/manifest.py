@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import RecordingError
 from ..frame import Frame, Intrinsics
 from ._io import (IndexedSource, check_pose, check_sizes, depth_to_metres, pose_from_tq,
-                  read_color, read_depth_image, reproject_depth)
+                  read_color_file, read_depth_file, reproject_depth)
 from .base import Source, register
 
 if sys.version_info >= (3, 11):
@@ -195,7 +195,7 @@ class ManifestSource(IndexedSource, Source):
 
     def _read_depth_raw(self, path: Path, n: int) -> np.ndarray:
         if self.depth_kind == "png":
-            return read_depth_image(path, n)
+            return read_depth_file(path, n)[0]
         if not path.is_file():
             raise RecordingError(path, "file not found", n)
         try:
@@ -221,7 +221,7 @@ class ManifestSource(IndexedSource, Source):
     def read(self, i: int) -> Frame:
         n = self._numbers[i]
         cpath, dpath = self._pairs[i]
-        rgb = read_color(cpath, n)
+        rgb, jpeg = read_color_file(cpath, n)
         h, w = rgb.shape[:2]
         self._check_size(w, h, cpath, n)
         raw = self._read_depth_raw(dpath, n)
@@ -240,7 +240,7 @@ class ManifestSource(IndexedSource, Source):
         else:
             pose = np.eye(4) if self.static else None
         return Frame(index=n, timestamp=i / self.frame_rate, rgb=rgb, depth=depth, intrinsics=color_intr,
-                     world_from_camera=pose)
+                     world_from_camera=pose, rgb_jpeg=jpeg)
 
     def info(self) -> dict:
         out = super().info()

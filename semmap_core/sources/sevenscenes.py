@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import RecordingError
 from ..frame import Frame, Intrinsics
-from ._io import (IndexedSource, check_sizes, depth_to_metres, read_color, read_depth_image,
+from ._io import (IndexedSource, check_sizes, depth_to_metres, read_color_file, read_depth_file,
                   read_pose_matrix)
 from .base import Source, register
 
@@ -84,17 +84,21 @@ class SevenScenesSource(IndexedSource, Source):
 
     def read(self, i: int) -> Frame:
         n = self._numbers[i]
-        rgb = read_color(self._colors[i], n)
+        rgb, jpeg = read_color_file(self._colors[i], n)
         depth_path = Path(self._base(i) + ".depth.png")
-        raw = read_depth_image(depth_path, n)
+        raw, png = read_depth_file(depth_path, n)
         check_sizes(rgb, raw, depth_path, n)
         h, w = raw.shape
         self._check_size(w, h, depth_path, n)
         depth = depth_to_metres(raw, DEPTH_UNITS_PER_M)
-        depth[raw == _NO_READING] = 0.0
+        no_reading = raw == _NO_READING
+        if no_reading.any():
+            depth[no_reading] = 0.0
+            png = None  # the file says 65535 where the frame says 0
         pose = read_pose_matrix(self._pose_path(i), n) if self.has_poses else None
         return Frame(index=n, timestamp=n / self.frame_rate, rgb=rgb, depth=depth,
-                     intrinsics=Intrinsics(w, h, *self._K), world_from_camera=pose)
+                     intrinsics=Intrinsics(w, h, *self._K), world_from_camera=pose,
+                     rgb_jpeg=jpeg, depth_png=png, depth_png_units=DEPTH_UNITS_PER_M)
 
     def info(self) -> dict:
         out = super().info()

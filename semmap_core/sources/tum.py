@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import RecordingError
 from ..frame import Frame, Intrinsics
 from ._io import (IndexedSource, check_pose, check_sizes, depth_to_metres, pose_from_tq,
-                  read_color, read_depth_image, slerp_pose)
+                  read_color_file, read_depth_file, slerp_pose)
 from .base import Source, register
 
 PUBLISHED_INTRINSICS = {
@@ -164,8 +164,8 @@ class TumSource(IndexedSource, Source):
 
     def read(self, i: int) -> Frame:
         tc, cpath, _, dpath = self._items[i]
-        rgb = read_color(cpath, i)
-        raw = read_depth_image(dpath, i)
+        rgb, jpeg = read_color_file(cpath, i)
+        raw, png = read_depth_file(dpath, i)
         check_sizes(rgb, raw, dpath, i)
         h, w = raw.shape
         self._check_size(w, h, dpath, i)
@@ -177,7 +177,8 @@ class TumSource(IndexedSource, Source):
                                      f"no ground-truth pose at colour time {tc:.6f} (covered: "
                                      f"{self._gt_t[0]:.3f}-{self._gt_t[-1]:.3f})", i)
         return Frame(index=i, timestamp=float(tc), rgb=rgb, depth=depth_to_metres(raw, self.depth_scale),
-                     intrinsics=Intrinsics(w, h, *self._K), world_from_camera=pose)
+                     intrinsics=Intrinsics(w, h, *self._K), world_from_camera=pose,
+                     rgb_jpeg=jpeg, depth_png=png, depth_png_units=self.depth_scale)
 
     def info(self) -> dict:
         out = super().info()
