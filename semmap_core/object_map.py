@@ -107,8 +107,8 @@ class _Evidence:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
             self.keys, self.counts = self.keys[keep], self.counts[keep]
 
-    def supported(self, frac: float, leaf: float, link: float = 0.0,
-                  up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def supported(self, frac: float, leaf: float, link: float = 0.0, up: np.ndarray | None = None,
+                  keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The voxels hit at least max(1, ``frac`` x the best-hit voxel's count) times: their
         bounds (lo, hi) and their centres (float32; none when there is no evidence yet).
 
@@ -118,10 +118,22 @@ class _Evidence:
         often hold some of the chair beside it (both touch the table) often enough for those voxels
         to pass ``frac``, but that chair stands on a footprint of its own. Footprints, not 3D groups: a chair's seat and
         its back, or its legs, stand over one another even where few of their voxels are supported."""
+        keys, counts = (self.keys, self.counts) if keep is None else (self.keys[keep], self.counts[keep])
         if link <= 0 or up is None:
-            return kernels.supported_voxels(self.keys, self.counts, float(frac), float(leaf))
-        return kernels.supported_footprint(self.keys, self.counts, float(frac), float(leaf),
+            return kernels.supported_voxels(keys, counts, float(frac), float(leaf))
+        return kernels.supported_footprint(keys, counts, float(frac), float(leaf),
                                            np.ascontiguousarray(up, dtype=np.float64), float(link))
+
+    def shares(self, keys: np.ndarray, updates: int) -> np.ndarray:
+        """Per key of ``keys``: the share of this object's ``updates`` detections that hit it (0
+        where none did)."""
+        out = np.zeros(len(keys))
+        if not len(self.keys) or not len(keys):
+            return out
+        idx = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        hit = self.keys[idx] == keys
+        out[hit] = self.counts[idx[hit]] / max(1, updates)
+        return out
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -228,6 +240,11 @@ def _grid_cell(cfg: PipelineConfig) -> float:
     # max(max_distance, range / 5) keeps both queries to a few hundred cells at most.
     a = cfg.association
     return max(a.max_distance, a.expectation_range / 5.0, 0.05)
+
+
+# m: objects whose centre lies this much beyond a box's cell range can still overlap it (``_owned``).
+_OWNER_REACH = 1.0
+_OWNER_MARGIN = 2.0
 
 
 class ObjectMap:
@@ -841,11 +858,45 @@ class ObjectMap:
         # 0.55 of its 1.2 m, office seed 5).
         link = 0.0 if o.class_id in self._supports else a.evidence_link
         lo, hi, centres = o.evidence.supported(a.evidence_fraction, self.cfg.segmentation.voxel_size, link,
-                                               None if self._floor_w is None else self._floor_w[0])
+                                               None if self._floor_w is None else self._floor_w[0],
+                                               self._owned(o))
         if not len(centres):
             return None
         o.position, o.size = (lo + hi) / 2, hi - lo
         return centres
+
+    def _owned(self, o: MapObject) -> np.ndarray | None:
+        """Mask of ``o``'s evidence voxels that no reported static object overlapping or touching
+        its box saw in a larger share (``_OWNER_MARGIN`` x) of its own detections (None: all).
+
+        Not in the paper: where two objects touch (a plant 2.5 cm from a couch's arm), the
+        detections of one often segment some of the other, when the other is not detected in
+        that frame and so cannot claim its points (``segmentation.split_touching``). Such a voxel
+        is hit by many of the other's detections and by fewer of this one's: it belongs to the
+        other object, and this one's box leaves it out."""
+        ev = o.evidence
+        if not self.cfg.association.evidence_owner or not len(ev) or o.updates < 2:
+            return None
+        # Touching boxes count too: once the voxels are given up, the box may end a voxel short.
+        reach = 2.0 * self.cfg.segmentation.voxel_size
+        lo, hi = o.position - o.size / 2 - reach, o.position + o.size / 2 + reach
+        mine: np.ndarray | None = None
+        keep: np.ndarray | None = None
+        for j in self._grid.query_box(lo - _OWNER_REACH, hi + _OWNER_REACH):
+            p = self._objects.get(j)
+            if p is None or j == o.id or p.dynamic or j not in self._views or not len(p.evidence):
+                continue
+            if overlap_aabb(lo, hi, p.position - p.size / 2, p.position + p.size / 2) <= 0:
+                continue
+            theirs = p.evidence.shares(ev.keys, p.updates)
+            if mine is None:
+                mine = ev.counts / o.updates
+            lost = theirs > _OWNER_MARGIN * mine
+            if lost.any():
+                keep = ~lost if keep is None else keep & ~lost
+        if keep is not None and not keep.any():
+            return None  # wholly inside a better-seen object: keep the evidence as it is
+        return keep
 
     @staticmethod
     def _class_of(o: MapObject, det: Detection) -> int:

@@ -361,6 +361,30 @@ def test_evidence_box_keeps_the_footprint_group_seen_most():
     assert fit(class_id("dining table"), 0.2).size[0] > 0.9
 
 
+def test_voxels_another_object_sees_more_are_left_out_of_the_box():
+    """A plant beside a couch's arm: 4 of its 10 segments take in the arm too, which every couch
+    segment holds. The arm is the couch's (evidence_owner), so the plant's box is its own; with
+    the rule off, the plant's box spans the arm."""
+    couch_cls = class_id("couch")
+
+    def fit(owner):
+        m = ObjectMap(cfg(association__evidence_owner=owner))
+        for i in range(10):
+            couch = seg((-0.5, 0.1, 3), (1.0, 0.5, 0.8), cls=couch_cls, n=21)  # every 5 cm voxel
+            plant = seg((0.3, 0.1, 3), (0.4, 0.5, 0.4), cls=class_id("potted plant"), n=8)
+            if i % 5 < 2:
+                arm = couch.points[couch.points[:, 0] > -0.3]  # camera frame = map frame here
+                plant.points = np.vstack([plant.points, arm]).astype(np.float32)
+                plant.box_min, plant.box_max = plant.points.min(0), plant.points.max(0)
+                plant.center = plant.points.mean(0)
+            objs, _ = m.update([couch, plant], frame(i, i / 15))
+        return next(o for o in objs if o.class_id != couch_cls)
+
+    own = fit(True)
+    assert own.size[0] < 0.5 and abs(own.position[0] - 0.3) < 0.05
+    assert fit(False).size[0] > 0.6
+
+
 def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
     """A "chair" 1.4 m along the floor (a chair's box whose cluster was the table behind it) holds
     more than a chair: a tentative one is dropped; a reported one is deleted when another chair
