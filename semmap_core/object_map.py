@@ -880,14 +880,17 @@ class ObjectMap:
         # Touching boxes count too: once the voxels are given up, the box may end a voxel short.
         reach = 2.0 * self.cfg.segmentation.voxel_size
         lo, hi = o.position - o.size / 2 - reach, o.position + o.size / 2 + reach
+        near = [p for j in self._grid.query_box(lo - _OWNER_REACH, hi + _OWNER_REACH)
+                if (p := self._objects.get(j)) is not None and j != o.id and not p.dynamic
+                and j in self._views and len(p.evidence)]
+        if not near:
+            return None
+        c = np.array([p.position for p in near])
+        h = np.array([p.size for p in near]) / 2
+        touching = np.all((c - h < hi) & (c + h > lo), axis=1)  # boxes overlap (one test for all)
         mine: np.ndarray | None = None
         keep: np.ndarray | None = None
-        for j in self._grid.query_box(lo - _OWNER_REACH, hi + _OWNER_REACH):
-            p = self._objects.get(j)
-            if p is None or j == o.id or p.dynamic or j not in self._views or not len(p.evidence):
-                continue
-            if overlap_aabb(lo, hi, p.position - p.size / 2, p.position + p.size / 2) <= 0:
-                continue
+        for p in (p for p, t in zip(near, touching) if t):
             theirs = p.evidence.shares(ev.keys, p.updates)
             if mine is None:
                 mine = ev.counts / o.updates
