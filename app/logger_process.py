@@ -26,8 +26,9 @@ How:
   CPU a frame, most of it the kernel copying into the socket with the GIL released; the child
   6-8 ms a frame in all its threads against ~3.5 ms for the in-process logger and Rerun's
   threads (the recording's JPEG and PNG bytes travel instead of the arrays: 0.15 MB a frame;
-  with the arrays, 2.1 MB, the child took 10-12 ms). Startup: the child's imports overlap the model loading, but take longer (2.8 s
-  against 1.3 s to the first frame, measured at load average ~10); the child is a second
+  with the arrays, 2.1 MB, the child took 10-12 ms). Startup: the child's imports overlap the
+  model loading, but take longer (2.8 s against 1.3 s to the first frame, measured at load
+  average ~10); the child is a second
   interpreter with Rerun, OpenCV and scipy loaded (~150 MB RSS before it logs anything).
 - Errors: the child reports an exception (bad path, disk full, a Rerun error in strict mode) as
   a message before it exits; the parent raises it as a ``SemmapError`` naming the file at the

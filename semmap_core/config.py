@@ -411,8 +411,8 @@ class AssociationConfig(Section):
                                                      "or touching this one saw in more than twice the share of its "
                                                      "detections is left out of this object's box (a plant's "
                                                      "detections that took in the arm of the couch beside it; office "
-                                                     "seeds 1-16: mean position error 0.093 -> 0.089 m, 3 seeds over 0.10 m instead of 4; not in the "
-                                                     "paper)")
+                                                     "seeds 1-16: mean position error 0.093 -> 0.089 m, 3 seeds "
+                                                     "over 0.10 m instead of 4; not in the paper)")
     max_voxels: int = param(4000, "box_rule 'evidence': voxels counted per object (the least seen are dropped)",
                             ge=10, le=10**6, unit="voxels", step=100)
     merge_duplicates: bool = Field(True, description="Merge two static objects of one class when each one's centre "

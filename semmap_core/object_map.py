@@ -117,7 +117,8 @@ class _Evidence:
         single-linkage group of footprints (distance <= ``link``) are kept. Why: a chair's clusters
         often hold some of the chair beside it (both touch the table) often enough for those voxels
         to pass ``frac``, but that chair stands on a footprint of its own. Footprints, not 3D groups: a chair's seat and
-        its back, or its legs, stand over one another even where few of their voxels are supported."""
+        its back, or its legs, stand over one another even where few of their voxels are supported.
+        ``keep``: a mask of the voxels to consider (``ObjectMap._owned``), all when None."""
         keys, counts = (self.keys, self.counts) if keep is None else (self.keys[keep], self.counts[keep])
         if link <= 0 or up is None:
             return kernels.supported_voxels(keys, counts, float(frac), float(leaf))
@@ -242,7 +243,9 @@ def _grid_cell(cfg: PipelineConfig) -> float:
     return max(a.max_distance, a.expectation_range / 5.0, 0.05)
 
 
-# m: objects whose centre lies this much beyond a box's cell range can still overlap it (``_owned``).
+# ``_owned``: neighbours are looked for this far (m) beyond a box (a couch's centre lies ~1 m
+# from its arm), and take a voxel when their share of detections hitting it is this many times
+# the object's own (at 1, issue-8 seed 4 got a second chair object beside a table).
 _OWNER_REACH = 1.0
 _OWNER_MARGIN = 2.0
 
