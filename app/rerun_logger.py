@@ -318,29 +318,29 @@ class RerunLogger:
 
     def _log_images(self, result: FrameResult) -> None:
         f = result.frame
-        if f.rgb_jpeg is not None:  # the recording's own JPEG: exactly the frame's colour, no encoding
-            self.rec.log(RGB, rr.EncodedImage(contents=f.rgb_jpeg, media_type="image/jpeg"))
-        else:
+        jpeg = f.rgb_jpeg  # the recording's own JPEG: exactly the frame's colour, no encoding
+        if jpeg is None:
             # cvtColor, not rgb[:, :, ::-1] + a contiguous copy: 0.1 ms against 1-2 ms at 640x480.
-            ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR),
+            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR),
                                    [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-            if ok:
-                self.rec.log(RGB, rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
+            jpeg = buf.tobytes() if ok else None
+        if jpeg is not None:
+            self.rec.log(RGB, rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
         if not self.depth:
             return
-        if f.depth_png is not None:  # the recording's own 16-bit PNG, lossless and already compressed
-            self.rec.log(DEPTH, rr.EncodedDepthImage(blob=f.depth_png, media_type="image/png",
-                                                     meter=float(f.depth_png_units)))
-            return
-        mm = depth_mm(f.depth)
-        if self.depth_encoding == "raw":
-            self.rec.log(DEPTH, rr.DepthImage(mm, meter=1000.0))
-            return
-        # zlib's RLE strategy: on Kinect depth 7 ms and 106 KB against 10 ms and 120 KB at level 1.
-        ok, png = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1,
-                                            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
-        if ok:
-            self.rec.log(DEPTH, rr.EncodedDepthImage(blob=png.tobytes(), media_type="image/png", meter=1000.0))
+        png, units = f.depth_png, f.depth_png_units  # the recording's own 16-bit PNG, lossless
+        if png is None:
+            mm = depth_mm(f.depth)
+            if self.depth_encoding == "raw":
+                self.rec.log(DEPTH, rr.DepthImage(mm, meter=1000.0))
+                return
+            # zlib's RLE strategy: on Kinect depth 7 ms and 106 KB against 10 ms and 120 KB at level 1.
+            ok, buf = cv2.imencode(".png", mm, [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                                                cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+            if not ok:
+                return
+            png, units = buf.tobytes(), 1000.0
+        self.rec.log(DEPTH, rr.EncodedDepthImage(blob=png, media_type="image/png", meter=float(units)))
 
     def _log_detections(self, result: FrameResult) -> None:
         rec = self.rec

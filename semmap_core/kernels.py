@@ -437,6 +437,18 @@ def geodesic_owner(points, owner, tolerance):
 
 
 @nb.njit(**_JIT)
+def _mark_contested(owner, at, u, v, k0, k1, box, label):
+    """For the points k0..k1 (image coordinates u, v): owner[at + k - k0] = -1 (contested) where
+    the point projects into ``box`` (xyxy), else ``label``; returns how many are contested."""
+    n = 0
+    for k in range(k0, k1):
+        inside = box[0] <= u[k] <= box[2] and box[1] <= v[k] <= box[3]
+        owner[at + k - k0] = -1 if inside else label
+        n += inside
+    return n
+
+
+@nb.njit(**_JIT)
 def split_touching(points, offsets, boxes, fx, fy, cx, cy, pairs, tolerance):
     """``Segmenter._split_touching``'s loop: segment s holds the camera-frame points
     points[offsets[s]:offsets[s + 1]] and the detection box boxes[s] (xyxy); for each pair (i, j)
@@ -458,16 +470,8 @@ def split_touching(points, offsets, boxes, fx, fy, cx, cy, pairs, tolerance):
         a0, a1, b0, b1 = offsets[a], offsets[a + 1], offsets[b], offsets[b + 1]
         m = (a1 - a0) + (b1 - b0)
         owner = np.empty(m, dtype=np.int64)
-        n_ca = 0
-        n_cb = 0
-        for k in range(a0, a1):
-            inside = boxes[b, 0] <= u[k] <= boxes[b, 2] and boxes[b, 1] <= v[k] <= boxes[b, 3]
-            owner[k - a0] = -1 if inside else 0
-            n_ca += inside
-        for k in range(b0, b1):
-            inside = boxes[a, 0] <= u[k] <= boxes[a, 2] and boxes[a, 1] <= v[k] <= boxes[a, 3]
-            owner[(a1 - a0) + k - b0] = -1 if inside else 1
-            n_cb += inside
+        n_ca = _mark_contested(owner, 0, u, v, a0, a1, boxes[b], 0)
+        n_cb = _mark_contested(owner, a1 - a0, u, v, b0, b1, boxes[a], 1)
         if n_ca + n_cb == 0 or n_ca == a1 - a0 or n_cb == b1 - b0:
             continue
         pa = points[a0:a1]

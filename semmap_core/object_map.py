@@ -890,7 +890,7 @@ class ObjectMap:
             return None
         c = np.array([p.position for p in near])
         h = np.array([p.size for p in near]) / 2
-        touching = np.all((c - h < hi) & (c + h > lo), axis=1)  # boxes overlap (one test for all)
+        touching = overlap_aabb(lo, hi, c - h, c + h) > 0  # one test for all of them
         mine: np.ndarray | None = None
         keep: np.ndarray | None = None
         for p in (p for p, t in zip(near, touching) if t):

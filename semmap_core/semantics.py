@@ -152,6 +152,12 @@ def merge_class_probs(pa: np.ndarray | None, ga: float, pb: np.ndarray | None,
     return (p / total if total > 0 else p), ga + gb
 
 
+def _unit_rows(m: np.ndarray) -> np.ndarray:
+    """The rows of ``m`` scaled to unit length (zero rows stay zero): cosine similarities of
+    class distributions are then one matrix product."""
+    return m / np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+
+
 def _class_of(o: Any) -> int:
     """An object's class id: its ``class_id``, else the arg-max of its ``class_probs`` (-1: none)."""
     cid = getattr(o, "class_id", None)
@@ -406,10 +412,8 @@ class OverSegmentationMerger:
             p = getattr(o, "class_probs", None)
             if p is not None:
                 P[i], known[i] = np.asarray(p, dtype=np.float64), True
-        Q = np.array([detection_distribution(d) for d in boxes])
-        P /= np.maximum(np.linalg.norm(P, axis=1, keepdims=True), 1e-300)
-        Q /= np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-300)
-        return (P @ Q.T >= float(self.cfg.merge_similarity)) | ~known[:, None]
+        Q = _unit_rows(np.array([detection_distribution(d) for d in boxes]))
+        return (_unit_rows(P) @ Q.T >= float(self.cfg.merge_similarity)) | ~known[:, None]
 
     def _weak(self, objects: Sequence[Any], sim: np.ndarray) -> np.ndarray:
         """(N, B) bool: object n's class evidence is weak next to box b's class-similar objects:
@@ -571,8 +575,7 @@ class OverSegmentationMerger:
             return
         ids = np.array([oid for oid, _ in updated], dtype=np.int64)
         boxes = np.array([np.asarray(d.box, dtype=np.float64) for _, d in updated])
-        Q = np.array([detection_distribution(d) for _, d in updated])
-        Q /= np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-300)
+        Q = _unit_rows(np.array([detection_distribution(d) for _, d in updated]))
         similar = Q @ Q.T >= float(self.cfg.merge_similarity)
         area = np.maximum(boxes[:, 2] - boxes[:, 0], 0.0) * np.maximum(boxes[:, 3] - boxes[:, 1], 0.0)
         apart = similar & (intersection_xyxy(boxes, boxes) < 0.5 * np.minimum(area[:, None], area[None, :]))
@@ -605,10 +608,7 @@ class OverSegmentationMerger:
         if stale:
             for i in stale:
                 del self._last_step[i]
-                self._render_pts.pop(i, None)
-            self.counts = {p: c for p, c in self.counts.items() if p[0] not in stale and p[1] not in stale}
-            self._close = {p: c for p, c in self._close.items() if p in self.counts}
-            self.apart = {p: c for p, c in self.apart.items() if p[0] not in stale and p[1] not in stale}
+            self._forget(stale)
         for pair in self.pairs_in_boxes(objects, detections, frame):
             self.counts[pair] = self.counts.get(pair, 0) + 1
         ready = sorted((p for p, c in self.counts.items()
@@ -643,10 +643,14 @@ class OverSegmentationMerger:
             keeper[drop] = keep
             merges.append((keep, drop))
         if merges:
-            dropped = set(keeper)
-            for i in dropped:
-                self._render_pts.pop(i, None)
-            self.counts = {p: c for p, c in self.counts.items() if p[0] not in dropped and p[1] not in dropped}
-            self._close = {p: c for p, c in self._close.items() if p in self.counts}
-            self.apart = {p: c for p, c in self.apart.items() if p[0] not in dropped and p[1] not in dropped}
+            self._forget(set(keeper))
         return merges
+
+    def _forget(self, ids: set[int]) -> None:
+        """Drop what is kept about objects ``ids`` (gone or merged away): their render cache and
+        every pair count, closeness answer and apart count they are in."""
+        for i in ids:
+            self._render_pts.pop(i, None)
+        self.counts = {p: c for p, c in self.counts.items() if p[0] not in ids and p[1] not in ids}
+        self._close = {p: c for p, c in self._close.items() if p in self.counts}
+        self.apart = {p: c for p, c in self.apart.items() if p[0] not in ids and p[1] not in ids}

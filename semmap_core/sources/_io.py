@@ -34,21 +34,22 @@ def _check_complete(path: Path, data: bytes, frame: int | None) -> None:
         raise RecordingError(path, "truncated PNG (no IEND chunk)", frame)
 
 
-def _decode(path: Path, data: bytes, frame: int | None, what: str) -> np.ndarray:
-    """Check a file's bytes for truncation and decode them as stored (no colour conversion)."""
+def _decode(path: Path, frame: int | None, what: str) -> tuple[np.ndarray, bytes]:
+    """Read, check for truncation and decode an image file as stored (no colour conversion);
+    returns the image and the file's bytes."""
+    data = _read_bytes(path, frame)
     _check_complete(path, data, frame)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise RecordingError(path, f"not a readable {what} (corrupt or unknown format)", frame)
-    return img
+    return img, data
 
 
 def read_color_file(path: str | Path, frame: int | None = None) -> tuple[np.ndarray, bytes | None]:
     """RGB uint8 HxWx3 of a colour image file (JPEG, PNG, PPM, ...), and the file's bytes when
     it is a colour JPEG (``Frame.rgb_jpeg``)."""
     path = Path(path)
-    data = _read_bytes(path, frame)
-    img = _decode(path, data, frame, "image")
+    img, data = _decode(path, frame, "image")
     if img.dtype != np.uint8:
         raise RecordingError(path, f"colour image must be 8-bit, got {img.dtype}", frame)
     if img.ndim == 2:
@@ -62,8 +63,7 @@ def read_depth_file(path: str | Path, frame: int | None = None) -> tuple[np.ndar
     """Raw single-channel depth of a 16-bit PNG/PGM (units decided by the reader's scale), and
     the file's bytes when it is a PNG (``Frame.depth_png``)."""
     path = Path(path)
-    data = _read_bytes(path, frame)
-    img = _decode(path, data, frame, "depth image")
+    img, data = _decode(path, frame, "depth image")
     if img.ndim != 2 or img.dtype != np.uint16:
         raise RecordingError(path, f"depth image must be single-channel 16-bit, got "
                                    f"{img.dtype} with shape {img.shape}", frame)
