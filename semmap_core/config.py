@@ -379,6 +379,11 @@ class AssociationConfig(Section):
                                         "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
                                         "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
                                    ge=0.0, le=10.0, step=0.05)
+    explained_by_map: float = param(0.8, "A static detection that associates with nothing starts no new object when "
+                                         "this share of its points lies inside the box of a confirmed object of "
+                                         "another class that saw half of its voxels before (that object seen through "
+                                         "another detector's box; not in the paper; 0 = off)", ge=0.0, le=1.0,
+                                    step=0.05)
     overlap_margin: float = param(-1.0, "By class (step 2), a static object and a detection associate only when "
                                         "their 3D boxes, each at its own centre, overlap or come this close (not in "
                                         "the paper, which lets a chair take its neighbour's detection within "

@@ -131,3 +131,4 @@ class Segment:
     scores: list[float] = field(default_factory=list)
     chosen: int = 0
     continuation: float = 0.0  # 0..1, how far the chosen cluster carries on past the box (segmentation)
+    box_fit: float = 1.0  # IoU of the detection's box with the chosen cluster's projection (segmentation)

@@ -173,6 +173,7 @@ class _Det:
     position: np.ndarray
     size: np.ndarray
     points: np.ndarray
+    fit: float = 1.0  # the segment's box_fit
 
 
 class _Grid:
@@ -248,6 +249,10 @@ def _grid_cell(cfg: PipelineConfig) -> float:
 # the object's own (at 1, issue-8 seed 4 got a second chair object beside a table).
 _OWNER_REACH = 1.0
 _OWNER_MARGIN = 2.0
+# A segment that fills its detection's box this well (IoU with its projection) is the detected
+# object even inside another object's box: a plant beside a fridge whose box took it in (0.7-0.97,
+# issue-8 seed 1); the chair-back pieces in a plant's box behind them fit it 0.15-0.57.
+_EXPLAINED_FIT = 0.6
 
 
 class ObjectMap:
@@ -379,7 +384,7 @@ class ObjectMap:
                 o.persistence = o.filter.predict(t)
                 touched.add(oid)
         for i, d in enumerate(dets):
-            if i not in pairs:
+            if i not in pairs and self._explained_by(d) is None:
                 touched.add(self._create(d, t).id)
 
         # Delete below the threshold. A tentative object (never confirmed, see _confirmed) is
@@ -554,7 +559,7 @@ class ObjectMap:
             return None
         # A single voxel still has the voxel's extent: never a zero-size box (IoU would be 0).
         size = np.maximum(hi - lo, self.cfg.segmentation.voxel_size)
-        return _Det(seg.detection, pos, size, pm.astype(np.float32))
+        return _Det(seg.detection, pos, size, pm.astype(np.float32), float(seg.box_fit))
 
     # ------------------------------------------------------------------ (2) expectation
     def _expectation(self, frame: Frame, T: np.ndarray) -> tuple[list[int], list[int]]:
@@ -788,6 +793,32 @@ class ObjectMap:
             pairs[i] = oid
             used.add(oid)
         return pairs
+
+    def _explained_by(self, d: _Det) -> MapObject | None:
+        """Not in the paper: a static detection left unassociated whose segment fills its box
+        poorly (``_EXPLAINED_FIT``) and lies inside a confirmed static object of another class (a
+        share ``explained_by_map`` of its points within that object's box, at least half of its
+        voxels seen before by that object) is that object seen through another detector's box: it
+        starts no new object (the object is returned). A potted plant's box on the table behind a
+        chair holds the top of the chair's back, which wins eq. 1 there when the chair itself is
+        not detected (issue-8 seeds 5, 7 and 8 had such objects). The voxels of a thin back each
+        get ~0.15 of the chair's detections, so "seen before" is any hit."""
+        a = self.cfg.association
+        if a.explained_by_map <= 0 or d.detection.dynamic or not len(d.points) or d.fit >= _EXPLAINED_FIT:
+            return None
+        leaf = float(self.cfg.segmentation.voxel_size)
+        keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), leaf)
+        pts, half = np.asarray(d.points, dtype=np.float64), leaf / 2
+        md = a.max_distance
+        for j in self._grid.query_box(d.position - md, d.position + md):
+            o = self._objects.get(j)
+            if (o is None or o.dynamic or not self._confirmed(o) or not len(o.evidence)
+                    or self._compatible(o, d.detection)):
+                continue
+            inside = np.all(np.abs(pts - o.position) <= o.size / 2 + half, axis=1)
+            if inside.mean() >= a.explained_by_map and (o.evidence.shares(keys, o.updates) > 0).mean() >= 0.5:
+                return o
+        return None
 
     def _overlap_margin(self, o: MapObject) -> float:
         """How close a static detection's box must come to ``o``'s box to associate by class (-1: no

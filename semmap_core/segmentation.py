@@ -295,6 +295,8 @@ class Segmenter:
                 self.dropped.append((det, seg))
             else:
                 out.append(seg)
+        for s in out:
+            s.box_fit = self._fit(frame, s)
         if self.cfg.exclusive and len(out) > 1:
             out = self._exclusive(frame, out)
         if self.cfg.split_touching and len(out) > 1:
@@ -365,12 +367,6 @@ class Segmenter:
         seed 3 precision 0.69 against 0.86 when dropping). Detections whose boxes nearly coincide
         (IoU > 0.7: one object under two classes) are left alone."""
         leaf = self.cfg.voxel_size
-        intr = frame.intrinsics
-
-        def fit(seg: Segment) -> float:
-            uv, n = kernels.projected_bounds(np.asarray(seg.points), float(intr.fx), float(intr.fy),
-                                             float(intr.cx), float(intr.cy))
-            return iou_pair(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
 
         def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel keys of the segment's points
             return kernels.unique_voxel_keys(np.ascontiguousarray(seg.points), float(leaf))
@@ -380,7 +376,7 @@ class Segmenter:
         contested = np.flatnonzero(((iou > 0.0) & (iou <= _SAME_BOX_IOU)).any(axis=1))  # only these can have rivals
         kept: list[tuple[int, np.ndarray]] = []
         keep = np.ones(len(segs), dtype=bool)
-        for i in sorted(contested, key=lambda i: -fit(segs[i])):
+        for i in sorted(contested, key=lambda i: -segs[i].box_fit):
             # other objects' boxes that overlap
             rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= _SAME_BOX_IOU]
             vox = voxels(segs[i]) if rivals else None
@@ -391,6 +387,14 @@ class Segmenter:
             else:
                 kept.append((i, vox if vox is not None else voxels(segs[i])))
         return [s for s, k in zip(segs, keep) if k]
+
+    @staticmethod
+    def _fit(frame: Frame, seg: Segment) -> float:
+        """IoU of the detection's box with the image bounds of the segment's points."""
+        intr = frame.intrinsics
+        uv, n = kernels.projected_bounds(np.asarray(seg.points), float(intr.fx), float(intr.fy), float(intr.cx),
+                                         float(intr.cy))
+        return iou_pair(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
 
     def _samples(self, frame: Frame) -> np.ndarray | None:
         """Camera-frame points of a sparse grid (~2,500) of the depth image within max_range, for the

@@ -385,6 +385,28 @@ def test_voxels_another_object_sees_more_are_left_out_of_the_box():
     assert fit(False).size[0] > 0.6
 
 
+def test_a_detection_that_only_shows_part_of_another_object_starts_none():
+    """A plant's box behind a chair holds the top of the chair's back, and eq. 1 picks it: a
+    segment inside the reported chair that fills the plant's box poorly (box_fit 0.3) starts no
+    object; one that fills its box (a plant that the chair's box took in) does, and so does the
+    poor one with the rule off."""
+    plant = class_id("potted plant")
+
+    def plants(fit, share):
+        m = ObjectMap(cfg(association__explained_by_map=share))
+        for i in range(5):
+            m.update([seg((0, 0.1, 3), (0.5, 0.9, 0.5), n=11)], frame(i, i / 15))
+        for i in range(5, 10):
+            back = seg((0, -0.25, 2.8), (0.4, 0.2, 0.1), cls=plant)  # inside the chair's box, on its voxels
+            back.box_fit = fit
+            objs, _ = m.update([back], frame(i, i / 15))
+        return [o for o in objs if o.class_id == plant]
+
+    assert plants(0.3, 0.8) == []
+    assert len(plants(0.9, 0.8)) == 1
+    assert len(plants(0.3, 0.0)) == 1
+
+
 def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
     """A "chair" 1.4 m along the floor (a chair's box whose cluster was the table behind it) holds
     more than a chair: a tentative one is dropped; a reported one is deleted when another chair

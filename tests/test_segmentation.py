@@ -144,6 +144,9 @@ def test_picks_the_object_not_the_background():
     assert s.box_min[0] == pytest.approx((280 - 320) / 585 * 2.0, abs=1e-5)
     assert s.box_max[0] == pytest.approx((359 - 320) / 585 * 2.0, abs=1e-5)
     assert abs(s.points[:, 2] - 2.0).max() < 1e-5
+    # the object's 80 x 100 px fill 0.48 of the 120 x 140 px box; box_fit projects its voxel
+    # centroids, which lie up to half a voxel (~15 px here) inside the object's outline
+    assert 0.3 < s.box_fit < 80 * 100 / (120 * 140)
 
 
 def test_distance_term_prefers_the_cluster_at_the_box_centre():
