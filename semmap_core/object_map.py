@@ -253,6 +253,9 @@ _OWNER_MARGIN = 2.0
 # object even inside another object's box: a plant beside a fridge whose box took it in (0.7-0.97,
 # issue-8 seed 1); the chair-back pieces in a plant's box behind them fit it 0.15-0.57.
 _EXPLAINED_FIT = 0.6
+# A static object whose box moves this far (m) in one update stands on something else now (its
+# track id moved to the neighbour, issue-8 seed 9): the merger forgets that it saw it apart from others.
+_JUMP = 0.5
 
 
 class ObjectMap:
@@ -848,7 +851,7 @@ class ObjectMap:
                 del self._by_track[o.track_id]
             o.track_id = det.track_id
             self._by_track[det.track_id] = o.id
-        n = o.updates
+        n, before = o.updates, o.position.copy()
         if o.dynamic:
             o.position = d.position.copy()
         else:
@@ -857,6 +860,8 @@ class ObjectMap:
         o.updates = n + 1
         if not o.dynamic:
             self._evidence_update(o, d)
+            if np.linalg.norm(o.position - before) > _JUMP:
+                self.merger.forget_apart(o.id)
         o.last_seen = t
         o.misses = 0
         # Expected and associated: "true". Associated but not expected (e.g. our occlusion test

@@ -585,6 +585,11 @@ class OverSegmentationMerger:
                 pair = (a, b) if a < b else (b, a)
                 self.apart[pair] = self.apart.get(pair, 0) + 1
 
+    def forget_apart(self, oid: int) -> None:
+        """Object ``oid`` now stands somewhere else (its box jumped onto another thing): the
+        frames it was seen apart from others were about what it was before."""
+        self.apart = {p: c for p, c in self.apart.items() if oid not in p}
+
     def seen_apart(self, a: int, b: int) -> bool:
         """Objects a and b have been seen as two (``count_apart``) in ``merge_apart`` frames."""
         n = self.cfg.merge_apart

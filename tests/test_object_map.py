@@ -407,6 +407,37 @@ def test_a_detection_that_only_shows_part_of_another_object_starts_none():
     assert len(plants(0.3, 0.0)) == 1
 
 
+def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypatch):
+    """Two chairs 0.8 m apart, seen apart (2D boxes apart) in 6 frames; then chair A's SORT id
+    moves to detections of chair B's back, which drag A's box onto B (most-seen footprint). A
+    stands on something else now, so the frames it was seen apart from B no longer count and
+    the piece inside B's box joins B; with that forgetting off, the map keeps both on chair B."""
+    from semmap_core import object_map
+
+    floor = (np.array([0.0, 1.0, 0.0]), 0.5)  # camera frame = map frame: y down, floor 0.5 m below
+
+    def chair(x, track, box, z=3.0, depth=0.45):
+        s = seg((x, 0.1, z), (0.45, 0.8, depth), track=track, n=10)
+        s.detection.box = np.array(box, float)
+        return s
+
+    def final(jump):
+        monkeypatch.setattr(object_map, "_JUMP", jump)
+        c = cfg()
+        c.semantics.merge_enabled = True
+        m = ObjectMap(c)
+        for i in range(6):
+            m.update([chair(0.0, 1, [10, 10, 40, 60]), chair(0.8, 2, [60, 10, 90, 60])], frame(i, i / 15), floor=floor)
+        assert m.merger.seen_apart(*sorted(o.id for o in m.objects()))
+        for i in range(6, 30):
+            back = chair(0.8, 1, [60, 10, 90, 60], z=3.18, depth=0.08)  # B's back: inside B, not B's centre
+            objs, _ = m.update([back], frame(i, i / 15, depth=3.0), floor=floor)
+        return objs
+
+    assert [round(float(o.position[0]), 1) for o in final(0.5)] == [0.8]
+    assert [round(float(o.position[0]), 1) for o in final(1e9)] == [0.8, 0.8]  # B and the piece of it
+
+
 def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
     """A "chair" 1.4 m along the floor (a chair's box whose cluster was the table behind it) holds
     more than a chair: a tentative one is dropped; a reported one is deleted when another chair
