@@ -250,11 +250,16 @@ class Segmenter:
       clustered cloud); its box encloses the cluster's raw points (the voxel centroids would
       shrink the box by up to a voxel on every side); ``points`` are its voxel centroids.
     - "Beyond max_range": the paper uses only segmented detections within a 5 m *radius* of the
-      camera (the sensor is noisy farther away). We apply the radius to the points, before the
-      voxel grid: a detection with no valid point within it is dropped, and every segment is then
-      within range (its centre is a mean of points in the ball). Testing only the chosen cluster
-      afterwards would let a far background win eq. 1 over a near object and then drop the
-      detection; it would also cluster thousands of far voxels for nothing.
+      camera (the sensor is noisy farther away). A detection is dropped when the object at its
+      box centre is beyond that radius (``_box_center``), and its points are taken up to the radius
+      (plus ``range_margin``, 0 by default), before the voxel grid. Taking every point of the box
+      would let a far background win eq. 1 over a near object, and cluster thousands of far
+      voxels for nothing. The cut at the radius itself shortens a couch or a bench whose near end
+      is within 5 m (office couches were mapped 0.6-1.5 m long for 1.9 m, 0.3 m off on average
+      over seeds 1-16). A margin of 0.5 m fixes that (office position error 0.089 -> 0.079 m,
+      precision 0.986 -> 0.981), but in the 320 x 240 issue-8 quality test a chair object then
+      settles on a table (precision 0.75 -> 0.67), and at 1 m chairs 4.5 m away took slivers of
+      the noisy far floor for segments; so it stays off until that is understood.
     """
 
     def __init__(self, cfg) -> None:
@@ -535,6 +540,7 @@ class Segmenter:
         if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
             return "empty or invalid box"
         r = cfg.max_range
+        margin = cfg.range_margin
         h, w = frame.depth.shape[:2]
         intr = frame.intrinsics
         gx = max(cfg.context_min_px, cfg.context_margin * (box[2] - box[0])) if cfg.context_margin > 0 else 0.0
@@ -547,7 +553,7 @@ class Segmenter:
         stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
         walls = np.zeros((0, 4)) if walls is None else np.ascontiguousarray(walls, dtype=np.float64).reshape(-1, 4)
         args = (frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), pixel_bounds(outer, w, h),
-                stride, float(r), pixel_bounds(box, w, h),
+                stride, float(r + margin), pixel_bounds(box, w, h),
                 np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
                 0.0 if ground is None else float(ground[1]) - cfg.ground_distance)
         cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(*args, walls, float(cfg.wall_distance))
@@ -559,10 +565,10 @@ class Segmenter:
             # A detected object fills most of its box: when most of the box's depth is beyond
             # the range, so is the object, and the nearer points are something in front of it
             # or the floor (a bench 6 m away otherwise became a patch of floor 4 m away).
-            return f"the object is beyond max_range ({r} m): most of the box's depth is"
+            return f"the object is beyond max_range ({r} m): most of the box's depth is beyond {r + margin} m"
         if not inside.any():
-            return (f"no valid depth within max_range ({r} m) in the box" if ground is None
-                    else "only floor or wall points (or none within max_range) in the box")
+            return (f"no valid depth within {r + margin} m in the box" if ground is None
+                    else f"only floor or wall points (or none within {r + margin} m) in the box")
         center3d = self._box_center(frame, box)
         if center3d is None:
             return f"the object at the box centre is beyond max_range ({r} m)"

@@ -147,6 +147,9 @@ def test_picks_the_object_not_the_background():
     # the object's 80 x 100 px fill 0.48 of the 120 x 140 px box; box_fit projects its voxel
     # centroids, which lie up to half a voxel (~15 px here) inside the object's outline
     assert 0.3 < s.box_fit < 80 * 100 / (120 * 140)
+    # the object's 80 x 100 px fill 0.48 of the 120 x 140 px box; box_fit projects its voxel
+    # centroids, which lie up to half a voxel (~15 px here) inside the object's outline
+    assert 0.3 < s.box_fit < 80 * 100 / (120 * 140)
 
 
 def test_distance_term_prefers_the_cluster_at_the_box_centre():
@@ -216,6 +219,23 @@ def test_far_background_cannot_outvote_a_near_object():
     lateral = np.sqrt(5.0**2 - 4.9**2)  # 0.995 m, where the full image reaches 2.7 m
     assert -lateral - 1e-4 <= s.box_min[0] < -0.9 and 0.9 < s.box_max[0] <= lateral + 1e-4
     assert np.linalg.norm(s.points, axis=1).max() <= 5.0 + 1e-5
+
+
+def test_range_margin_keeps_a_long_object_whole_past_the_range_sphere():
+    """A couch seen along its length from 4.2 to 5.4 m (its box centre 4.8 m away): with
+    range_margin 0.5 its points are taken up to 5.5 m, so its segment reaches 5.4 m; the paper's
+    cut (the default, margin 0) ends it at 5 m. An object whose box centre is beyond max_range is
+    dropped either way."""
+    depth = np.zeros((480, 640), np.float32)
+    depth[200:300, 220:420] = np.linspace(4.2, 5.4, 200, dtype=np.float32)[None, :]  # within 5.5 m of the camera
+    couch = Detection(box=np.array([220.0, 200.0, 420.0, 300.0]), score=0.9, class_id=57, source="sim")
+    s = Segmenter(SegmentationConfig(range_margin=0.5)).segment(_frame(depth), [couch])
+    assert len(s) == 1 and s[0].box_max[2] == pytest.approx(5.4, abs=0.01)
+    cut = Segmenter(SegmentationConfig()).segment(_frame(depth), [couch])
+    assert len(cut) == 1 and cut[0].box_max[2] < 5.0
+    far = depth + np.float32(0.5)  # box centre 5.3 m away
+    seg = Segmenter(SegmentationConfig(range_margin=0.5))
+    assert seg.segment(_frame(far), [couch]) == [] and "box centre is beyond max_range" in seg.dropped[0][1]
 
 
 def test_center_window_falls_back_when_centre_has_no_depth():
