@@ -810,8 +810,7 @@ class ObjectMap:
         if a.explained_by_map <= 0 or d.detection.dynamic or not len(d.points) or d.fit >= _EXPLAINED_FIT:
             return None
         leaf = float(self.cfg.segmentation.voxel_size)
-        keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), leaf)
-        pts, half = np.asarray(d.points, dtype=np.float64), leaf / 2
+        pts, half, keys = np.asarray(d.points, dtype=np.float64), leaf / 2, None
         md = a.max_distance
         for j in self._grid.query_box(d.position - md, d.position + md):
             o = self._objects.get(j)
@@ -819,7 +818,11 @@ class ObjectMap:
                     or self._compatible(o, d.detection)):
                 continue
             inside = np.all(np.abs(pts - o.position) <= o.size / 2 + half, axis=1)
-            if inside.mean() >= a.explained_by_map and (o.evidence.shares(keys, o.updates) > 0).mean() >= 0.5:
+            if inside.mean() < a.explained_by_map:
+                continue
+            if keys is None:  # only for a detection inside some object's box
+                keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), leaf)
+            if (o.evidence.shares(keys, o.updates) > 0).mean() >= 0.5:
                 return o
         return None
 
@@ -861,7 +864,7 @@ class ObjectMap:
         if not o.dynamic:
             self._evidence_update(o, d)
             if np.linalg.norm(o.position - before) > _JUMP:
-                self.merger.forget_apart(o.id)
+                self.merger.forget_apart({o.id})
         o.last_seen = t
         o.misses = 0
         # Expected and associated: "true". Associated but not expected (e.g. our occlusion test

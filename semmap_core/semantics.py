@@ -585,10 +585,11 @@ class OverSegmentationMerger:
                 pair = (a, b) if a < b else (b, a)
                 self.apart[pair] = self.apart.get(pair, 0) + 1
 
-    def forget_apart(self, oid: int) -> None:
-        """Object ``oid`` now stands somewhere else (its box jumped onto another thing): the
-        frames it was seen apart from others were about what it was before."""
-        self.apart = {p: c for p, c in self.apart.items() if oid not in p}
+    def forget_apart(self, ids: set[int]) -> None:
+        """Drop the apart counts of the pairs with an object of ``ids`` in them (also called by the
+        map when an object's box jumped onto another thing: the frames it was seen apart from
+        others were about what it was before)."""
+        self.apart = {p: c for p, c in self.apart.items() if p[0] not in ids and p[1] not in ids}
 
     def seen_apart(self, a: int, b: int) -> bool:
         """Objects a and b have been seen as two (``count_apart``) in ``merge_apart`` frames."""
@@ -658,4 +659,4 @@ class OverSegmentationMerger:
             self._render_pts.pop(i, None)
         self.counts = {p: c for p, c in self.counts.items() if p[0] not in ids and p[1] not in ids}
         self._close = {p: c for p, c in self._close.items() if p in self.counts}
-        self.apart = {p: c for p, c in self.apart.items() if p[0] not in ids and p[1] not in ids}
+        self.forget_apart(ids)

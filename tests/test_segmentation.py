@@ -147,9 +147,6 @@ def test_picks_the_object_not_the_background():
     # the object's 80 x 100 px fill 0.48 of the 120 x 140 px box; box_fit projects its voxel
     # centroids, which lie up to half a voxel (~15 px here) inside the object's outline
     assert 0.3 < s.box_fit < 80 * 100 / (120 * 140)
-    # the object's 80 x 100 px fill 0.48 of the 120 x 140 px box; box_fit projects its voxel
-    # centroids, which lie up to half a voxel (~15 px here) inside the object's outline
-    assert 0.3 < s.box_fit < 80 * 100 / (120 * 140)
 
 
 def test_distance_term_prefers_the_cluster_at_the_box_centre():
