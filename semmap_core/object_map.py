@@ -842,7 +842,8 @@ class ObjectMap:
         o.class_probs, o.gamma = semantics.fuse_class_probs(o.class_probs, o.gamma, det, self.cfg.semantics)
         o.class_id = self._class_of(o, det)
         if det.dynamic != o.dynamic:
-            o.evidence = _Evidence()  # a mover's old voxels say nothing about where it stops
+            if not det.dynamic and not self._back_in_place(o, d):
+                o.evidence = _Evidence()  # a mover's old voxels say nothing about where it stops
             # The survival prior is per object type (paper: 0.001 /s static, 1.5 /s dynamic): a
             # static object that starts moving (or a mover that stops) gets a fresh filter of its
             # new type, seeded with this detection.
@@ -878,6 +879,19 @@ class ObjectMap:
         elif self.cfg.association.box_rule != "evidence":
             o.points = self._cap_points(np.concatenate([o.points, d.points]), merge=True)
         self._grid.move(o.id, o.position)
+
+    def _back_in_place(self, o: MapObject, d: _Det) -> bool:
+        """A dynamic object seen static again stands where its evidence (kept from before it was
+        seen moving) is: at least half of the detection's voxels were seen by it.
+
+        Why (not in the paper): a motion false alarm on a fast camera turn, fused with a chair's
+        box, makes the chair dynamic for one frame. Dropping its 600 voxels seen in 55 detections
+        then let a single segment of the table beside it carry its box 0.9 m onto the table
+        (320x240 issue-8 run, seed 1, frame 113)."""
+        if not len(o.evidence) or not len(d.points):
+            return False
+        keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), float(self.cfg.segmentation.voxel_size))
+        return bool(np.count_nonzero(o.evidence.shares(keys, 1) > 0) >= 0.5 * len(keys))
 
     def _evidence_update(self, o: MapObject, d: _Det) -> None:
         """Static object: count the detection's voxels; with box_rule 'evidence' the object's box

@@ -197,6 +197,37 @@ def test_association_track_id_then_class_rules():
     np.testing.assert_allclose(chair.position, (0.05, 0, 3), atol=1e-9)
 
 
+def _with_piece(s: Segment, offset) -> Segment:
+    """``s`` plus a copy of its points shifted by ``offset`` (camera frame): a neighbour's piece."""
+    pts = np.concatenate([s.points, s.points + np.asarray(offset, np.float32)])
+    return Segment(s.detection, pts.mean(0), pts.min(0), pts.max(0), pts)
+
+
+def test_a_static_object_seen_moving_once_keeps_its_evidence_where_it_stands():
+    """A motion false alarm fused with a chair's box makes the chair dynamic for one frame; back
+    static in its place, the voxels of its earlier detections still outweigh one segment that
+    carries a neighbour's piece. A chair that did move starts its evidence afresh where it stops."""
+    def chair_then(moves):
+        m = ObjectMap(cfg())
+        for i in range(8):
+            m.update([seg((0, 0, 3), (0.5, 0.9, 0.5))], frame(i, i / 15))
+        for k, x in enumerate(moves):  # dynamic detections along the way
+            m.update([seg((x, 0, 3), (0.5, 0.9, 0.5), dynamic=True)], frame(8 + k, (8 + k) / 15))
+        x = moves[-1]
+        i = 8 + len(moves)
+        m.update([_with_piece(seg((x, 0, 3), (0.5, 0.9, 0.5)), (0.8, 0, 0))], frame(i, i / 15))
+        (o,) = [o for o in m.objects() if o.class_id == CHAIR]
+        return o
+
+    stayed = chair_then([0.0])
+    assert not stayed.dynamic
+    np.testing.assert_allclose(stayed.position, (0, 0, 3), atol=0.06)  # not pulled towards the piece
+    assert stayed.size[0] < 0.7
+    moved = chair_then([0.5, 1.0, 1.5, 2.0])
+    assert not moved.dynamic
+    assert moved.position[0] > 2.2 and moved.size[0] > 1.1  # the old voxels at x = 0 are gone: one detection's box
+
+
 def test_motion_only_box_keeps_the_class_of_a_moving_object():
     m = ObjectMap(cfg())
     for i in range(3):
