@@ -269,9 +269,8 @@ class SegmentationConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     max_range: float = param(5.0, "Detections whose object is farther than this are dropped (paper 5 m)",
                              ge=0.1, le=50.0, unit="m", step=0.1)
-    range_margin: float = param(0.0, "A kept detection's points are taken up to max_range plus this (0 = the paper's "
-                                     "cut; 0.5 keeps a couch whose centre is within range whole: office seeds 1-16 "
-                                     "position error 0.089 -> 0.079 m, but see segmentation.py)",
+    range_margin: float = param(0.5, "A kept detection's points are taken up to max_range plus this (0 = the paper's "
+                                     "cut, which shortens a couch whose centre is within range; see segmentation.py)",
                                 ge=0.0, le=10.0, unit="m", step=0.1)
     max_box_pixels: int = param(8192, "Large boxes are sampled on a pixel grid to about this many depth pixels "
                                       "(0 = every pixel, as the paper)", ge=0, le=10**7, unit="px", step=256)

@@ -499,7 +499,7 @@ class ObjectMap:
                 if j == oid or j in gone:
                     continue
                 p = self._objects[j]
-                if p.dynamic or p.class_id != o.class_id:
+                if p.dynamic or not self._same_kind(o, p):
                     continue
                 dp = np.abs(p.position - o.position)
                 if (np.all(dp <= f * o.size) and np.all(dp <= f * p.size)) or self._inside_other(o, p):
@@ -509,6 +509,17 @@ class ObjectMap:
                     if drop == oid:
                         break
         return out
+
+    def _same_kind(self, o: MapObject, p: MapObject) -> bool:
+        """Two objects may be one (``merge_duplicates``): of one class, or with the semantic rule
+        of class distributions as similar as association asks (``semantics.min_similarity``).
+        Why: a few segments of a chair taken by a table's, a couch's and a bench's box start a
+        "bench" on top of the chair that a classes-equal test never joins to it."""
+        if o.class_id == p.class_id:
+            return True
+        if self.cfg.association.class_rule != "semantic":
+            return False
+        return semantics.class_similarity(o.class_probs, p.class_probs) >= self.cfg.semantics.min_similarity
 
     def _inside_other(self, o: MapObject, p: MapObject) -> bool:
         """The smaller of two static objects of one class lies ``duplicate_inside`` (share of its

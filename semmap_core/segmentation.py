@@ -252,14 +252,13 @@ class Segmenter:
     - "Beyond max_range": the paper uses only segmented detections within a 5 m *radius* of the
       camera (the sensor is noisy farther away). A detection is dropped when the object at its
       box centre is beyond that radius (``_box_center``), and its points are taken up to the radius
-      (plus ``range_margin``, 0 by default), before the voxel grid. Taking every point of the box
-      would let a far background win eq. 1 over a near object, and cluster thousands of far
-      voxels for nothing. The cut at the radius itself shortens a couch or a bench whose near end
-      is within 5 m (office couches were mapped 0.6-1.5 m long for 1.9 m, 0.3 m off on average
-      over seeds 1-16). A margin of 0.5 m fixes that (office position error 0.089 -> 0.079 m,
-      precision 0.986 -> 0.981), but in the 320 x 240 issue-8 quality test a chair object then
-      settles on a table (precision 0.75 -> 0.67), and at 1 m chairs 4.5 m away took slivers of
-      the noisy far floor for segments; so it stays off until that is understood.
+      plus ``range_margin`` (0.5 m), before the voxel grid. Taking every point of the box would
+      let a far background win eq. 1 over a near object, and cluster thousands of far voxels for
+      nothing. The cut at the radius itself shortens a couch or a bench whose near end is within
+      5 m (office couches were mapped 0.6-1.5 m long for 1.9 m, 0.3 m off on average over seeds
+      1-16); the margin keeps them whole (office seeds 1-16 mean position error 0.083 -> 0.071 m,
+      no seed over 0.10 m). At 1 m chairs 4.5 m away took slivers of the noisy far floor for
+      segments (issue-8 seed 1 precision 0.895).
     """
 
     def __init__(self, cfg) -> None:

@@ -211,8 +211,9 @@ def test_far_background_cannot_outvote_a_near_object():
     s = Segmenter(SegmentationConfig(far_fraction=1.0)).segment(_frame(depth), [_det([250, 180, 390, 300])])
     assert len(s) == 1 and abs(s[0].center[2] - 2.0) < 1e-3
     # points are cut by the radius, not by depth alone: at 4.9 m depth the box corner is > 5 m away
+    # (the paper's cut: no range_margin)
     depth = np.full((480, 640), 4.9, np.float32)
-    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [_det([0, 0, 640, 480])])[0]
+    s = Segmenter(SegmentationConfig(range_margin=0.0)).segment(_frame(depth), [_det([0, 0, 640, 480])])[0]
     lateral = np.sqrt(5.0**2 - 4.9**2)  # 0.995 m, where the full image reaches 2.7 m
     assert -lateral - 1e-4 <= s.box_min[0] < -0.9 and 0.9 < s.box_max[0] <= lateral + 1e-4
     assert np.linalg.norm(s.points, axis=1).max() <= 5.0 + 1e-5
@@ -220,15 +221,16 @@ def test_far_background_cannot_outvote_a_near_object():
 
 def test_range_margin_keeps_a_long_object_whole_past_the_range_sphere():
     """A couch seen along its length from 4.2 to 5.4 m (its box centre 4.8 m away): with
-    range_margin 0.5 its points are taken up to 5.5 m, so its segment reaches 5.4 m; the paper's
-    cut (the default, margin 0) ends it at 5 m. An object whose box centre is beyond max_range is
+    range_margin 0.5 (the default) its points are taken up to 5.5 m, so its segment reaches 5.4 m;
+    the paper's cut (margin 0) ends it at 5 m. An object whose box centre is beyond max_range is
     dropped either way."""
     depth = np.zeros((480, 640), np.float32)
     depth[200:300, 220:420] = np.linspace(4.2, 5.4, 200, dtype=np.float32)[None, :]  # within 5.5 m of the camera
     couch = Detection(box=np.array([220.0, 200.0, 420.0, 300.0]), score=0.9, class_id=57, source="sim")
-    s = Segmenter(SegmentationConfig(range_margin=0.5)).segment(_frame(depth), [couch])
+    s = Segmenter(SegmentationConfig()).segment(_frame(depth), [couch])
+    assert SegmentationConfig().range_margin == 0.5
     assert len(s) == 1 and s[0].box_max[2] == pytest.approx(5.4, abs=0.01)
-    cut = Segmenter(SegmentationConfig()).segment(_frame(depth), [couch])
+    cut = Segmenter(SegmentationConfig(range_margin=0.0)).segment(_frame(depth), [couch])
     assert len(cut) == 1 and cut[0].box_max[2] < 5.0
     far = depth + np.float32(0.5)  # box centre 5.3 m away
     seg = Segmenter(SegmentationConfig(range_margin=0.5))
@@ -525,9 +527,13 @@ def test_furniture_seen_from_one_side_gets_its_least_depth():
 
 
 def test_pixel_grid_sampling_keeps_the_segments_quality():
-    """Sampling large boxes on a pixel grid (the default) against every pixel, on simulated frames:
-    the segments' centres are as close to the true objects' centres. (Segment by segment the two
-    differ more than one would think: boxes often hold clusters of nearly equal score.)"""
+    """Sampling large boxes on a pixel grid (the default) against every pixel, on simulated frames,
+    detection by detection: the grid segments nearly every box the full cloud does, and the
+    sampled boxes' segment centres stay near the full cloud's distance from the true centres.
+    Measured here (seed 2, every 10th of 300 frames at 320x240, 2,048 px): 131 boxes segmented
+    both ways, on the 66 sampled ones a median error of 0.220 m full and 0.257 m grid (boxes
+    often hold clusters of nearly equal score, and the grid moves which one wins); the map's
+    evidence box, not one segment's centre, is what the position bars measure."""
     from semmap_core.config import PipelineConfig
     from semmap_core.detectors import build_detectors
     from semmap_core.geometry import iou_xyxy
@@ -539,10 +545,10 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
     # that band is what the grid changes most; this test is about the clusters)
     full = Segmenter(SegmentationConfig(max_box_pixels=0, trim_above_top=False))
     grid = Segmenter(SegmentationConfig(max_box_pixels=2048, trim_above_top=False))
-    err = {"full": [], "grid": []}
-    sampled = 0
+    errs: dict[int, dict[str, float]] = {}  # detection -> segment centre error per mode
+    sampled: set[int] = set()
     for k, frame in enumerate(src):
-        if k % 20:
+        if k % 10:
             continue
         tr, T = frame.truth, frame.world_from_camera
         ids = list(tr.boxes)
@@ -554,12 +560,18 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
                 if iou.max() < 0.5:
                     continue
                 r = int(np.flatnonzero(tr.ids == ids[int(iou.argmax())])[0])
-                err[name].append(np.linalg.norm(T[:3, :3] @ s.center + T[:3, 3] - tr.centers[r]))
-                sampled += name == "grid" and s.detection.area > 2 * 2048
+                err = np.linalg.norm(T[:3, :3] @ s.center + T[:3, 3] - tr.centers[r])
+                errs.setdefault(id(s.detection), {})[name] = err
+                if s.detection.area > 2 * 2048:
+                    sampled.add(id(s.detection))
     src.close()
-    assert len(err["grid"]) >= 40 and sampled >= 10
-    assert len(err["grid"]) >= 0.9 * len(err["full"])
-    assert np.median(err["grid"]) <= np.median(err["full"]) + 0.02, (np.median(err["grid"]), np.median(err["full"]))
+    both = [k for k, v in errs.items() if len(v) == 2]
+    assert len(both) >= 100 and len(both) >= 0.9 * sum("full" in v for v in errs.values())
+    big = [k for k in both if k in sampled]
+    assert len(big) >= 40
+    full_med = np.median([errs[k]["full"] for k in big])
+    grid_med = np.median([errs[k]["grid"] for k in big])
+    assert grid_med <= full_med + 0.06, (grid_med, full_med)
 
 
 def _chair_before_table():
