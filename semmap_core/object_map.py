@@ -161,6 +161,7 @@ class MapObject:
     gamma: float = 0.0
     evidence: _Evidence = field(default_factory=_Evidence)  # static objects' voxel hit counts
     misses: int = 0  # expected-but-missed frames since the last association
+    apart_anchor: np.ndarray | None = None  # static: its position when its apart counts began (``_JUMP``)
     expected: bool = False
     associated: bool = False
 
@@ -253,8 +254,10 @@ _OWNER_MARGIN = 2.0
 # object even inside another object's box: a plant beside a fridge whose box took it in (0.7-0.97,
 # issue-8 seed 1); the chair-back pieces in a plant's box behind them fit it 0.15-0.57.
 _EXPLAINED_FIT = 0.6
-# A static object whose box moves this far (m) in one update stands on something else now (its
-# track id moved to the neighbour, issue-8 seed 9): the merger forgets that it saw it apart from others.
+# A static object whose box has moved this far (m) from where it was when the merger last started
+# counting its apart frames stands on something else now (its track id moved to the neighbour,
+# issue-8 seed 9; or it crept there over a few updates): the merger forgets that it saw it apart
+# from others (``MapObject.apart_anchor``).
 _JUMP = 0.5
 
 
@@ -875,8 +878,11 @@ class ObjectMap:
         o.updates = n + 1
         if not o.dynamic:
             self._evidence_update(o, d)
-            if np.linalg.norm(o.position - before) > _JUMP:
+            if o.apart_anchor is None:
+                o.apart_anchor = before
+            if np.linalg.norm(o.position - o.apart_anchor) > _JUMP:
                 self.merger.forget_apart({o.id})
+                o.apart_anchor = o.position.copy()
         o.last_seen = t
         o.misses = 0
         # Expected and associated: "true". Associated but not expected (e.g. our occlusion test

@@ -469,6 +469,24 @@ def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypa
     assert [round(float(o.position[0]), 1) for o in final(1e9)] == [0.8, 0.8]  # B and the piece of it
 
 
+def test_apart_counts_are_forgotten_once_an_object_has_crept_away_from_where_they_began():
+    """The merger's apart counts are about where an object stood: once its box has moved more
+    than _JUMP (0.5 m) from there, over one update or several, they are dropped; a box that only
+    wobbles keeps them. (Issue-8 seed 9, 900 frames: a chair object crept 0.5 m in steps onto the
+    next chair's back and, still "seen apart" from it, was never merged.)"""
+    def forgets(xs):
+        m = ObjectMap(cfg(association__box_rule="mean"))  # position = running mean of the detections
+        calls = []
+        m.merger.forget_apart = lambda ids: calls.append(set(ids))
+        for i, x in enumerate(xs):
+            m.update([seg((x, 0, 3), (0.5, 0.9, 0.5), track=4)], frame(i, i / 15))
+        return len(calls)
+
+    # position 0 -> 0.45 -> 0.6: no step over 0.5 m, 0.6 m in all
+    assert forgets([0.0, 0.9, 0.9]) == 1
+    assert forgets([0.0, 0.4, -0.2, 0.3, -0.1, 0.2]) == 0  # wobbles within 0.5 m of where it began
+
+
 def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
     """A "chair" 1.4 m along the floor (a chair's box whose cluster was the table behind it) holds
     more than a chair: a tentative one is dropped; a reported one is deleted when another chair
