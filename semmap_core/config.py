@@ -423,9 +423,10 @@ class AssociationConfig(Section):
                                                      "over 0.10 m instead of 4; not in the paper)")
     max_voxels: int = param(4000, "box_rule 'evidence': voxels counted per object (the least seen are dropped)",
                             ge=10, le=10**6, unit="voxels", step=100)
-    merge_duplicates: bool = Field(True, description="Merge two static objects of one class when each one's centre "
-                                                     "lies inside the other's (shrunk) box (not in the paper, which "
-                                                     "never joins a duplicate again)")
+    merge_duplicates: bool = Field(True, description="Merge two static objects of one class (semantic rule: class "
+                                                     "distributions with cosine >= semantics.min_similarity) when each "
+                                                     "one's centre lies inside the other's (shrunk) box (not in the "
+                                                     "paper, which never joins a duplicate again)")
     duplicate_shrink: float = param(1.0, "merge_duplicates: the boxes are scaled by this before the containment test",
                                     ge=0.0, le=2.0, step=0.05)
     duplicate_inside: float = param(0.8, "merge_duplicates: two static objects of one class are also one when the "

@@ -525,9 +525,10 @@ class ObjectMap:
         return semantics.class_similarity(o.class_probs, p.class_probs) >= self.cfg.semantics.min_similarity
 
     def _inside_other(self, o: MapObject, p: MapObject) -> bool:
-        """The smaller of two static objects of one class lies ``duplicate_inside`` (share of its
-        box's volume) inside the other's box, and the over-segmentation merge has not seen the two
-        apart: a piece of the other mapped again (a chair's back 0.1 m deep, beside its chair)."""
+        """The smaller of two static objects of one kind (``_same_kind``) lies ``duplicate_inside``
+        (share of its box's volume) inside the other's box, and the over-segmentation merge has not
+        seen the two apart: a piece of the other mapped again (a chair's back 0.1 m deep, beside
+        its chair)."""
         g = self.cfg.association.duplicate_inside
         if g <= 0 or self.merger.seen_apart(o.id, p.id):
             return False
