@@ -545,8 +545,8 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
     # that band is what the grid changes most; this test is about the clusters)
     full = Segmenter(SegmentationConfig(max_box_pixels=0, trim_above_top=False))
     grid = Segmenter(SegmentationConfig(max_box_pixels=2048, trim_above_top=False))
-    errs: dict[int, dict[str, float]] = {}  # detection -> segment centre error per mode
-    sampled: set[int] = set()
+    errs: dict[tuple[int, int], dict[str, float]] = {}  # (frame, detection) -> segment centre error per mode
+    sampled: set[tuple[int, int]] = set()
     for k, frame in enumerate(src):
         if k % 10:
             continue
@@ -554,6 +554,7 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
         ids = list(tr.boxes)
         tboxes = np.array([tr.boxes[i] for i in ids])
         dets = det.detect(frame)
+        index = {id(d): j for j, d in enumerate(dets)}  # the detections live while this frame's loop runs
         for name, seg in (("full", full), ("grid", grid)):
             for s in seg.segment(frame, dets):
                 iou = iou_xyxy(s.detection.box, tboxes)[0]
@@ -561,9 +562,10 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
                     continue
                 r = int(np.flatnonzero(tr.ids == ids[int(iou.argmax())])[0])
                 err = np.linalg.norm(T[:3, :3] @ s.center + T[:3, 3] - tr.centers[r])
-                errs.setdefault(id(s.detection), {})[name] = err
+                key = (k, index[id(s.detection)])
+                errs.setdefault(key, {})[name] = err
                 if s.detection.area > 2 * 2048:
-                    sampled.add(id(s.detection))
+                    sampled.add(key)
     src.close()
     both = [k for k, v in errs.items() if len(v) == 2]
     assert len(both) >= 100 and len(both) >= 0.9 * sum("full" in v for v in errs.values())
