@@ -136,6 +136,10 @@ class _Evidence:
         out[hit] = self.counts[idx[hit]] / max(1, updates)
         return out
 
+    def seen_fraction(self, keys: np.ndarray) -> float:
+        """The share of ``keys`` (sorted unique voxel keys) that some detection of this object hit."""
+        return float((self.shares(keys, 1) > 0).mean()) if len(keys) else 0.0
+
     def __len__(self) -> int:
         return len(self.keys)
 
@@ -837,7 +841,7 @@ class ObjectMap:
                 continue
             if keys is None:  # only for a detection inside some object's box
                 keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), leaf)
-            if (o.evidence.shares(keys, o.updates) > 0).mean() >= 0.5:
+            if o.evidence.seen_fraction(keys) >= 0.5:
                 return o
         return None
 
@@ -909,7 +913,7 @@ class ObjectMap:
         if not len(o.evidence) or not len(d.points):
             return False
         keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), float(self.cfg.segmentation.voxel_size))
-        return bool(np.count_nonzero(o.evidence.shares(keys, 1) > 0) >= 0.5 * len(keys))
+        return o.evidence.seen_fraction(keys) >= 0.5
 
     def _evidence_update(self, o: MapObject, d: _Det) -> None:
         """Static object: count the detection's voxels; with box_rule 'evidence' the object's box
