@@ -9,8 +9,10 @@ the area velocity zeroed when it would make the area non-positive, tracks whose 
 not finite dropped, the "unique overlap" shortcut before the assignment solver, and the output
 rule (updated this frame and hit_streak >= min_hits, or still within the first min_hits frames).
 
-Unlike the reference all tracks live in stacked numpy arrays and are predicted/updated in one batch,
-which is what makes this ~several times faster (see ``semmap bench core_stages``).
+Unlike the reference all tracks live in stacked numpy arrays, predicted, compared and updated by
+compiled loops (``kernels.sort_*``: a frame is some 30 tiny matrix operations per track, whose
+numpy call overhead was most of the time), which makes this several times faster (see
+``semmap bench core_stages``).
 
 ``Sort.update(list[Detection])`` is the pipeline's entry point (paper 3.3): every detection is
 returned (class, score, source, dynamic flag, class scores and its own box kept) with the id of its
@@ -24,16 +26,13 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from . import kernels
 from .errors import RecordingError
 from .frame import NO_TRACK, Detection
 
-_F = np.eye(7)
-_F[0, 4] = _F[1, 5] = _F[2, 6] = 1.0
-_FT = _F.T.copy()
-_Q = np.diag([1.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.0001])
-_R = np.diag([1.0, 1.0, 10.0, 10.0])
+_Q_DIAG = np.array([1.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.0001])
+_R_DIAG = np.array([1.0, 1.0, 10.0, 10.0])
 _P0 = np.diag([10.0, 10.0, 10.0, 10.0, 10000.0, 10000.0, 10000.0])
-_I7 = np.eye(7)
 _ID, _TSU, _STREAK = range(3)  # columns of Sort._m
 
 
@@ -48,33 +47,6 @@ def _z_from_boxes(b: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):  # h = 0 only via update_arrays' raw input
         z[:, 3] = w / h
     return z
-
-
-def _boxes_from_x(x: np.ndarray) -> np.ndarray:
-    """States (N, 7+) -> xyxy boxes (N, 4); NaN where s * r < 0 (as the reference)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.sqrt(x[:, 2] * x[:, 3])
-        h = x[:, 2] / w
-    half = np.empty((len(x), 2))
-    half[:, 0] = w / 2.0
-    half[:, 1] = h / 2.0
-    out = np.empty((len(x), 4))
-    np.subtract(x[:, :2], half, out=out[:, :2])
-    np.add(x[:, :2], half, out=out[:, 2:])
-    return out
-
-
-def _iou(dets: np.ndarray, trks: np.ndarray) -> np.ndarray:
-    """IoU (D, T) without +1, computed in the same operation order as the reference."""
-    xx1 = np.maximum(dets[:, None, 0], trks[None, :, 0])
-    yy1 = np.maximum(dets[:, None, 1], trks[None, :, 1])
-    xx2 = np.minimum(dets[:, None, 2], trks[None, :, 2])
-    yy2 = np.minimum(dets[:, None, 3], trks[None, :, 3])
-    wh = np.maximum(0.0, xx2 - xx1) * np.maximum(0.0, yy2 - yy1)
-    area_d = (dets[:, 2] - dets[:, 0]) * (dets[:, 3] - dets[:, 1])
-    area_t = (trks[:, 2] - trks[:, 0]) * (trks[:, 3] - trks[:, 1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return wh / (area_d[:, None] + area_t[None, :] - wh)
 
 
 class Sort:
@@ -113,28 +85,23 @@ class Sort:
 
         matches = np.zeros((0, 2), dtype=np.int64)
         if n_det and n_trk:
-            iou = _iou(dets, self._pred)
-            if not np.isfinite(iou).all():  # zero-area boxes: 0/0 (the reference would crash here)
-                iou = np.nan_to_num(iou, nan=0.0, posinf=0.0, neginf=0.0)
-            above = iou > self.iou_threshold
-            if above.sum(1).max() == 1 and above.sum(0).max() == 1:
-                matches = np.stack(np.nonzero(above), axis=1)
-            else:
+            # zero-area boxes give 0 / 0 (the reference would crash there): IoU 0
+            iou = kernels.sort_iou(np.ascontiguousarray(dets[:, :4]), self._pred)
+            matches, unique = kernels.unique_matches(iou, self.iou_threshold)
+            rejected = matches[:0, 0]
+            if not unique:
                 rows, cols = linear_sum_assignment(-iou)
                 matches = np.stack([rows, cols], axis=1)
-            if len(matches):
-                good = iou[matches[:, 0], matches[:, 1]] >= self.iou_threshold
+                good = iou[rows, cols] >= self.iou_threshold
                 # the reference appends detections of rejected pairs after the never-matched ones
                 rejected = matches[~good, 0]
                 matches = matches[good]
-            else:
-                rejected = matches[:0, 0]
         else:
             rejected = np.zeros(0, dtype=np.int64)
 
         track_of_det = np.full(n_det, -1, dtype=np.int64)
         if len(matches):
-            self._kalman_update(matches[:, 1], _z_from_boxes(dets[matches[:, 0]]))
+            self._kalman_update(matches[:, 1], dets[matches[:, 0]])
             track_of_det[matches[:, 0]] = matches[:, 1]
         matched_mask = np.zeros(n_det, dtype=bool)
         matched_mask[matches[:, 0]] = True
@@ -161,14 +128,7 @@ class Sort:
         self._m = self._m[idx]
 
     def _predict(self) -> None:
-        x = self._x
-        x[(x[:, 6] + x[:, 2]) <= 0, 6] = 0.0  # never predict a negative area
-        self._x = x @ _FT
-        self._P = _F @ self._P @ _FT + _Q
-        m = self._m
-        m[m[:, _TSU] > 0, _STREAK] = 0
-        m[:, _TSU] += 1
-        pred = _boxes_from_x(self._x)
+        pred = kernels.sort_predict(self._x, self._P, _Q_DIAG, self._m, _TSU, _STREAK)
         ok = np.isfinite(pred).all(axis=1)
         if not ok.all():
             keep = np.nonzero(ok)[0]
@@ -176,16 +136,10 @@ class Sort:
             pred = pred[keep]
         self._pred = pred
 
-    def _kalman_update(self, trk: np.ndarray, z: np.ndarray) -> None:
-        P = self._P[trk]
-        x = self._x[trk]
-        S = P[:, :4, :4] + _R
-        K = P[:, :, :4] @ np.linalg.inv(S)  # (M, 7, 4); H selects the first four state entries
-        y = z - x[:, :4]
-        self._x[trk] = x + (K @ y[:, :, None])[:, :, 0]
-        I_KH = np.broadcast_to(_I7, P.shape).copy()
-        I_KH[:, :, :4] -= K
-        self._P[trk] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ _R @ K.transpose(0, 2, 1)
+    def _kalman_update(self, trk: np.ndarray, boxes: np.ndarray) -> None:
+        """Update tracks ``trk`` with their matched xyxy ``boxes``."""
+        kernels.sort_update(self._x, self._P, _R_DIAG, np.ascontiguousarray(trk, dtype=np.int64),
+                            np.ascontiguousarray(boxes[:, :4], dtype=np.float64))
         self._m[trk, _TSU] = 0
         self._m[trk, _STREAK] += 1
 
@@ -216,7 +170,7 @@ class Sort:
         out_idx = np.nonzero(self._confirmed_trk)[0][::-1]
         out = np.empty((len(out_idx), 5))
         if len(out_idx):
-            out[:, :4] = _boxes_from_x(self._x[out_idx])
+            out[:, :4] = kernels.boxes_of_states(self._x[out_idx])
             out[:, 4] = self._m[out_idx, _ID]
         self._cull()
         return out
