@@ -1,6 +1,6 @@
 """Compiled inner loops (numba, nopython, cached on disk next to this file): the segmentation's
 per-point and per-voxel work, the floor and wall fits' RANSAC scoring, the object evidence's count merge,
-the motion detector's warp.
+the motion detector's warp, SORT's per-track filter steps.
 
 Why compiled: a detection's box holds ~10^4 depth points and a few hundred to a few thousand
 voxels. The numpy formulation needs some 60 array calls a box, and at these sizes their call
