@@ -44,6 +44,7 @@ def _bench_sort(shared: Path, quick: bool) -> list[Figure]:
         seqs = [s[:60] for s in seqs[:2]]
     passes = 1 if quick else 3
     n = sum(len(f) for f in seqs)
+    Sort(TrackingConfig()).update_arrays(seqs[0][0])  # loads the compiled kernels: not a frame's cost
     arr = np.empty((passes, n))  # ms of every frame in every pass over all sequences
     cpu = np.zeros(passes)
     for p in range(passes):
