@@ -108,6 +108,19 @@ def test_bad_boxes_are_untracked_not_fatal():
     assert t.num_tracks == 1
 
 
+
+def test_degenerate_boxes_through_the_array_api_leave_the_other_tracks_alone():
+    # update_arrays takes raw boxes: a zero-width one gives IoU 0 / 0 and a state whose predicted
+    # box is not finite; that track is dropped, the good one keeps its id and follows its box
+    t = Sort(TrackingConfig(min_hits=0))
+    flat = [100.0, 100.0, 100.0, 140.0, 1.0]
+    for k in range(5):
+        good = [10.0 + k, 10.0, 40.0 + k, 50.0, 1.0]
+        out = t.update_arrays(np.array([good, flat]))
+        row = out[out[:, 4] == 1]
+        assert len(row) == 1 and np.allclose(row[0, :4], good[:4], atol=1.0)
+    assert t.num_tracks == 2  # the good track and this frame's newborn flat one
+
 def test_deepcopy_snapshot_and_reset(shared):
     frames = load_frames(shared, "KITTI-17")
     t = Sort(TrackingConfig())
