@@ -782,6 +782,93 @@ def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, 
     return box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation
 
 
+
+@nb.njit(**_JIT)
+def _pixel_bounds(x0, y0, x1, y1, w, h):
+    # geometry.pixel_bounds: whole-pixel bounds rounded outwards and clipped, none when not finite
+    out = np.zeros(4, dtype=np.int64)
+    if not (np.isfinite(x0) and np.isfinite(y0) and np.isfinite(x1) and np.isfinite(y1)):
+        return out
+    out[0] = np.int64(min(max(np.floor(x0), 0.0), float(w)))  # clipped as floats: no int overflow
+    out[1] = np.int64(min(max(np.floor(y0), 0.0), float(h)))
+    out[2] = np.int64(min(max(np.ceil(x1), 0.0), float(w)))
+    out[3] = np.int64(min(max(np.ceil(y1), 0.0), float(h)))
+    return out
+
+
+@nb.njit(**_JIT)
+def box_center(depth, fx, fy, cx, cy, box, center_window, max_range):
+    """``Segmenter._box_center``: the mean point of a window of ``center_window`` x the box around
+    the float ``box``'s 2D centre (at least 1 px each side, clipped to the box), doubled until it
+    holds valid depth. Returns ``(ok, mean)``; not ok when the median range there is beyond
+    ``max_range`` or the whole box has no valid depth."""
+    h, w = depth.shape[0], depth.shape[1]
+    cu, cv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
+    hu = max(1.0, center_window * (box[2] - box[0]) / 2.0)
+    hv = max(1.0, center_window * (box[3] - box[1]) / 2.0)
+    while True:
+        win = _pixel_bounds(max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
+                            min(box[3], cv + hv), w, h)
+        status, mean = window_mean(depth, fx, fy, cx, cy, win, max_range)
+        if status == 0:
+            return True, mean
+        if status == 2:
+            return False, mean
+        if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
+            return False, mean
+        hu, hv = hu * 2.0, hv * 2.0
+
+
+@nb.njit(**_JIT)
+def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, ground_off, walls, wall_dist,
+                on_wall, far_fraction, center_window, max_range, leaf, tolerance, min_size, max_size, weight,
+                penalty):
+    """The compiled part of ``Segmenter.segment_one`` for one detection (float xyxy ``box`` and its
+    grown ``outer`` box): its cloud (``box_cloud``; without the walls when more than ``on_wall``
+    of the box is wall), the "beyond the range" and "no points" tests, the box's 3D centre
+    (``box_center``) and its clusters and eq. 1 scores (``score_clusters``), in one call: the
+    Python between these steps cost ~0.1 ms a box. (Running a frame's boxes on two threads gained
+    nothing measurable here: a frame's boxes take ~0.25 ms each and one large box dominates.)
+    Returns ``(status, cols, inside, center3d, scored)``: status 0 = segmented, 1 = most of
+    the box's depth is beyond the range, 2 = no box point, 3 = the object at the box centre is
+    beyond the range (or no valid depth near it); ``scored`` is ``score_clusters``' tuple (for
+    status 0; a placeholder otherwise)."""
+    h, w = depth.shape[0], depth.shape[1]
+    opx = _pixel_bounds(outer[0], outer[1], outer[2], outer[3], w, h)
+    bpx = _pixel_bounds(box[0], box[1], box[2], box[3], w, h)
+    cols, inside, n_far, n_valid, n_wall = box_cloud(depth, fx, fy, cx, cy, opx, stride, cloud_range, bpx, ground,
+                                                     ground_off, walls, wall_dist)
+    n_in = 0
+    for i in range(len(inside)):
+        if inside[i]:
+            n_in += 1
+    if n_wall > on_wall * (n_wall + n_in):
+        # nearly all of the box is wall: the object hangs on it and keeps the wall's points
+        cols, inside, n_far, n_valid, n_wall = box_cloud(depth, fx, fy, cx, cy, opx, stride, cloud_range, bpx,
+                                                         ground, ground_off, np.zeros((0, 4)), 0.0)
+        n_in = 0
+        for i in range(len(inside)):
+            if inside[i]:
+                n_in += 1
+    status = 0
+    if n_far > far_fraction * n_valid:
+        status = 1
+    elif n_in == 0:
+        status = 2
+    ok, center3d = box_center(depth, fx, fy, cx, cy, box, center_window, max_range) if status == 0 \
+        else (False, np.zeros(3))
+    if status == 0 and not ok:
+        status = 3
+    if status != 0:  # a placeholder of score_clusters' types
+        one = np.ones(1, dtype=np.bool_)
+        scored = score_clusters(np.zeros((3, 1), dtype=np.float32), one, leaf, tolerance, 1, 1, center3d, weight,
+                                penalty, 1.0)
+        return status, cols, inside, center3d, scored
+    scored = score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, weight, penalty,
+                            float(n_in))
+    return status, cols, inside, center3d, scored
+
+
 @nb.njit(**_JIT)
 def cluster_bounds(box_cols, point_voxel, cluster_of, c):
     """Bounds (float64 lo, hi) of the box points whose voxel is in cluster ``c``."""
@@ -1132,6 +1219,9 @@ def warm_up() -> float:
     inside = np.arange(cols.shape[1]) % 2 == 0
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)
+    f4 = np.array([0.0, 0.0, 4.0, 4.0])
+    segment_box(depth, 1.0, 1.0, 2.0, 2.0, f4, f4, 1, 5.0, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0, 0.9, 0.5, 0.1,
+                5.0, 0.05, 0.1, 1, 100, 0.75, 0.5)
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     plane_counts(pts, np.eye(3), np.zeros(3), 0.1)
     z = np.zeros((2, 3, 3), dtype=np.float32)

@@ -28,7 +28,7 @@ import numpy as np
 from . import kernels
 from .classes import SUPPORT_CLASSES
 from .frame import Detection, Frame, Segment
-from .geometry import finite_pose, iou_pair, iou_xyxy, pixel_bounds
+from .geometry import finite_pose, iou_pair, iou_xyxy
 from .walls import WallTracker, fit_walls
 
 
@@ -251,7 +251,7 @@ class Segmenter:
       shrink the box by up to a voxel on every side); ``points`` are its voxel centroids.
     - "Beyond max_range": the paper uses only segmented detections within a 5 m *radius* of the
       camera (the sensor is noisy farther away). A detection is dropped when the object at its
-      box centre is beyond that radius (``_box_center``), and its points are taken up to the radius
+      box centre is beyond that radius (``kernels.box_center``), and its points are taken up to the radius
       plus ``range_margin`` (0.5 m), before the voxel grid. Taking every point of the box would
       let a far background win eq. 1 over a near object, and cluster thousands of far voxels for
       nothing. The cut at the radius itself shortens a couch or a bench whose near end is within
@@ -533,14 +533,15 @@ class Segmenter:
         under a cup, a table behind a chair or a wall carries on into the ring. ``continuation`` in [0, 1] measures
         that (a cluster's share of points in the ring, relative to the ring's share of all points)
         and costs ``continuation_penalty`` of eq. 1's score. Eq. 1's counts, the centre, the
-        box and the points use the points inside the box only, as the paper does."""
+        box and the points use the points inside the box only, as the paper does.
+
+        The cloud, the drop tests, the 3D centre and the first clustering are one compiled call
+        (``kernels.segment_box``); a box that is nearly all wall keeps the wall's points (a clock or
+        a picture hangs on it and has no points without them)."""
         cfg = self.cfg
         box = np.asarray(det.box, dtype=float)
         if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
             return "empty or invalid box"
-        r = cfg.max_range
-        margin = cfg.range_margin
-        h, w = frame.depth.shape[:2]
         intr = frame.intrinsics
         gx = max(cfg.context_min_px, cfg.context_margin * (box[2] - box[0])) if cfg.context_margin > 0 else 0.0
         gy = max(cfg.context_min_px, cfg.context_margin * (box[3] - box[1])) if cfg.context_margin > 0 else 0.0
@@ -551,29 +552,27 @@ class Segmenter:
         area = max(1.0, (outer[2] - outer[0]) * (outer[3] - outer[1]))
         stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
         walls = np.zeros((0, 4)) if walls is None else np.ascontiguousarray(walls, dtype=np.float64).reshape(-1, 4)
-        args = (frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), pixel_bounds(outer, w, h),
-                stride, float(r + margin), pixel_bounds(box, w, h),
-                np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
-                0.0 if ground is None else float(ground[1]) - cfg.ground_distance)
-        cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(*args, walls, float(cfg.wall_distance))
-        if n_wall > _ON_WALL * (n_wall + np.count_nonzero(inside)):
-            # Nearly all of the box is wall: the object hangs on it (a clock, a picture), and
-            # without the wall's slab it has no points at all. Keep the wall here.
-            cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(*args, np.zeros((0, 4)), 0.0)
-        if n_far > cfg.far_fraction * n_valid:
+        r, margin = cfg.max_range, cfg.range_margin
+        status, cols, inside, center3d, scored = kernels.segment_box(
+            frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), box, outer, stride,
+            float(r + margin), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
+            0.0 if ground is None else float(ground[1]) - cfg.ground_distance, walls, float(cfg.wall_distance),
+            _ON_WALL, float(cfg.far_fraction), float(cfg.center_window), float(r), float(cfg.voxel_size),
+            float(cfg.cluster_tolerance), int(cfg.min_cluster_size), int(cfg.max_cluster_size),
+            float(cfg.score_weight), float(cfg.continuation_penalty))
+        if status == 1:
             # A detected object fills most of its box: when most of the box's depth is beyond
             # the range, so is the object, and the nearer points are something in front of it
             # or the floor (a bench 6 m away otherwise became a patch of floor 4 m away).
             return f"the object is beyond max_range ({r} m): most of the box's depth is beyond {r + margin} m"
-        if not inside.any():
+        if status == 2:
             return (f"no valid depth within {r + margin} m in the box" if ground is None
                     else f"only floor or wall points (or none within {r + margin} m) in the box")
-        center3d = self._box_center(frame, box)
-        if center3d is None:
+        if status == 3:
             return f"the object at the box centre is beyond max_range ({r} m)"
         explain = None if others is None else (others, (float(intr.fx), float(intr.fy), float(intr.cx),
                                                         float(intr.cy)))
-        seg = self._split_support(det, cols, inside, center3d, ground, explain)
+        seg = self._split_support(det, cols, inside, center3d, ground, explain, scored)
         if isinstance(seg, str) or not to_floor:
             return seg
         return self._finish(seg, ground)
@@ -670,9 +669,10 @@ class Segmenter:
         return seg
 
     def _split_support(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
-                       ground: tuple[np.ndarray, float] | None, explain: tuple | None = None) -> Segment | str:
+                       ground: tuple[np.ndarray, float] | None, explain: tuple | None, scored: tuple) -> Segment | str:
+        """``scored``: ``kernels.score_clusters`` of ``cols`` (the first clustering, done with the cloud)."""
         cfg = self.cfg
-        seg = self._pick(det, cols, inside, center3d, explain=explain)
+        seg = self._pick(det, scored, explain=explain)
         cls = int(det.class_id)
         # Furniture on the floor has no support but the floor (removed with the ground), so a
         # horizontal plane that carries on past its box is something else: the top of a table in
@@ -706,17 +706,25 @@ class Segmenter:
         above = np.abs(h_all - level) >= cfg.ground_distance  # off the plane: above (a cup) or below (a chair)
         if not (above & inside).any():
             return seg
-        again = self._pick(det, np.compress(above, cols, axis=1), inside[above], center3d,
-                           n_box=int(inside.sum()), explain=explain)
+        again = self._pick(det, self._score(np.compress(above, cols, axis=1), inside[above], center3d,
+                                            int(inside.sum())), explain=explain)
         return seg if isinstance(again, str) else again
 
-    def _pick(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
-              n_box: int | None = None, explain: tuple | None = None) -> Segment | str:
-        """Cluster the box's points (``cols`` (3, N) where ``inside``; the rest is the context
-        ring) and return the segment of the best-scoring cluster. ``n_box`` is q_P, the box's point
-        count (default: the box points given). Clusters are found on the box's points alone (the
-        paper's clusters: ring points would bridge a cup to the table top beside it); a ring point
-        counts for the cluster of the nearest box voxel within the tolerance of its voxel.
+    def _score(self, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray, n_box: int) -> tuple:
+        """``kernels.score_clusters`` of the box's points (``cols`` (3, N) where ``inside``; the
+        rest is the context ring) with q_P = ``n_box``."""
+        cfg = self.cfg
+        return kernels.score_clusters(cols, inside, float(cfg.voxel_size), float(cfg.cluster_tolerance),
+                                      int(cfg.min_cluster_size), int(cfg.max_cluster_size),
+                                      np.asarray(center3d, dtype=np.float64), float(cfg.score_weight),
+                                      float(cfg.continuation_penalty), float(n_box))
+
+    def _pick(self, det: Detection, scored: tuple, explain: tuple | None = None) -> Segment | str:
+        """The segment of the best-scoring cluster of the box's points (``scored``: their
+        ``kernels.score_clusters``). q_P is the box's point count. Clusters are found on the box's
+        points alone (the paper's clusters: ring points would bridge a cup to the table top beside
+        it); a ring point counts for the cluster of the nearest box voxel within the tolerance of
+        its voxel.
 
         Not in the paper, ``explain`` = (boxes (M, 4), (fx, fy, cx, cy)): the boxes of smaller
         detections overlapping this one. A cluster with an ``explained`` share of its voxels
@@ -726,12 +734,7 @@ class Segmenter:
         too). ``_exclusive`` only catches the same cluster chosen twice: a chair made of a seat and
         a back gave its seat to the table's box and its back to its own."""
         cfg = self.cfg
-        n_in = int(np.count_nonzero(inside))
-        box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation = \
-            kernels.score_clusters(cols, inside, float(cfg.voxel_size), float(cfg.cluster_tolerance),
-                                   int(cfg.min_cluster_size), int(cfg.max_cluster_size),
-                                   np.asarray(center3d, dtype=np.float64), float(cfg.score_weight),
-                                   float(cfg.continuation_penalty), float(n_box or n_in))
+        box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation = scored
         k = len(scores)
         if k == 0:
             return "no cluster within the size limits"
@@ -766,32 +769,6 @@ class Segmenter:
                & (v[None] <= boxes[:, 3:4]))  # (M, V)
         need = self.cfg.explained
         return np.array([bool((inb[:, c].mean(axis=1) >= need).any()) for c in clusters])
-
-    def _box_center(self, frame: Frame, box: np.ndarray) -> np.ndarray | None:
-        """Mean of the box cloud's points (valid, within max_range) in the window of
-        ``center_window`` x the box size (at least 2 x 2 px) around the 2D box centre; the window
-        doubles until it holds valid depth. None when the median range of that depth is beyond
-        max_range: the detected object is then too far, and the box's nearer points belong to
-        something in front of it or to the floor (a bench 6 m away otherwise became a segment
-        of the floor 4 m away)."""
-        cu, cv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
-        hu = max(1.0, self.cfg.center_window * (box[2] - box[0]) / 2.0)
-        hv = max(1.0, self.cfg.center_window * (box[3] - box[1]) / 2.0)
-        r = self.cfg.max_range
-        h, w = frame.depth.shape[:2]
-        intr = frame.intrinsics
-        while True:
-            window = np.array([max(box[0], cu - hu), max(box[1], cv - hv), min(box[2], cu + hu),
-                               min(box[3], cv + hv)])
-            status, mean = kernels.window_mean(frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
-                                               float(intr.cy), pixel_bounds(window, w, h), float(r))
-            if status == 0:
-                return mean
-            if status == 2:
-                return None  # the object at the box centre is beyond the range
-            if hu >= box[2] - box[0] and hv >= box[3] - box[1]:
-                return None  # no valid depth near the centre within the range
-            hu, hv = hu * 2.0, hv * 2.0
 
 
 def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:

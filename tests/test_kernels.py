@@ -102,6 +102,36 @@ def test_window_mean():
     assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([0, 0, 10, 10]), 5.0)[0] == 1
 
 
+
+def test_box_center_doubles_its_window_until_it_holds_depth():
+    # box 100..300 x 100..300: the 10 % window around (200, 200) is 190..210; it has no depth, the
+    # doubled window 180..220 holds the valid patch at 215..220, whose mean is the centre
+    depth = np.zeros((480, 640), dtype=np.float32)
+    depth[215:220, 215:220] = 2.0
+    box = np.array([100.0, 100.0, 300.0, 300.0])
+    ok, mean = kernels.box_center(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)
+    pts, _ = backproject(depth, INTR, np.array([215.0, 215.0, 220.0, 220.0]))
+    assert ok and np.allclose(mean, pts.astype(np.float64).mean(axis=0))
+    depth[215:220, 215:220] = 9.0  # beyond the range there: no centre
+    assert not kernels.box_center(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)[0]
+    assert not kernels.box_center(np.zeros_like(depth), INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)[0]
+
+
+@pytest.mark.parametrize("depth_m, status", [(2.0, 0), (9.0, 1), (0.0, 2)])
+def test_segment_box_status(depth_m, status):
+    # a flat patch filling the box: segmented at 2 m, "beyond the range" at 9 m, "no point" without depth
+    depth = np.zeros((480, 640), dtype=np.float32)
+    depth[100:200, 100:200] = depth_m
+    box = np.array([110.0, 110.0, 190.0, 190.0])
+    outer = np.array([102.0, 102.0, 198.0, 198.0])
+    got, cols, inside, center, scored = kernels.segment_box(
+        depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, outer, 1, 5.5, np.zeros(3), 0.0, np.zeros((0, 4)), 0.04,
+        0.9, 0.5, 0.1, 5.0, 0.05, 0.1, 3, 100000, 0.75, 0.3)
+    assert got == status
+    if status == 0:
+        assert inside.sum() == 80 * 80 and cols.shape[1] == 96 * 96
+        assert len(scored[7]) == 1 and abs(center[2] - 2.0) < 1e-6  # one cluster, the patch
+
 def test_non_finite_points_are_refused_or_ignored():
     from semmap_core.segmentation import euclidean_clusters, voxel_downsample
 
