@@ -869,6 +869,34 @@ def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, 
     return status, cols, inside, center3d, scored
 
 
+
+@nb.njit(**_JIT)
+def explained_clusters(cent, members, offsets, k, boxes, fx, fy, cx, cy, need):
+    """(k,) bool: cluster c (voxel centroids ``cent[members[offsets[c]:offsets[c + 1]]]``, camera
+    frame) has a share ``need`` or more of its voxels projecting into one of ``boxes`` (M, 4), edges
+    included (``Segmenter._pick``'s ``explained``)."""
+    n = cent.shape[0]
+    u = np.empty(n)
+    v = np.empty(n)
+    for i in range(n):
+        z = max(np.float64(cent[i, 2]), 1e-6)
+        u[i] = np.float64(cent[i, 0]) / z * fx + cx
+        v[i] = np.float64(cent[i, 1]) / z * fy + cy
+    out = np.zeros(k, dtype=np.bool_)
+    for c in range(k):
+        size = offsets[c + 1] - offsets[c]
+        for b in range(boxes.shape[0]):
+            hits = 0
+            for t in range(offsets[c], offsets[c + 1]):
+                j = members[t]
+                if boxes[b, 0] <= u[j] <= boxes[b, 2] and boxes[b, 1] <= v[j] <= boxes[b, 3]:
+                    hits += 1
+            if hits / size >= need:
+                out[c] = True
+                break
+    return out
+
+
 @nb.njit(**_JIT)
 def cluster_bounds(box_cols, point_voxel, cluster_of, c):
     """Bounds (float64 lo, hi) of the box points whose voxel is in cluster ``c``."""
@@ -1219,6 +1247,7 @@ def warm_up() -> float:
     inside = np.arange(cols.shape[1]) % 2 == 0
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)
+    explained_clusters(out[1], out[4], out[5], len(out[7]), np.zeros((1, 4)), 1.0, 1.0, 2.0, 2.0, 0.8)
     f4 = np.array([0.0, 0.0, 4.0, 4.0])
     segment_box(depth, 1.0, 1.0, 2.0, 2.0, f4, f4, 1, 5.0, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0, 0.9, 0.5, 0.1,
                 5.0, 0.05, 0.1, 1, 100, 0.75, 0.5)

@@ -748,7 +748,9 @@ class Segmenter:
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         if explain is not None and k > 1:
-            mine = ~self._explained(cent, clusters, *explain)
+            boxes, (fx, fy, cx, cy) = explain
+            mine = ~kernels.explained_clusters(cent, members, offsets, k, np.ascontiguousarray(boxes, dtype=np.float64),
+                                               fx, fy, cx, cy, float(cfg.explained))
             if mine.any() and not mine.all():
                 scores = np.where(mine, scores, scores - 2.0)
         best = int(np.argmax(scores))
@@ -756,19 +758,6 @@ class Segmenter:
         return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=cent[clusters[best]],
                        clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best,
                        continuation=float(continuation[best]))
-
-    def _explained(self, cent: np.ndarray, clusters: list[np.ndarray], boxes: np.ndarray,
-                   intr: tuple[float, float, float, float]) -> np.ndarray:
-        """(k,) bool: cluster c (voxel centroids ``cent[clusters[c]]``, camera frame) has an
-        ``explained`` share of its voxels projecting inside one of ``boxes``."""
-        fx, fy, cx, cy = intr
-        z = np.maximum(cent[:, 2].astype(np.float64), 1e-6)
-        u = cent[:, 0] / z * fx + cx
-        v = cent[:, 1] / z * fy + cy
-        inb = ((u[None] >= boxes[:, 0:1]) & (u[None] <= boxes[:, 2:3]) & (v[None] >= boxes[:, 1:2])
-               & (v[None] <= boxes[:, 3:4]))  # (M, V)
-        need = self.cfg.explained
-        return np.array([bool((inb[:, c].mean(axis=1) >= need).any()) for c in clusters])
 
 
 def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:

@@ -132,6 +132,23 @@ def test_segment_box_status(depth_m, status):
         assert inside.sum() == 80 * 80 and cols.shape[1] == 96 * 96
         assert len(scored[7]) == 1 and abs(center[2] - 2.0) < 1e-6  # one cluster, the patch
 
+
+def test_explained_clusters_equal_the_array_code():
+    rng = np.random.default_rng(5)
+    cent = np.column_stack([rng.uniform(-1, 1, 400), rng.uniform(-1, 1, 400), rng.uniform(1, 4, 400)]).astype(np.float32)
+    members = rng.permutation(400).astype(np.int64)
+    offsets = np.array([0, 30, 100, 101, 250, 400], dtype=np.int64)
+    boxes = np.array([[250.0, 150.0, 400.0, 330.0], [0.0, 0.0, 640.0, 100.0]])
+    z = np.maximum(cent[:, 2].astype(np.float64), 1e-6)
+    u, v = cent[:, 0] / z * INTR.fx + INTR.cx, cent[:, 1] / z * INTR.fy + INTR.cy
+    inb = (u >= boxes[:, :1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4])  # (M, V)
+    for need in (0.0, 0.3, 0.8, 1.0):
+        want = [bool((inb[:, members[a:b]].mean(axis=1) >= need).any()) for a, b in zip(offsets[:-1], offsets[1:])]
+        got = kernels.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy, need)
+        assert got.tolist() == want
+    assert 0 < sum(kernels.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy,
+                                              0.3)) < 5  # the case mixes explained and not
+
 def test_non_finite_points_are_refused_or_ignored():
     from semmap_core.segmentation import euclidean_clusters, voxel_downsample
 
