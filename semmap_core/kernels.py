@@ -159,6 +159,63 @@ def plane_counts(points, normals, offsets, distance):
     return below, support
 
 
+
+@nb.njit(**_JIT)
+def ground_hypothesis(points, idx, down, cos_tilt, distance, min_fraction):
+    """``segmentation.fit_ground_plane``'s RANSAC before the refit: the planes through the point
+    triples ``idx`` (H, 3) of float64 ``points`` (N, 3), normals turned to ``down`` and kept within
+    the tilt (n . down >= ``cos_tilt``), scored by ``plane_counts``; among those with a quarter of the
+    best support and ``min_fraction`` of the points, the one with the fewest points below (then the
+    most support), then the best-supported one of nearly the same plane (offset within 3 x
+    ``distance``, normal within 10 degrees). Returns ``(found, normal, offset)``."""
+    h = idx.shape[0]
+    nrm = np.empty((h, 3))
+    off = np.empty(h)
+    m = 0
+    for k in range(h):
+        p0, p1, p2 = points[idx[k, 0]], points[idx[k, 1]], points[idx[k, 2]]
+        a0, a1, a2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+        b0, b1, b2 = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
+        c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        ln = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        if not ln > 1e-9:
+            continue
+        c0, c1, c2 = c0 / ln, c1 / ln, c2 / ln
+        sg = np.sign(c0 * down[0] + c1 * down[1] + c2 * down[2])
+        c0, c1, c2 = c0 * sg, c1 * sg, c2 * sg
+        if not c0 * down[0] + c1 * down[1] + c2 * down[2] >= cos_tilt:
+            continue
+        nrm[m, 0], nrm[m, 1], nrm[m, 2] = c0, c1, c2
+        off[m] = c0 * p0[0] + c1 * p0[1] + c2 * p0[2]
+        m += 1
+    if m == 0:
+        return False, np.zeros(3), 0.0
+    nrm, off = nrm[:m].copy(), off[:m].copy()
+    below, support = plane_counts(points, nrm, off, distance)
+    # The supporting plane has (next to) nothing under it: fewest points below, then best support
+    # ("lowest at the camera" picked planes tilted down towards the camera through the far floor
+    # and the foot of a wall, with the far floor under them).
+    top = support.max()
+    good = np.empty(m, dtype=np.bool_)
+    k = -1
+    for j in range(m):
+        good[j] = support[j] >= 0.25 * top and support[j] >= min_fraction * points.shape[0]
+        if good[j] and (k < 0 or below[j] < below[k] or (below[j] == below[k] and support[j] > support[k])):
+            k = j
+    if k < 0:
+        return False, np.zeros(3), 0.0
+    # That hypothesis may lie a little above the floor or be tilted (noisy floor points then fall
+    # under it less often); the best-supported one of nearly the same plane is the floor itself.
+    cos10 = np.cos(np.radians(10.0))
+    best = -1
+    for j in range(m):
+        if (good[j] and abs(off[j] - off[k]) < 3 * distance
+                and nrm[j, 0] * nrm[k, 0] + nrm[j, 1] * nrm[k, 1] + nrm[j, 2] * nrm[k, 2] > cos10
+                and (best < 0 or support[j] > support[best])):
+            best = j
+    return True, nrm[best].copy(), off[best]
+
+
 @nb.njit(**_JIT)
 def pcl_voxel_keys(cols, leaf):
     """Each point's linear voxel index (x fastest, offset to the smallest) for finite (3, N) float32
@@ -1253,6 +1310,7 @@ def warm_up() -> float:
                 5.0, 0.05, 0.1, 1, 100, 0.75, 0.5)
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     plane_counts(pts, np.eye(3), np.zeros(3), 0.1)
+    ground_hypothesis(pts, np.zeros((1, 3), dtype=np.int64), np.array([0.0, 1.0, 0.0]), 0.8, 0.04, 0.1)
     z = np.zeros((2, 3, 3), dtype=np.float32)
     f32 = np.float32(1.0)
     warp_block_model(np.eye(3).ravel(), z[0], z[0], f32, z, z, z, z, z, z, f32, f32, f32, f32, f32, f32)

@@ -117,32 +117,12 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
     if n_pts < 20:
         return None
     rng = np.random.default_rng(seed)
-    P = np.asarray(points, dtype=np.float64)
-    tri = P[rng.integers(0, n_pts, size=(iterations, 3))]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ln = np.linalg.norm(nrm, axis=1)
-    ok = ln > 1e-9
-    nrm, tri = nrm[ok] / ln[ok, None], tri[ok]
-    nrm *= np.sign(nrm @ down)[:, None]
-    ok = nrm @ down >= np.cos(np.radians(max_tilt_deg))
-    if not ok.any():
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    found, n, off = kernels.ground_hypothesis(P, rng.integers(0, n_pts, size=(iterations, 3)),
+                                              np.asarray(down, dtype=np.float64), float(np.cos(np.radians(max_tilt_deg))),
+                                              float(distance), float(min_fraction))
+    if not found:
         return None
-    nrm, tri = nrm[ok], tri[ok]
-    c = (nrm * tri[:, 0]).sum(axis=1)
-    below, support = kernels.plane_counts(P, np.ascontiguousarray(nrm), np.ascontiguousarray(c), float(distance))
-    good = (support >= 0.25 * support.max()) & (support >= min_fraction * n_pts)
-    if not good.any():
-        return None
-    # The supporting plane has (next to) nothing under it: fewest points below, then best support.
-    # ("Lowest at the camera" picked planes tilted down towards the camera through the far floor
-    # and the foot of a wall, with the far floor under them.)
-    idx = np.flatnonzero(good)
-    k = idx[np.lexsort((-support[idx], below[idx]))[0]]
-    # That hypothesis may lie a little above the floor or be tilted (noisy floor points then fall
-    # under it less often); the best-supported one of nearly the same plane is the floor itself.
-    same = good & (np.abs(c - c[k]) < 3 * distance) & (nrm @ nrm[k] > np.cos(np.radians(10.0)))
-    k = np.flatnonzero(same)[np.argmax(support[same])]
-    n, off = nrm[k], c[k]
     for _ in range(2):  # least-squares refit to the inliers (normal = least-variance direction)
         inl = P[np.abs(P @ n - off) < distance]
         if len(inl) < 3:

@@ -191,6 +191,35 @@ def test_plane_counts_equal_the_distance_matrix():
     assert support.sum() > 0 and below.sum() > 0
 
 
+
+def test_ground_hypothesis_equals_the_array_code():
+    # a floor at y = 1.2 (camera frame, y down) under a table top at y = 0.45 that holds more points
+    rng = np.random.default_rng(2)
+    floor = np.column_stack([rng.uniform(-2, 2, 600), 1.2 + rng.normal(0, 0.01, 600), rng.uniform(1, 5, 600)])
+    top = np.column_stack([rng.uniform(-0.5, 0.5, 900), 0.45 + rng.normal(0, 0.01, 900), rng.uniform(1, 2, 900)])
+    pts = np.concatenate([floor, top])
+    down, cos_tilt, dist, frac = np.array([0.0, 1.0, 0.0]), np.cos(np.radians(35.0)), 0.04, 0.1
+    idx = rng.integers(0, len(pts), size=(96, 3))
+    tri = pts[idx]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-9
+    nrm, tri = nrm[ok] / ln[ok, None], tri[ok]
+    nrm *= np.sign(nrm @ down)[:, None]
+    ok = nrm @ down >= cos_tilt
+    nrm, tri = nrm[ok], tri[ok]
+    c = (nrm * tri[:, 0]).sum(axis=1)
+    below, support = kernels.plane_counts(pts, np.ascontiguousarray(nrm), c, dist)
+    good = (support >= 0.25 * support.max()) & (support >= frac * len(pts))
+    i = np.flatnonzero(good)
+    k = i[np.lexsort((-support[i], below[i]))[0]]
+    same = good & (np.abs(c - c[k]) < 3 * dist) & (nrm @ nrm[k] > np.cos(np.radians(10.0)))
+    k = np.flatnonzero(same)[np.argmax(support[same])]
+    found, n, off = kernels.ground_hypothesis(pts, idx, down, cos_tilt, dist, frac)
+    assert found and np.allclose(n, nrm[k], atol=1e-12) and abs(off - c[k]) < 1e-12
+    assert abs(off - 1.2) < 0.05  # the floor, not the better-supported table top
+    assert not kernels.ground_hypothesis(pts, idx, np.array([1.0, 0.0, 0.0]), cos_tilt, dist, frac)[0]
+
 def test_evidence_voxel_kernels_equal_the_array_code():
     from semmap_core.geometry import voxel_indices, voxel_keys
     rng = np.random.default_rng(9)
