@@ -485,7 +485,13 @@ class OverSegmentationMerger:
         seen = flat >= 0
         if not seen.any():
             return set()
-        ids, inv, totals = np.unique(flat[seen], return_inverse=True, return_counts=True)
+        # np.unique's (ids, inverse, counts) of the seen labels without sorting the pixels: every
+        # label is one of the rendered objects' ids
+        rendered = np.sort(np.array([int(o.id) for o in static], dtype=np.int64))
+        pos = np.searchsorted(rendered, flat[seen])
+        per = np.bincount(pos, minlength=len(rendered))
+        present = per > 0
+        ids, inv, totals = rendered[present], (np.cumsum(present) - 1)[pos], per[present]
         compact = np.full(flat.shape, len(ids), dtype=np.int64)  # label image as indices into ids
         compact[seen] = inv
         compact = compact.reshape(labels.shape)
