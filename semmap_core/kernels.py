@@ -12,7 +12,7 @@ Each kernel states the arithmetic it keeps bit-for-bit (float32 where PCL and th
 used float32), so results are the same as the array code they replace: voxel indices are
 floor(p * float32(1 / leaf)) in float32 as PCL computes them; distances are compared squared in
 float64 with a strict ``<``.
-The first call of each kernel compiles it (about a second each) unless numba's cache holds it.
+The first call of each kernel compiles it (a second to 20 s each) unless numba's cache holds it.
 """
 from __future__ import annotations
 
@@ -1276,8 +1276,8 @@ _warm = False
 
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel for the argument types the segmentation
-    passes, so the first frame is not the one that pays for it: about 10 s on a fresh install,
-    0.3 s from the cache. Returns the seconds it took (0 when already done in this process)."""
+    passes, so the first frame is not the one that pays for it: about a minute on a fresh install
+    (67 s measured on a 2-core machine), about 1 s from the cache. Returns the seconds it took (0 when already done in this process)."""
     global _warm
     if _warm:
         return 0.0

@@ -112,7 +112,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         if opts.save and not live and playback is None and logger_process.enabled(opts.logger_process):
             viewer = logger = logger_process.LoggerProcess(opts.save, images=opts.images, write_footer=footer)
         if not opts.quiet:
-            with console.status("loading the segmentation kernels (the first run compiles them, ~10 s)"):
+            with console.status("loading the compiled kernels (the first run after installing compiles them, ~1 min)"):
                 kernels.warm_up()
         pipeline = Pipeline(cfg, build_detectors(names, cfg))
         if logger is not None:
