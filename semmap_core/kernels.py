@@ -916,13 +916,12 @@ def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, 
         else (False, np.zeros(3))
     if status == 0 and not ok:
         status = 3
-    if status != 0:  # a placeholder of score_clusters' types
-        one = np.ones(1, dtype=np.bool_)
-        scored = score_clusters(np.zeros((3, 1), dtype=np.float32), one, leaf, tolerance, 1, 1, center3d, weight,
-                                penalty, 1.0)
-        return status, cols, inside, center3d, scored
-    scored = score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, weight, penalty,
-                            float(n_in))
+    # One call site (a second one doubled the compile time): a dropped box clusters a one-point
+    # placeholder of the same types.
+    c, ins, lo_size, hi_size, q_p = cols, inside, min_size, max_size, float(n_in)
+    if status != 0:
+        c, ins, lo_size, hi_size, q_p = np.zeros((3, 1), dtype=np.float32), np.ones(1, dtype=np.bool_), 1, 1, 1.0
+    scored = score_clusters(c, ins, leaf, tolerance, lo_size, hi_size, center3d, weight, penalty, q_p)
     return status, cols, inside, center3d, scored
 
 
@@ -1277,7 +1276,7 @@ _warm = False
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel for the argument types the segmentation
     passes, so the first frame is not the one that pays for it: about a minute on a fresh install
-    (67 s measured on a 2-core machine), about 1 s from the cache. Returns the seconds it took (0 when already done in this process)."""
+    (57 s measured on a 2-core machine), about 1 s from the cache. Returns the seconds it took (0 when already done in this process)."""
     global _warm
     if _warm:
         return 0.0
