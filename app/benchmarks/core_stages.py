@@ -9,6 +9,7 @@ YOLOX-Nano ONNX model run here (minimal decode, benchmark only). The data is fou
 """
 from __future__ import annotations
 
+import gc
 import importlib
 import os
 import time
@@ -47,17 +48,24 @@ def _bench_sort(shared: Path, quick: bool) -> list[Figure]:
     Sort(TrackingConfig()).update_arrays(seqs[0][0])  # loads the compiled kernels: not a frame's cost
     arr = np.empty((passes, n))  # ms of every frame in every pass over all sequences
     cpu = np.zeros(passes)
-    for p in range(passes):
-        k = 0
-        for frames in seqs:
-            t = Sort(TrackingConfig())
-            c0 = time.process_time()
-            for f in frames:
-                t0 = time.perf_counter()
-                t.update_arrays(f)
-                arr[p, k] = (time.perf_counter() - t0) * 1e3
-                k += 1
-            cpu[p] += time.process_time() - c0
+    # As timeit does: no garbage-collector pass inside the timing (after the mapping benchmark one
+    # full collection stalled a single frame of the first pass by ~1.3 s, 5x its mean).
+    gc.collect()
+    gc.disable()
+    try:
+        for p in range(passes):
+            k = 0
+            for frames in seqs:
+                t = Sort(TrackingConfig())
+                c0 = time.process_time()
+                for f in frames:
+                    t0 = time.perf_counter()
+                    t.update_arrays(f)
+                    arr[p, k] = (time.perf_counter() - t0) * 1e3
+                    k += 1
+                cpu[p] += time.process_time() - c0
+    finally:
+        gc.enable()
     det_ms = []
     for frames in seqs:
         dets = [[Detection(box=r[:4], score=float(r[4]), class_id=0, source="mot") for r in f] for f in frames]
