@@ -1274,9 +1274,10 @@ _warm = False
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's cache) every kernel for the argument types the segmentation
-    passes, so the first frame is not the one that pays for it: about a minute on a fresh install
-    (57 s measured on a 2-core machine), about 1 s from the cache. Returns the seconds it took (0 when already done in this process)."""
+    """Compile (or load from numba's cache) every kernel for the argument types the stages
+    pass, so the first frame is not the one that pays for it: about a minute on a fresh install
+    (57 s measured on a 2-core machine), about 1 s from the cache. Returns the seconds it took (0
+    when already done in this process)."""
     global _warm
     if _warm:
         return 0.0

@@ -118,9 +118,10 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
         return None
     rng = np.random.default_rng(seed)
     P = np.ascontiguousarray(points, dtype=np.float64)
+    cos_tilt = float(np.cos(np.radians(max_tilt_deg)))
     found, n, off = kernels.ground_hypothesis(P, rng.integers(0, n_pts, size=(iterations, 3)),
-                                              np.asarray(down, dtype=np.float64), float(np.cos(np.radians(max_tilt_deg))),
-                                              float(distance), float(min_fraction))
+                                              np.asarray(down, dtype=np.float64), cos_tilt, float(distance),
+                                              float(min_fraction))
     if not found:
         return None
     for _ in range(2):  # least-squares refit to the inliers (normal = least-variance direction)
@@ -133,7 +134,7 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
             return None  # inliers spread < 0.1 m (std) across: a crease of two planes, not a floor
         n2 = vt[2]
         n2 = n2 * np.sign(n2 @ down)
-        if n2 @ down < np.cos(np.radians(max_tilt_deg)):
+        if n2 @ down < cos_tilt:
             return None  # the points of a steeper plane (a band across it), not a floor
         n, off = n2, float(n2 @ mu)
     return n, float(off)
@@ -729,8 +730,9 @@ class Segmenter:
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         if explain is not None and k > 1:
             boxes, (fx, fy, cx, cy) = explain
-            mine = ~kernels.explained_clusters(cent, members, offsets, k, np.ascontiguousarray(boxes, dtype=np.float64),
-                                               fx, fy, cx, cy, float(cfg.explained))
+            mine = ~kernels.explained_clusters(cent, members, offsets, k,
+                                               np.ascontiguousarray(boxes, dtype=np.float64), fx, fy, cx, cy,
+                                               float(cfg.explained))
             if mine.any() and not mine.all():
                 scores = np.where(mine, scores, scores - 2.0)
         best = int(np.argmax(scores))

@@ -135,7 +135,8 @@ def test_segment_box_status(depth_m, status):
 
 def test_explained_clusters_equal_the_array_code():
     rng = np.random.default_rng(5)
-    cent = np.column_stack([rng.uniform(-1, 1, 400), rng.uniform(-1, 1, 400), rng.uniform(1, 4, 400)]).astype(np.float32)
+    cent = np.column_stack([rng.uniform(-1, 1, 400), rng.uniform(-1, 1, 400),
+                            rng.uniform(1, 4, 400)]).astype(np.float32)
     members = rng.permutation(400).astype(np.int64)
     offsets = np.array([0, 30, 100, 101, 250, 400], dtype=np.int64)
     boxes = np.array([[250.0, 150.0, 400.0, 330.0], [0.0, 0.0, 640.0, 100.0]])
