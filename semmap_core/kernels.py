@@ -159,7 +159,6 @@ def plane_counts(points, normals, offsets, distance):
     return below, support
 
 
-
 @nb.njit(**_JIT)
 def ground_hypothesis(points, idx, down, cos_tilt, distance, min_fraction):
     """``segmentation.fit_ground_plane``'s RANSAC before the refit: the planes through the point
@@ -839,7 +838,6 @@ def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, 
     return box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation
 
 
-
 @nb.njit(**_JIT)
 def _pixel_bounds(x0, y0, x1, y1, w, h):
     # geometry.pixel_bounds: whole-pixel bounds rounded outwards and clipped, none when not finite
@@ -855,7 +853,7 @@ def _pixel_bounds(x0, y0, x1, y1, w, h):
 
 @nb.njit(**_JIT)
 def box_center(depth, fx, fy, cx, cy, box, center_window, max_range):
-    """``Segmenter._box_center``: the mean point of a window of ``center_window`` x the box around
+    """The box's 3D centre (``Segmenter``'s reading of eq. 1): the mean point of a window of ``center_window`` x the box around
     the float ``box``'s 2D centre (at least 1 px each side, clipped to the box), doubled until it
     holds valid depth. Returns ``(ok, mean)``; not ok when the median range there is beyond
     ``max_range`` or the whole box has no valid depth."""
@@ -895,18 +893,12 @@ def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, 
     bpx = _pixel_bounds(box[0], box[1], box[2], box[3], w, h)
     cols, inside, n_far, n_valid, n_wall = box_cloud(depth, fx, fy, cx, cy, opx, stride, cloud_range, bpx, ground,
                                                      ground_off, walls, wall_dist)
-    n_in = 0
-    for i in range(len(inside)):
-        if inside[i]:
-            n_in += 1
+    n_in = np.count_nonzero(inside)
     if n_wall > on_wall * (n_wall + n_in):
         # nearly all of the box is wall: the object hangs on it and keeps the wall's points
         cols, inside, n_far, n_valid, n_wall = box_cloud(depth, fx, fy, cx, cy, opx, stride, cloud_range, bpx,
                                                          ground, ground_off, np.zeros((0, 4)), 0.0)
-        n_in = 0
-        for i in range(len(inside)):
-            if inside[i]:
-                n_in += 1
+        n_in = np.count_nonzero(inside)
     status = 0
     if n_far > far_fraction * n_valid:
         status = 1
@@ -923,7 +915,6 @@ def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, 
         c, ins, lo_size, hi_size, q_p = np.zeros((3, 1), dtype=np.float32), np.ones(1, dtype=np.bool_), 1, 1, 1.0
     scored = score_clusters(c, ins, leaf, tolerance, lo_size, hi_size, center3d, weight, penalty, q_p)
     return status, cols, inside, center3d, scored
-
 
 
 @nb.njit(**_JIT)
@@ -1101,7 +1092,6 @@ def splat_labels(u, v, z, half, owner, w, h):
     return labels, zbuf
 
 
-
 # ---- SORT (tracking.Sort) ------------------------------------------------------------------------
 # The constant-velocity box filter of ``tracking`` written out per track: F = I with F[r, r + 4] = 1
 # for r < 3, so F x and F P F^T are sums of two entries (the same single roundings as the matrix
@@ -1116,6 +1106,23 @@ def _box_of_state(x, out, i):
     out[i, 1] = x[i, 1] - h / 2.0
     out[i, 2] = x[i, 0] + w / 2.0
     out[i, 3] = x[i, 1] + h / 2.0
+
+
+@nb.njit(**_JIT)
+def _z_of_box(boxes, j):
+    # measurement [u, v, s, r] of xyxy row j, in the reference's operation order (h = 0: inf / nan)
+    w = boxes[j, 2] - boxes[j, 0]
+    h = boxes[j, 3] - boxes[j, 1]
+    return boxes[j, 0] + w / 2.0, boxes[j, 1] + h / 2.0, w * h, w / h
+
+
+@nb.njit(**_JIT)
+def states_of_boxes(boxes):
+    """New tracks' states (N, 7) of xyxy ``boxes`` (N, >= 4): the measurement, zero velocity."""
+    x = np.zeros((boxes.shape[0], 7))
+    for j in range(boxes.shape[0]):
+        x[j, 0], x[j, 1], x[j, 2], x[j, 3] = _z_of_box(boxes, j)
+    return x
 
 
 @nb.njit(**_JIT)
@@ -1235,9 +1242,7 @@ def sort_update(x, P, r_diag, trk, boxes):
     ap = np.empty((7, 7))
     for j in range(len(trk)):
         i = trk[j]
-        w = boxes[j, 2] - boxes[j, 0]
-        h = boxes[j, 3] - boxes[j, 1]
-        z = (boxes[j, 0] + w / 2.0, boxes[j, 1] + h / 2.0, w * h, w / h)
+        z = _z_of_box(boxes, j)
         s_inv = _inv4(P[i], r_diag, s, s_inv)
         for r in range(7):
             for c in range(4):
@@ -1320,6 +1325,7 @@ def warm_up() -> float:
     b = sort_predict(xs, ps, np.ones(7), ms, 1, 2)
     unique_matches(sort_iou(b, b), 0.3)
     boxes_of_states(xs)
+    states_of_boxes(b)
     sort_update(xs, ps, np.ones(4), np.zeros(1, dtype=np.int64), b)
     _warm = True
     return time.perf_counter() - t0

@@ -36,19 +36,6 @@ _P0 = np.diag([10.0, 10.0, 10.0, 10.0, 10000.0, 10000.0, 10000.0])
 _ID, _TSU, _STREAK = range(3)  # columns of Sort._m
 
 
-def _z_from_boxes(b: np.ndarray) -> np.ndarray:
-    """xyxy (N, 4+) -> measurements [u, v, s, r] (N, 4), in the reference's operation order."""
-    w = b[:, 2] - b[:, 0]
-    h = b[:, 3] - b[:, 1]
-    z = np.empty((len(b), 4))
-    z[:, 0] = b[:, 0] + w / 2.0
-    z[:, 1] = b[:, 1] + h / 2.0
-    z[:, 2] = w * h
-    with np.errstate(invalid="ignore", divide="ignore"):  # h = 0 only via update_arrays' raw input
-        z[:, 3] = w / h
-    return z
-
-
 class Sort:
     """Multi-object tracker. ``cfg`` is a ``TrackingConfig`` (max_age, min_hits, iou_threshold)."""
 
@@ -145,10 +132,8 @@ class Sort:
 
     def _birth(self, boxes: np.ndarray) -> np.ndarray:
         n = len(boxes)
-        x = np.zeros((n, 7))
-        x[:, :4] = _z_from_boxes(boxes)
         first = len(self._m)
-        self._x = np.concatenate([self._x, x])
+        self._x = np.concatenate([self._x, kernels.states_of_boxes(np.ascontiguousarray(boxes, dtype=np.float64))])
         self._P = np.concatenate([self._P, np.broadcast_to(_P0, (n, 7, 7))])
         m = np.zeros((n, 3), dtype=np.int64)
         m[:, _ID] = np.arange(self._next_id, self._next_id + n)

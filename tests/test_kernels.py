@@ -6,7 +6,7 @@ from scipy.spatial.distance import cdist
 
 from semmap_core import kernels
 from semmap_core.frame import Intrinsics
-from semmap_core.geometry import backproject
+from semmap_core.geometry import backproject, pixel_bounds
 
 INTR = Intrinsics(fx=500.0, fy=510.0, cx=319.5, cy=239.5, width=640, height=480)
 
@@ -102,6 +102,17 @@ def test_window_mean():
     assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([0, 0, 10, 10]), 5.0)[0] == 1
 
 
+
+
+def test_compiled_pixel_bounds_equal_geometry_pixel_bounds():
+    # kernels._pixel_bounds is the compiled twin of geometry.pixel_bounds (the boxes' and the centre
+    # window's bounds inside segment_box): same rounding, clipping and "no pixels" for non-finite
+    rng = np.random.default_rng(4)
+    boxes = rng.uniform(-100, 800, size=(500, 4))
+    boxes[:5] = [[np.nan, 0, 10, 10], [0, 0, np.inf, 10], [1e30, -1e30, 2e30, 1e30], [3.0, 4.0, 3.0, 4.0],
+                 [639.5, 479.5, 640.2, 480.7]]
+    for b in boxes:
+        np.testing.assert_array_equal(kernels._pixel_bounds(*b, 640, 480), pixel_bounds(b, 640, 480))
 
 def test_box_center_doubles_its_window_until_it_holds_depth():
     # box 100..300 x 100..300: the 10 % window around (200, 200) is 190..210; it has no depth, the
