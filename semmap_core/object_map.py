@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import invert_pose, iou_of_sizes, is_rigid, overlap_aabb, project, transform_points
+from .geometry import invert_pose, iou_of_sizes, iou_pair, is_rigid, overlap_aabb, project, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import max_extent_by_id, voxel_downsample
@@ -258,6 +258,9 @@ _OWNER_MARGIN = 2.0
 # object even inside another object's box: a plant beside a fridge whose box took it in (0.7-0.97,
 # issue-8 seed 1); the chair-back pieces in a plant's box behind them fit it 0.15-0.57.
 _EXPLAINED_FIT = 0.6
+# ``_behind_occluder``: smallest IoU of a detection's box with a hidden object's projected box,
+# and how far (times the expectation range) hidden objects are looked for.
+_HIDDEN_IOU, _HIDDEN_RANGE = 0.3, 2.0
 # A static object whose box has moved this far (m) from where it was when the merger last started
 # counting its apart frames stands on something else now (its track id moved to the neighbour,
 # issue-8 seed 9; or it crept there over a few updates): the merger forgets that it saw it apart
@@ -394,7 +397,7 @@ class ObjectMap:
                 o.persistence = o.filter.predict(t)
                 touched.add(oid)
         for i, d in enumerate(dets):
-            if i not in pairs and self._explained_by(d) is None:
+            if i not in pairs and self._explained_by(d) is None and not self._behind_occluder(d, frame, T):
                 touched.add(self._create(d, t).id)
 
         # Delete below the threshold. A tentative object (never confirmed, see _confirmed) is
@@ -630,12 +633,7 @@ class ObjectMap:
         v = pc[:, 1] / pc[:, 2] * intr.fy + intr.cy
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         # (b) the projected 3D box, clipped to the image
-        corners = (P[:, None, :] + S[:, None, :] * _CORNERS[None]) - cam
-        cc = corners @ R
-        z = np.maximum(cc[..., 2], 1e-3)  # a corner behind the camera projects far out: box "cut off"
-        cu = cc[..., 0] / z * intr.fx + intr.cx
-        cv = cc[..., 1] / z * intr.fy + intr.cy
-        x0, x1, y0, y1 = cu.min(1), cu.max(1), cv.min(1), cv.max(1)
+        x0, y0, x1, y1 = _projected_boxes(P, S, R, cam, intr).T
         area = np.maximum(x1 - x0, 1e-9) * np.maximum(y1 - y0, 1e-9)
         inside = (np.clip(x1, 0, w) - np.clip(x0, 0, w)) * (np.clip(y1, 0, h) - np.clip(y0, 0, h))
         ok &= inside / area >= a.min_visible_fraction
@@ -644,24 +642,8 @@ class ObjectMap:
         # (a) occlusion by the depth image
         if ok.any():
             k = np.nonzero(ok)[0]
-            ui = np.clip(u[k].astype(int), 0, w - 1)
-            vi = np.clip(v[k].astype(int), 0, h - 1)
-            off = np.arange(-_DEPTH_WINDOW, _DEPTH_WINDOW + 1)
-            uu = np.clip(ui[:, None, None] + off[None, None, :], 0, w - 1)
-            vv = np.clip(vi[:, None, None] + off[None, :, None], 0, h - 1)
-            win = frame.depth[vv, uu].reshape(len(k), -1).astype(np.float64)
-            nvalid = (win > 0).sum(axis=1)
-            has = nvalid > 0
-            # median of the valid pixels (np.nanmedian is ~10x slower): invalid sort to the end
-            win[win <= 0] = np.inf
-            win.sort(axis=1)
-            med = win[np.arange(len(k)), np.maximum(nvalid - 1, 0) // 2]
-            # Depth of the object's near side along the viewing ray: centre depth minus the box's
-            # half-extent in the ray direction (support function of the box), so a large object
-            # seen face-on is not mistaken for an occluded one.
-            ray = pc[k] / dist[k, None]
-            half = 0.5 * (np.abs(ray @ R.T) * S[k]).sum(1)
-            near = pc[k, 2] - half * pc[k, 2] / dist[k]
+            med, has = _depth_at(frame.depth, u[k], v[k])
+            near = _near_side(pc[k], dist[k], S[k], R)
             visible = has & (med >= near - a.occlusion_margin)
             ok[k] = visible
             # what _inside_boxes needs of each expected object: its pixel, centre depth, seen depth
@@ -844,6 +826,56 @@ class ObjectMap:
             if o.evidence.seen_fraction(keys) >= 0.5:
                 return o
         return None
+
+    def _behind_occluder(self, d: _Det, frame: Frame, T: np.ndarray) -> bool:
+        """Not in the paper: a static detection left unassociated is of a confirmed static object
+        hidden behind something nearer when that object is compatible with it, its centre
+        projects into the box, the depth image shows something nearer than its near side by more
+        than ``occlusion_margin`` there (``_expectation``'s occlusion test), the segment lies that
+        much in front of it too, and its projected 3D box matches the box (2D IoU >=
+        ``_HIDDEN_IOU``: the box has that object's size at that object's depth). The detector saw
+        the object through the gaps of what is in front and eq. 1 took the occluder: the
+        detection starts no object (the hidden object is not expected, so it is neither updated
+        nor missed). Objects up to ``_HIDDEN_RANGE`` times the expectation range count: a map
+        object stays where it was mapped when the camera moves away. In issue-8 seeds 3, 5 and 8,
+        potted plants 4-6 m away behind chairs' backs at ~2.3 m got objects on the backs; a second
+        chair in front of a mapped one has a larger box than the one behind it and is still
+        created."""
+        if d.detection.dynamic or not self._objects:
+            return False
+        box = np.asarray(d.detection.box, dtype=float)
+        if not np.isfinite(box).all():
+            return False
+        a, intr = self.cfg.association, frame.intrinsics
+        R, cam = T[:3, :3], T[:3, 3]
+        z_seg = float(((d.position - cam) @ R)[2])
+        # the grid cells around the box's viewing frustum out to the range
+        us, vs = box[[0, 2, 0, 2]], box[[1, 1, 3, 3]]
+        rays = np.stack([(us - intr.cx) / intr.fx, (vs - intr.cy) / intr.fy, np.ones(4)], axis=1)
+        far = _HIDDEN_RANGE * a.expectation_range
+        pts = np.vstack([cam, (rays / np.linalg.norm(rays, axis=1, keepdims=True) * far) @ R.T + cam])
+        ids = [i for i in self._grid.query_box(pts.min(axis=0), pts.max(axis=0))
+               if not self._objects[i].dynamic and self._confirmed(self._objects[i])
+               and self._compatible(self._objects[i], d.detection)]
+        if not ids:
+            return False
+        P = np.array([self._objects[i].position for i in ids])
+        S = np.array([self._objects[i].size for i in ids])
+        pc = (P - cam) @ R
+        dist = np.linalg.norm(pc, axis=1)
+        zc = np.maximum(pc[:, 2], 1e-6)
+        u, v = pc[:, 0] / zc * intr.fx + intr.cx, pc[:, 1] / zc * intr.fy + intr.cy
+        k = np.flatnonzero((pc[:, 2] > 1e-6) & (dist <= far) & (u >= box[0]) & (u <= box[2])
+                           & (v >= box[1]) & (v <= box[3]))
+        if not len(k):
+            return False
+        near = _near_side(pc[k], dist[k], S[k], R)
+        med, has = _depth_at(frame.depth, u[k], v[k])
+        hidden = has & (med < near - a.occlusion_margin) & (z_seg < near - a.occlusion_margin)
+        if not hidden.any():
+            return False
+        boxes = _projected_boxes(P[k[hidden]], S[k[hidden]], R, cam, intr)
+        return any(iou_pair(b, box) >= _HIDDEN_IOU for b in boxes)
 
     def _overlap_margin(self, o: MapObject) -> float:
         """How close a static detection's box must come to ``o``'s box to associate by class (-1: no
@@ -1096,3 +1128,40 @@ def _iou_sizes(sizes: np.ndarray, size: np.ndarray) -> np.ndarray:
 def _voxel_centroids(pts: np.ndarray, leaf: float) -> np.ndarray:
     """Centroid per origin-anchored voxel (PCL VoxelGrid semantics), for merging views' points."""
     return np.asarray(voxel_downsample(pts, leaf), dtype=np.float32)
+
+
+def _projected_boxes(P: np.ndarray, S: np.ndarray, R: np.ndarray, cam: np.ndarray, intr) -> np.ndarray:
+    """(N, 4) image boxes (x0, y0, x1, y1) of the 3D boxes (centres P, sizes S), not clipped; a
+    corner behind the camera projects far out (the box counts as cut off)."""
+    cc = ((P[:, None, :] + S[:, None, :] * _CORNERS[None]) - cam) @ R
+    z = np.maximum(cc[..., 2], 1e-3)
+    cu = cc[..., 0] / z * intr.fx + intr.cx
+    cv = cc[..., 1] / z * intr.fy + intr.cy
+    return np.stack([cu.min(1), cv.min(1), cu.max(1), cv.max(1)], axis=1)
+
+
+def _depth_at(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Median of the valid depth in the (2 _DEPTH_WINDOW + 1)^2 window at each pixel (u, v), and
+    whether the window had any."""
+    h, w = depth.shape[:2]
+    ui = np.clip(u.astype(int), 0, w - 1)
+    vi = np.clip(v.astype(int), 0, h - 1)
+    off = np.arange(-_DEPTH_WINDOW, _DEPTH_WINDOW + 1)
+    uu = np.clip(ui[:, None, None] + off[None, None, :], 0, w - 1)
+    vv = np.clip(vi[:, None, None] + off[None, :, None], 0, h - 1)
+    win = depth[vv, uu].reshape(len(ui), -1).astype(np.float64)
+    nvalid = (win > 0).sum(axis=1)
+    # median of the valid pixels (np.nanmedian is ~10x slower): invalid sort to the end
+    win[win <= 0] = np.inf
+    win.sort(axis=1)
+    return win[np.arange(len(ui)), np.maximum(nvalid - 1, 0) // 2], nvalid > 0
+
+
+def _near_side(pc: np.ndarray, dist: np.ndarray, S: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Depth of each box's near side along the viewing ray to its centre (camera-frame centres
+    ``pc`` at ``dist``, map-frame sizes ``S``): the centre depth minus the box's half-extent in
+    the ray direction (its support function), so that a large object seen face-on is not taken
+    for an occluded one."""
+    ray = pc / dist[:, None]
+    half = 0.5 * (np.abs(ray @ R.T) * S).sum(1)
+    return pc[:, 2] - half * pc[:, 2] / dist

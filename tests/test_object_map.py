@@ -438,6 +438,35 @@ def test_a_detection_that_only_shows_part_of_another_object_starts_none():
     assert len(plants(0.3, 0.0)) == 1
 
 
+def test_a_detection_of_a_hidden_object_whose_segment_is_the_occluder_starts_none():
+    """A plant mapped 4 m away, then hidden behind something 2 m away: its detector box (the
+    plant's projected box) segments to the occluder, which starts no object, and the plant is
+    neither moved nor missed. A box much larger than the plant's (a second object in front,
+    nearer so larger) still starts one."""
+    plant = class_id("potted plant")
+    x = 100.0 * 0.5 / 3.8  # the plant's half-width in pixels at its near side (f = 100)
+    plant_box = np.array([80 - x, 60 - x, 80 + x, 60 + x])
+
+    def run_with(box):
+        m = ObjectMap(cfg())
+        for i in range(5):
+            s = seg((0, 0, 4), (1.0, 1.0, 0.4), cls=plant, n=11)
+            s.detection.box = plant_box.copy()
+            m.update([s], frame(i, i / 15, depth=3.8))
+        p0 = m.objects()[0]
+        for i in range(5, 10):
+            front = seg((0, 0, 2.0), (0.4, 0.2, 0.1), cls=plant)  # eq. 1 took the occluder
+            front.detection.box = np.asarray(box, float)
+            objs, _ = m.update([front], frame(i, i / 15, depth=2.0))
+        return p0, objs
+
+    p0, objs = run_with(plant_box)
+    assert [o.id for o in objs] == [p0.id]
+    assert np.allclose(objs[0].position, p0.position) and objs[0].persistence == pytest.approx(p0.persistence)
+    _, objs = run_with([40, 20, 120, 100])  # IoU with the plant's box ~0.1
+    assert len(objs) == 2
+
+
 def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypatch):
     """Two chairs 0.8 m apart, seen apart (2D boxes apart) in 6 frames; then chair A's SORT id
     moves to detections of chair B's back, which drag A's box onto B (most-seen footprint). A
