@@ -429,11 +429,13 @@ class AssociationConfig(Section):
                                                      "paper, which never joins a duplicate again)")
     duplicate_shrink: float = param(1.0, "merge_duplicates: the boxes are scaled by this before the containment test",
                                     ge=0.0, le=2.0, step=0.05)
-    duplicate_inside: float = param(0.8, "merge_duplicates: two static objects of one class are also one when the "
+    duplicate_inside: float = param(0.5, "merge_duplicates: two static objects of one class are also one when the "
                                          "smaller one's box lies this much (share of its volume) inside the other's "
-                                         "(a chair's back mapped again beside its chair); never when the "
-                                         "over-segmentation merge has seen them apart; 0 = off", ge=0.0, le=1.0,
-                                    step=0.05)
+                                         "(a chair's back mapped again beside its chair, its box 0.15 m deep and "
+                                         "half out of the chair's: issue-8 seed 5 at 900 frames, found 25 frames "
+                                         "before the end, too late for the over-segmentation merge's counts; "
+                                         "0.8 before); never when the over-segmentation merge has seen them "
+                                         "apart; 0 = off", ge=0.0, le=1.0, step=0.05)
 
 
 class PersistenceConfig(Section):

@@ -591,6 +591,23 @@ def test_a_piece_inside_an_objects_box_is_a_duplicate_unless_seen_apart():
     assert abs(o.position[2] - 3.0) < 0.05 and o.size[2] > 0.4  # the chair, not the piece
 
 
+def test_a_piece_half_out_of_an_objects_box_is_a_duplicate_by_default():
+    """A chair's back mapped again, its thin box three quarters inside the chair's (it sticks out
+    behind): one object with the default duplicate_inside (0.5), two at 0.8; two chairs whose
+    boxes overlap by a fifth stay two."""
+    both = [seg((0.0, 0, 3), (0.45, 0.9, 0.45)), seg((0.0, 0, 3.2), (0.45, 0.9, 0.1))]
+    counts = {}
+    for share in (None, 0.8):
+        m = ObjectMap(cfg() if share is None else cfg(association__duplicate_inside=share))
+        run(m, [(frame(i, i / 15), both) for i in range(5)])
+        counts[share] = len(m)
+    assert counts == {None: 1, 0.8: 2}
+    m = ObjectMap(cfg())
+    run(m, [(frame(i, i / 15), [seg((0.0, 0, 3), (0.45, 0.9, 0.45)), seg((0.36, 0, 3), (0.45, 0.9, 0.45))])
+            for i in range(5)])
+    assert len(m) == 2
+
+
 def test_object_in_an_unsegmented_detection_box_is_not_missed():
     # the detector sees the object (its box holds the object's projection) but segmentation
     # dropped the box: no miss, as long as the depth there shows a surface at the object's depth
