@@ -285,6 +285,7 @@ class ObjectMap:
         self._flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
         # this frame's expected objects: (u, v, centre depth z, depth seen there), from _expectation
         self._seen: dict[int, tuple[float, float, float, float]] = {}
+        self._cut_off: list[int] = []  # this frame's objects in view but cut off by the border (_expectation)
         self.skipped: list[SkipRecord] = []  # frames whose map update was skipped (no/bad pose)
         self.frames = 0  # frames whose map update ran
         self.last_time: float | None = None
@@ -383,6 +384,17 @@ class ObjectMap:
                 # object's points is stronger evidence than a detector's miss (the place is empty)
                 empty = not o.dynamic and self._seen_through(o, frame, T)
                 o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty if empty else None)
+                o.persistence = o.filter.predict(t)
+                o.misses += 1
+                touched.add(oid)
+        # Not in the paper: an object cut off by the image border is not expected (no detector
+        # reports it), but where the depth shows the space behind its points in view the place is
+        # empty all the same (a removed chair seen from close by, its box mostly below the image,
+        # lived on for 6 s through its neighbours' detections on office seed 20).
+        for oid in self._cut_off:
+            o = self._objects[oid]
+            if not o.dynamic and not o.associated and self._seen_through(o, frame, T):
+                o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty)
                 o.persistence = o.filter.predict(t)
                 o.misses += 1
                 touched.add(oid)
@@ -598,8 +610,10 @@ class ObjectMap:
         (segmentation could not produce a detection, so a miss would be no evidence), or (b) less
         than ``min_visible_fraction`` of its projected 3D box lies inside the image (a detector
         does not report an object cut off at the border), or (c) the projected box inside the
-        image covers less than ``min_expected_area`` of it (too small for a detector to report)."""
-        self._seen = {}
+        image covers less than ``min_expected_area`` of it (too small for a detector to report).
+        Objects failing only (b) (or whose centre lies outside the image) are left in
+        ``self._cut_off``: the update's empty-place test still applies to them."""
+        self._seen, self._cut_off = {}, []
         if not self._objects:
             return [], []
         a = self.cfg.association
@@ -636,9 +650,12 @@ class ObjectMap:
         x0, y0, x1, y1 = _projected_boxes(P, S, R, cam, intr).T
         area = np.maximum(x1 - x0, 1e-9) * np.maximum(y1 - y0, 1e-9)
         inside = (np.clip(x1, 0, w) - np.clip(x0, 0, w)) * (np.clip(y1, 0, h) - np.clip(y0, 0, h))
-        ok &= inside / area >= a.min_visible_fraction
+        framed = ok & (inside / area >= a.min_visible_fraction)
         # (c) too small to be detected: every detector has a smallest box it reports
-        ok &= inside >= a.min_expected_area * w * h
+        big = inside >= a.min_expected_area * w * h
+        ok = framed & big
+        # partly in the image, too cut off for a detector: only the depth can say it is gone
+        self._cut_off = [ids[idx[j]] for j in np.flatnonzero(big & ~framed)]
         # (a) occlusion by the depth image
         if ok.any():
             k = np.nonzero(ok)[0]

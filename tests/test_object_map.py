@@ -691,6 +691,28 @@ def test_a_miss_that_sees_through_the_place_counts_more():
         assert not deleted
 
 
+def test_an_object_cut_off_by_the_image_border_is_deleted_when_its_place_shows_empty():
+    """The camera moves up until the object's box is mostly below the image (centre out of it, 44 %
+    of the box in it): not expected, so no detector miss counts; but where the depth shows the
+    space behind its points in view, the place is empty and the object goes within ~11 frames. Its
+    own surface in view (present, only cut off) keeps it."""
+    def frames_to_delete(depth):
+        m = ObjectMap(cfg())
+        for i in range(30):
+            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
+        for i in range(30, 90):
+            f = frame(i, i / 30, T=pose((0.0, -1.83, 0.0)), depth=depth)
+            objs, deleted = m.update([], f)
+            assert not any(o.expected for o in objs)
+            if deleted:
+                return i - 29
+        return None
+
+    gone = frames_to_delete(4.0)
+    assert gone is not None and gone <= 15
+    assert frames_to_delete(2.75) is None
+
+
 def test_points_hidden_by_something_in_front_do_not_hide_that_the_place_is_empty():
     # a chair seen across a table: the lower 40 % of its points (image rows >= 62) are hidden by
     # the table 1 m in front of it. Once the chair is gone, its visible points see the wall 1 m
