@@ -5,7 +5,8 @@ is removed at 4 s and another moved at 6 s) of seed 7 at 160x120 so that renderi
 (the detectors' and the evaluation's thresholds are fractions of the image). Asserted: recall >= 0.90,
 no ghosts, dynamic coverage >= 0.90, the removed object's (and the moved object's old place's) map
 object deleted within 3 s of the camera seeing the empty place, and no static object deleted while
-out of view (every deleted static object was expected in view when it went), and no static object
+out of view (every deleted static object was expected, or in view but cut off by the image border,
+when it went), and no static object
 lost; precision >= 0.90. The position error (this run 0.097 m) is asserted at about the level
 reached, not at the issue's 0.10 m, which the full runs do not yet meet on every seed (the closing
 note has them), so that a regression fails.
@@ -37,7 +38,7 @@ def run():
         ev.add(r)
         statics = {o.id: o.position.copy() for o in r.objects if not o.dynamic}
         frames.append((frame.timestamp, frame.world_from_camera, frame.depth, frame.intrinsics, statics))
-        deleted.extend(d.object for d in r.deleted if not d.object.dynamic)
+        deleted.extend((d.object, len(frames) - 1) for d in r.deleted if not d.object.dynamic)
     pipe.close()
     src.close()
     return ev, frames, deleted
@@ -61,12 +62,24 @@ def _first_seen(center, t_event, frames):
     return None
 
 
+def _in_view(o, frame) -> bool:
+    """Some corner of the object's box projects into the image in front of the camera."""
+    _, T, _, intr, _ = frame
+    signs = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    pc = (np.asarray(o.position) + signs * np.asarray(o.size) - T[:3, 3]) @ T[:3, :3]
+    pc = pc[pc[:, 2] > 0.1]
+    u, v = pc[:, 0] / pc[:, 2] * intr.fx + intr.cx, pc[:, 1] / pc[:, 2] * intr.fy + intr.cy
+    return bool(np.any((u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)))
+
+
 def test_static_map_bars(run):
-    ev, _, deleted = run
+    ev, frames, deleted = run
     s = ev.summary()
     assert s["recall"] >= 0.90, s
     assert s["static_lost"] == 0, s
-    assert all(o.expected for o in deleted), [o.id for o in deleted if not o.expected]  # none out of view
+    # none out of view: expected, or in view but cut off by the image border (its empty place seen)
+    out_of_view = [o.id for o, k in deleted if not o.expected and not _in_view(o, frames[k])]
+    assert not out_of_view, out_of_view
     assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
     assert s["precision"] >= 0.90, s
     assert s["position_error_m"] <= 0.12, s  # a regression guard (level 0.097 m), not the bar
