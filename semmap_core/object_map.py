@@ -382,10 +382,7 @@ class ObjectMap:
             if not o.associated and oid not in seen_2d:
                 # Not in the paper: a miss where the depth image shows the space behind the
                 # object's points is stronger evidence than a detector's miss (the place is empty)
-                empty = not o.dynamic and self._seen_through(o, frame, T)
-                o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty if empty else None)
-                o.persistence = o.filter.predict(t)
-                o.misses += 1
+                self._miss(o, t, empty=not o.dynamic and self._seen_through(o, frame, T))
                 touched.add(oid)
         # Not in the paper: an object cut off by the image border is not expected (no detector
         # reports it), but where the depth shows the space behind its points in view the place is
@@ -394,9 +391,7 @@ class ObjectMap:
         for oid in self._cut_off:
             o = self._objects[oid]
             if not o.dynamic and not o.associated and self._seen_through(o, frame, T):
-                o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty)
-                o.persistence = o.filter.predict(t)
-                o.misses += 1
+                self._miss(o, t, empty=True)
                 touched.add(oid)
         # Unexpected dynamic objects: predict the filter forward (the paper's "it should also
         # disappear in the map"); unexpected static objects are left untouched. So are dynamic
@@ -668,6 +663,13 @@ class ObjectMap:
         expected = [ids[idx[j]] for j in np.nonzero(ok)[0]]
         return expected, in_front
 
+    def _miss(self, o: MapObject, t: float, empty: bool) -> None:
+        """A false update of o's persistence filter: with ``p_miss_empty`` when the depth showed its
+        place empty, else the paper's ``p_miss``."""
+        o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty if empty else None)
+        o.persistence = o.filter.predict(t)
+        o.misses += 1
+
     def _seen_through(self, o: MapObject, frame: Frame, T: np.ndarray) -> bool:
         """The depth image shows the space behind the object: at least ``_EMPTY_FRACTION`` of its
         stored points off the floor that project into the image with valid depth not hidden by
@@ -871,13 +873,12 @@ class ObjectMap:
         rays = np.stack([(us - intr.cx) / intr.fx, (vs - intr.cy) / intr.fy, np.ones(4)], axis=1)
         far = _HIDDEN_RANGE * a.expectation_range
         pts = np.vstack([cam, (rays / np.linalg.norm(rays, axis=1, keepdims=True) * far) @ R.T + cam])
-        ids = [i for i in self._grid.query_box(pts.min(axis=0), pts.max(axis=0))
-               if not self._objects[i].dynamic and self._confirmed(self._objects[i])
-               and self._compatible(self._objects[i], d.detection)]
-        if not ids:
+        near_objs = (self._objects[i] for i in self._grid.query_box(pts.min(axis=0), pts.max(axis=0)))
+        objs = [o for o in near_objs if not o.dynamic and self._confirmed(o) and self._compatible(o, d.detection)]
+        if not objs:
             return False
-        P = np.array([self._objects[i].position for i in ids])
-        S = np.array([self._objects[i].size for i in ids])
+        P = np.array([o.position for o in objs])
+        S = np.array([o.size for o in objs])
         pc = (P - cam) @ R
         dist = np.linalg.norm(pc, axis=1)
         zc = np.maximum(pc[:, 2], 1e-6)
