@@ -258,6 +258,12 @@ _OWNER_MARGIN = 2.0
 # object even inside another object's box: a plant beside a fridge whose box took it in (0.7-0.97,
 # issue-8 seed 1); the chair-back pieces in a plant's box behind them fit it 0.15-0.57.
 _EXPLAINED_FIT = 0.6
+# ``_in_front_of``: a segment filling less of its box than this (box_fit) that lies well in front
+# of a compatible object is the thing in front of it (the laptop's case: fit 0.13). At 0.6
+# (``_EXPLAINED_FIT``) the seats of chairs in front of mapped chairs (fit 0.2-0.47) were kept from
+# their own objects and issue-8 seed 10 got a second chair object; asking also that the box match
+# the far object's projected box (``_HIDDEN_IOU``) lost the laptop's case.
+_FRONT_FIT = 0.2
 # ``_behind_occluder``: smallest IoU of a detection's box with a hidden object's projected box,
 # and how far (times the expectation range) hidden objects are looked for.
 _HIDDEN_IOU, _HIDDEN_RANGE = 0.3, 2.0
@@ -363,7 +369,7 @@ class ObjectMap:
         self._distributions = {}  # id(detection) -> its class distribution, this frame's
         dets = [d for d in (self._to_map(s, T) for s in segments) if d is not None]  # (1)
         expected, in_front = self._expectation(frame, T)  # (2)
-        pairs = self._associate(dets)  # (3) det index -> object id
+        pairs, behind = self._associate(dets, T)  # (3) det index -> object id
         deleted: list[DeletedObject] = []
         touched: set[int] = set()
 
@@ -404,7 +410,8 @@ class ObjectMap:
                 o.persistence = o.filter.predict(t)
                 touched.add(oid)
         for i, d in enumerate(dets):
-            if i not in pairs and self._explained_by(d) is None and not self._behind_occluder(d, frame, T):
+            if (i not in pairs and i not in behind and self._explained_by(d) is None
+                    and not self._behind_occluder(d, frame, T)):
                 touched.add(self._create(d, t).id)
 
         # Delete below the threshold. A tentative object (never confirmed, see _confirmed) is
@@ -743,8 +750,9 @@ class ObjectMap:
             return det.dynamic
         return False
 
-    def _associate(self, dets: list[_Det]) -> dict[int, int]:
-        """Detection index -> object id.
+    def _associate(self, dets: list[_Det], T: np.ndarray) -> tuple[dict[int, int], set[int]]:
+        """Detection index -> object id; and the indices of the detections of an object seen
+        behind what their segment is (below), which start no object either.
 
         Step 1 (paper): a detection whose tracking id is an object's, within max_distance (and,
         with ``track_class_check``, of a compatible class).
@@ -755,7 +763,9 @@ class ObjectMap:
         candidate pairs: highest IoU first, each detection and object used once. (The paper's
         per-detection rule could give two detections one object.) ``distance_weight`` (0 = the
         paper) subtracts distance / max_distance times the weight from the IoU, which separates
-        neighbouring objects of one class and similar size (chairs around a table)."""
+        neighbouring objects of one class and similar size (chairs around a table). A static
+        detection whose segment fills its box poorly is no candidate for an object it lies well
+        in front of (``_in_front_of``; the pose ``T`` gives the camera's depth axis)."""
         a = self.cfg.association
         md = a.max_distance
         pairs: dict[int, int] = {}
@@ -779,6 +789,7 @@ class ObjectMap:
                 pairs[i] = oid
                 used.add(oid)
         cands: list[tuple[float, int, int]] = []
+        behind: set[int] = set()
         for i, d in enumerate(dets):
             if i in pairs:
                 continue
@@ -805,6 +816,11 @@ class ObjectMap:
                 if need.any():
                     apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + margin[:, None], axis=1)
                     good &= ~(need & apart)
+                if d.fit < _FRONT_FIT and good.any():
+                    front = good & self._in_front_of(d, P, S, T)
+                    if any(self._compatible(objs[k], d.detection) for k in np.flatnonzero(front)):
+                        behind.add(i)
+                    good &= ~front
             for k in np.nonzero(good)[0]:
                 o = objs[k]
                 if self._compatible(o, d.detection):
@@ -815,7 +831,23 @@ class ObjectMap:
                 continue
             pairs[i] = oid
             used.add(oid)
-        return pairs
+        return pairs, behind - set(pairs)
+
+    def _in_front_of(self, d: _Det, P: np.ndarray, S: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Per object (centres ``P``, sizes ``S``): the segment lies in front of its near side by
+        more than ``occlusion_margin`` (camera depth).
+
+        Why (not in the paper): a detector's box framing an object behind something nearer, whose
+        segment (eq. 1) is the thing in front and fills the box poorly, would move the object's
+        box onto the occluder; the laptop on a table behind a chair went onto the chair's seat
+        with one tv detection (fit 0.13, issue-8 seed 14). Such a detection is of that object,
+        but its segment is not: it neither updates the object nor starts a new one (issue-8 seed
+        10 got a chair object on the table top in front of a chair)."""
+        R, cam = T[:3, :3], T[:3, 3]
+        pc = (P - cam) @ R
+        dist = np.maximum(np.linalg.norm(pc, axis=1), 1e-9)
+        z_seg = float((d.position - cam) @ R[:, 2])
+        return (pc[:, 2] > 0) & (z_seg < _near_side(pc, dist, S, R) - self.cfg.association.occlusion_margin)
 
     def _explained_by(self, d: _Det) -> MapObject | None:
         """Not in the paper: a static detection left unassociated whose segment fills its box
@@ -847,7 +879,7 @@ class ObjectMap:
         return None
 
     def _behind_occluder(self, d: _Det, frame: Frame, T: np.ndarray) -> bool:
-        """Not in the paper: a static detection left unassociated is of a confirmed static object
+        """Not in the paper: a detection left unassociated is of a confirmed static object
         hidden behind something nearer when that object is compatible with it, its centre
         projects into the box, the depth image shows something nearer than its near side by more
         than ``occlusion_margin`` there (``_expectation``'s occlusion test), the segment lies that
@@ -859,8 +891,11 @@ class ObjectMap:
         object stays where it was mapped when the camera moves away. In issue-8 seeds 3, 5 and 8,
         potted plants 4-6 m away behind chairs' backs at ~2.3 m got objects on the backs; a second
         chair in front of a mapped one has a larger box than the one behind it and is still
-        created."""
-        if d.detection.dynamic or not self._objects:
+        created. Dynamic detections too: a motion false alarm fused with the box of a chair 3.2 m
+        away, whose segment was the back of a chair at 1.8 m, started a second object on that
+        chair (issue-8 seed 9, 900 frames); a moving object's box rarely matches a hidden static
+        object's of its class."""
+        if not self._objects:
             return False
         box = np.asarray(d.detection.box, dtype=float)
         if not np.isfinite(box).all():

@@ -447,7 +447,7 @@ def test_a_detection_of_a_hidden_object_whose_segment_is_the_occluder_starts_non
     x = 100.0 * 0.5 / 3.8  # the plant's half-width in pixels at its near side (f = 100)
     plant_box = np.array([80 - x, 60 - x, 80 + x, 60 + x])
 
-    def run_with(box):
+    def run_with(box, dynamic=False):
         m = ObjectMap(cfg())
         for i in range(5):
             s = seg((0, 0, 4), (1.0, 1.0, 0.4), cls=plant, n=11)
@@ -455,16 +455,39 @@ def test_a_detection_of_a_hidden_object_whose_segment_is_the_occluder_starts_non
             m.update([s], frame(i, i / 15, depth=3.8))
         p0 = m.objects()[0]
         for i in range(5, 10):
-            front = seg((0, 0, 2.0), (0.4, 0.2, 0.1), cls=plant)  # eq. 1 took the occluder
+            front = seg((0, 0, 2.0), (0.4, 0.2, 0.1), cls=plant, dynamic=dynamic)  # eq. 1 took the occluder
             front.detection.box = np.asarray(box, float)
             objs, _ = m.update([front], frame(i, i / 15, depth=2.0))
-        return p0, objs
+        return p0, objs, len(m)
 
-    p0, objs = run_with(plant_box)
-    assert [o.id for o in objs] == [p0.id]
+    p0, objs, n = run_with(plant_box)
+    assert [o.id for o in objs] == [p0.id] and n == 1
     assert np.allclose(objs[0].position, p0.position) and objs[0].persistence == pytest.approx(p0.persistence)
-    _, objs = run_with([40, 20, 120, 100])  # IoU with the plant's box ~0.1
+    assert run_with(plant_box, dynamic=True)[2] == 1  # a motion false alarm fused with the box: the same
+    _, objs, _ = run_with([40, 20, 120, 100])  # IoU with the plant's box ~0.1
     assert len(objs) == 2
+    assert run_with([40, 20, 120, 100], dynamic=True)[2] == 2
+
+
+def test_a_poorly_fitting_segment_in_front_of_an_object_does_not_move_it():
+    """A laptop mapped 3 m away; then a detection of its class whose segment (fit 0.13) lies 0.6 m
+    in front of it: eq. 1 took something in front, so the laptop keeps its place. The same segment filling its box well, or one as poor beside
+    the laptop at its depth, is the laptop and moves it."""
+    laptop = class_id("laptop")
+
+    def run_with(center, fit):
+        m = ObjectMap(cfg())
+        for i in range(4):
+            m.update([seg((0.0, 0.0, 3.0), (0.4, 0.3, 0.3), cls=laptop)], frame(i, i / 15, depth=2.9))
+        oid = m.objects()[0].id
+        s = seg(center, (0.4, 0.3, 0.3), cls=laptop)
+        s.box_fit = fit
+        objs, _ = m.update([s], frame(4, 4 / 15, depth=2.3))
+        return [o for o in objs if o.id == oid][0]
+
+    assert np.allclose(run_with((0.0, 0.2, 2.4), 0.13).position, (0.0, 0.0, 3.0), atol=0.01)
+    assert run_with((0.0, 0.2, 2.4), 0.9).position[2] < 2.95
+    assert run_with((0.3, 0.0, 3.0), 0.13).position[0] > 0.02
 
 
 def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypatch):
