@@ -841,8 +841,8 @@ class ObjectMap:
         segment (eq. 1) is the thing in front and fills the box poorly, would move the object's
         box onto the occluder; the laptop on a table behind a chair went onto the chair's seat
         with one tv detection (fit 0.13, issue-8 seed 14). Such a detection is of that object,
-        but its segment is not: it neither updates the object nor starts a new one (issue-8 seed
-        10 got a chair object on the table top in front of a chair)."""
+        but its segment is not: it neither updates the object nor starts a new one from the
+        occluder's points."""
         R, cam = T[:3, :3], T[:3, 3]
         pc = (P - cam) @ R
         dist = np.maximum(np.linalg.norm(pc, axis=1), 1e-9)

@@ -471,7 +471,8 @@ def test_a_detection_of_a_hidden_object_whose_segment_is_the_occluder_starts_non
 
 def test_a_poorly_fitting_segment_in_front_of_an_object_does_not_move_it():
     """A laptop mapped 3 m away; then a detection of its class whose segment (fit 0.13) lies 0.6 m
-    in front of it: eq. 1 took something in front, so the laptop keeps its place. The same segment filling its box well, or one as poor beside
+    in front of it: eq. 1 took something in front, so the laptop keeps its place and no object
+    starts from that segment. The same segment filling its box well, or one as poor beside
     the laptop at its depth, is the laptop and moves it."""
     laptop = class_id("laptop")
 
@@ -483,11 +484,12 @@ def test_a_poorly_fitting_segment_in_front_of_an_object_does_not_move_it():
         s = seg(center, (0.4, 0.3, 0.3), cls=laptop)
         s.box_fit = fit
         objs, _ = m.update([s], frame(4, 4 / 15, depth=2.3))
-        return [o for o in objs if o.id == oid][0]
+        return [o for o in objs if o.id == oid][0], len(m)
 
-    assert np.allclose(run_with((0.0, 0.2, 2.4), 0.13).position, (0.0, 0.0, 3.0), atol=0.01)
-    assert run_with((0.0, 0.2, 2.4), 0.9).position[2] < 2.95
-    assert run_with((0.3, 0.0, 3.0), 0.13).position[0] > 0.02
+    laptop_obj, n = run_with((0.0, 0.2, 2.4), 0.13)
+    assert np.allclose(laptop_obj.position, (0.0, 0.0, 3.0), atol=0.01) and n == 1  # nor a new object
+    assert run_with((0.0, 0.2, 2.4), 0.9)[0].position[2] < 2.95
+    assert run_with((0.3, 0.0, 3.0), 0.13)[0].position[0] > 0.02
 
 
 def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypatch):
