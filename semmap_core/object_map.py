@@ -179,6 +179,7 @@ class _Det:
     size: np.ndarray
     points: np.ndarray
     fit: float = 1.0  # the segment's box_fit
+    depth: float = float("nan")  # the segment centre's depth in the camera frame (its z there)
 
 
 class _Grid:
@@ -598,7 +599,7 @@ class ObjectMap:
             return None
         # A single voxel still has the voxel's extent: never a zero-size box (IoU would be 0).
         size = np.maximum(hi - lo, self.cfg.segmentation.voxel_size)
-        return _Det(seg.detection, pos, size, pm.astype(np.float32), float(seg.box_fit))
+        return _Det(seg.detection, pos, size, pm.astype(np.float32), float(seg.box_fit), float(seg.center[2]))
 
     # ------------------------------------------------------------------ (2) expectation
     def _expectation(self, frame: Frame, T: np.ndarray) -> tuple[list[int], list[int]]:
@@ -846,8 +847,7 @@ class ObjectMap:
         R, cam = T[:3, :3], T[:3, 3]
         pc = (P - cam) @ R
         dist = np.maximum(np.linalg.norm(pc, axis=1), 1e-9)
-        z_seg = float((d.position - cam) @ R[:, 2])
-        return (pc[:, 2] > 0) & (z_seg < _near_side(pc, dist, S, R) - self.cfg.association.occlusion_margin)
+        return (pc[:, 2] > 0) & (d.depth < _near_side(pc, dist, S, R) - self.cfg.association.occlusion_margin)
 
     def _explained_by(self, d: _Det) -> MapObject | None:
         """Not in the paper: a static detection left unassociated whose segment fills its box
@@ -902,7 +902,6 @@ class ObjectMap:
             return False
         a, intr = self.cfg.association, frame.intrinsics
         R, cam = T[:3, :3], T[:3, 3]
-        z_seg = float(((d.position - cam) @ R)[2])
         # the grid cells around the box's viewing frustum out to the range
         us, vs = box[[0, 2, 0, 2]], box[[1, 1, 3, 3]]
         rays = np.stack([(us - intr.cx) / intr.fx, (vs - intr.cy) / intr.fy, np.ones(4)], axis=1)
@@ -924,7 +923,7 @@ class ObjectMap:
             return False
         near = _near_side(pc[k], dist[k], S[k], R)
         med, has = _depth_at(frame.depth, u[k], v[k])
-        hidden = has & (med < near - a.occlusion_margin) & (z_seg < near - a.occlusion_margin)
+        hidden = has & (med < near - a.occlusion_margin) & (d.depth < near - a.occlusion_margin)
         if not hidden.any():
             return False
         boxes = _projected_boxes(P[k[hidden]], S[k[hidden]], R, cam, intr)
