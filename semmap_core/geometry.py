@@ -126,7 +126,7 @@ def intersection_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     iy0 = np.maximum(a[:, None, 1], b[None, :, 1])
     ix1 = np.minimum(a[:, None, 2], b[None, :, 2])
     iy1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    return np.clip(ix1 - ix0, 0, None) * np.clip(iy1 - iy0, 0, None)
+    return np.maximum(ix1 - ix0, 0.0) * np.maximum(iy1 - iy0, 0.0)
 
 
 def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -162,7 +162,7 @@ def iou_of_sizes(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
 def overlap_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> np.ndarray:
     """Volume of the intersection of axis-aligned boxes given by their corners (xyz on the last
     axis), broadcast over the leading axes."""
-    return np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None), axis=-1)
+    return np.prod(np.maximum(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0.0), axis=-1)
 
 
 def iou_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> np.ndarray:

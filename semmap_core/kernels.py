@@ -981,6 +981,54 @@ def projected_bounds(points, fx, fy, cx, cy):
 
 
 @nb.njit(**_JIT)
+def aabb(points):
+    """Bounds (float64 lo, hi) of (N, 3) points, N >= 1: ``points.min(axis=0), points.max(axis=0)``
+    (NaN where a coordinate column holds one), without numpy's strided reductions (~15 us each
+    on a few hundred points)."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = hi[a] = np.float64(points[0, a])
+    for i in range(1, points.shape[0]):
+        for a in range(3):
+            v = np.float64(points[i, a])
+            if v < lo[a] or v != v:  # a NaN, once in, stays
+                lo[a] = v
+            if v > hi[a] or v != v:
+                hi[a] = v
+    return lo, hi
+
+
+@nb.njit(**_JIT)
+def window_medians(depth, u, v, half):
+    """Per pixel (u[i], v[i]) (int; clipped to the image): the median (the lower middle value) of
+    the valid (> 0) depth in the (2 half + 1)^2 window around it, border pixels repeated where the
+    window leaves the image, as float64, and whether there was any (``object_map._depth_at``; inf
+    where there was none)."""
+    h, w = depth.shape[0], depth.shape[1]
+    n = len(u)
+    med = np.full(n, np.inf)
+    has = np.zeros(n, dtype=np.bool_)
+    buf = np.empty((2 * half + 1) * (2 * half + 1))
+    for i in range(n):
+        m = 0
+        cu, cv = min(max(u[i], 0), w - 1), min(max(v[i], 0), h - 1)
+        for dv in range(-half, half + 1):
+            y = min(max(cv + dv, 0), h - 1)
+            for du in range(-half, half + 1):
+                x = min(max(cu + du, 0), w - 1)
+                z = np.float64(depth[y, x])
+                if z > 0.0:
+                    buf[m] = z
+                    m += 1
+        if m > 0:
+            s = np.sort(buf[:m])
+            med[i] = s[(m - 1) // 2]
+            has[i] = True
+    return med, has
+
+
+@nb.njit(**_JIT)
 def _block_index(f):
     # a block index from a float32 floor; a non-finite or absurd one (a degenerate homography)
     # becomes far off the grid, as numpy's int cast of such values does
@@ -1314,6 +1362,9 @@ def warm_up() -> float:
     segment_box(depth, 1.0, 1.0, 2.0, 2.0, f4, f4, 1, 5.0, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0, 0.9, 0.5, 0.1,
                 5.0, 0.05, 0.1, 1, 100, 0.75, 0.5)
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
+    aabb(cent)
+    aabb(pts)
+    window_medians(depth, px[:2], px[:2], 2)
     plane_counts(pts, np.eye(3), np.zeros(3), 0.1)
     ground_hypothesis(pts, np.zeros((1, 3), dtype=np.int64), np.array([0.0, 1.0, 0.0]), 0.8, 0.04, 0.1)
     z = np.zeros((2, 3, 3), dtype=np.float32)

@@ -582,10 +582,12 @@ class ObjectMap:
     # ------------------------------------------------------------------ (1) transform
     def _to_map(self, seg: Segment, T: np.ndarray) -> _Det | None:
         pts = np.asarray(seg.points, dtype=np.float64).reshape(-1, 3)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        finite = np.isfinite(pts)
+        if not finite.all():
+            pts = pts[finite.all(axis=1)]
         if len(pts):
             pm = transform_points(T, pts)
-            lo, hi = pm.min(axis=0), pm.max(axis=0)
+            lo, hi = kernels.aabb(pm)
         else:
             corners = np.asarray(seg.box_min) + (np.asarray(seg.box_max) - np.asarray(seg.box_min)) * (_CORNERS + 0.5)
             pm = np.empty((0, 3))
@@ -1195,18 +1197,8 @@ def _projected_boxes(P: np.ndarray, S: np.ndarray, R: np.ndarray, cam: np.ndarra
 def _depth_at(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Median of the valid depth in the (2 _DEPTH_WINDOW + 1)^2 window at each pixel (u, v), and
     whether the window had any."""
-    h, w = depth.shape[:2]
-    ui = np.clip(u.astype(int), 0, w - 1)
-    vi = np.clip(v.astype(int), 0, h - 1)
-    off = np.arange(-_DEPTH_WINDOW, _DEPTH_WINDOW + 1)
-    uu = np.clip(ui[:, None, None] + off[None, None, :], 0, w - 1)
-    vv = np.clip(vi[:, None, None] + off[None, :, None], 0, h - 1)
-    win = depth[vv, uu].reshape(len(ui), -1).astype(np.float64)
-    nvalid = (win > 0).sum(axis=1)
-    # median of the valid pixels (np.nanmedian is ~10x slower): invalid sort to the end
-    win[win <= 0] = np.inf
-    win.sort(axis=1)
-    return win[np.arange(len(ui)), np.maximum(nvalid - 1, 0) // 2], nvalid > 0
+    return kernels.window_medians(np.asarray(depth), np.asarray(u).astype(np.int64), np.asarray(v).astype(np.int64),
+                                  _DEPTH_WINDOW)
 
 
 def _near_side(pc: np.ndarray, dist: np.ndarray, S: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -162,6 +162,14 @@ WALL_FIT_EVERY = 3
 _BAND = 0.02  # m: height bands in which the support split and the table trim look for a horizontal surface
 
 
+def _median(x: np.ndarray) -> float:
+    """np.median of non-empty finite 1-D ``x`` (the mean of the two middle values for even
+    sizes), without its ~30 us of call overhead."""
+    s = np.sort(x)
+    m = len(s) // 2
+    return float(s[m]) if len(s) % 2 else float((s[m - 1] + s[m]) / 2.0)
+
+
 def _mode(bins: np.ndarray) -> int:
     """The most common value of non-empty int ``bins`` (the lowest on a tie)."""
     b0 = int(bins.min())
@@ -593,8 +601,9 @@ class Segmenter:
         half = self.cfg.voxel_size / 2.0
         seg.points = np.asarray(seg.points)[keep]
         seg.center = kept.mean(axis=0)
-        seg.box_min = np.maximum(seg.box_min, kept.min(axis=0) - half)
-        seg.box_max = np.minimum(seg.box_max, kept.max(axis=0) + half)
+        lo, hi = kernels.aabb(kept)
+        seg.box_min = np.maximum(seg.box_min, lo - half)
+        seg.box_max = np.minimum(seg.box_max, hi + half)
         return seg
 
     def _floor_standing(self, seg: Segment, ground: tuple[np.ndarray, float] | None) -> Segment:
@@ -675,7 +684,7 @@ class Segmenter:
         near = np.abs(bins - _mode(bins)) <= 1
         if near.sum() < cfg.support_min_fraction * len(hgt):
             return seg
-        level = float(np.median(hgt[near]))
+        level = _median(hgt[near])
         h_all = n @ cols
         if not inside.all():
             # the plane itself must carry on past the box (a table's own top ends at its box even

@@ -17,6 +17,7 @@ deep-copies for snapshots).
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -60,11 +61,11 @@ def detection_distribution(det: Detection) -> np.ndarray:
             s = s[:NUM_CLASSES]
         elif s.size < NUM_CLASSES:
             s = np.concatenate([s, np.zeros(NUM_CLASSES - s.size)])
-        s = np.where(np.isfinite(s), np.clip(s, 0.0, None), 0.0)
+        s = np.where(np.isfinite(s), np.maximum(s, 0.0), 0.0)
         total = s.sum()
         if total > 0:
             return s / total
-    p = float(np.clip(det.score if np.isfinite(det.score) else 0.0, 0.0, 1.0))
+    p = min(max(float(det.score) if math.isfinite(det.score) else 0.0, 0.0), 1.0)  # np.clip: ~6 us a call
     cid = int(det.class_id) if 0 <= det.class_id < NUM_CLASSES else None
     if cid is None:
         return np.full(NUM_CLASSES, 1.0 / NUM_CLASSES)
@@ -127,11 +128,13 @@ def class_similarity(p: np.ndarray | None, q: np.ndarray | None) -> float:
         return 0.0
     a = np.asarray(p, dtype=np.float64)
     b = np.asarray(q, dtype=np.float64)
-    na = float(np.linalg.norm(a))
-    nb = float(np.linalg.norm(b))
-    if na <= 0 or nb <= 0 or not np.isfinite(na) or not np.isfinite(nb):
+    # np.linalg.norm's arithmetic (sqrt of the dot product) without its call overhead: this runs
+    # for every candidate pair of every frame
+    na = math.sqrt(float(a.dot(a)))
+    nb = math.sqrt(float(b.dot(b)))
+    if na <= 0 or nb <= 0 or not math.isfinite(na) or not math.isfinite(nb):
         return 0.0
-    return float(np.clip(np.dot(a, b) / (na * nb), 0.0, 1.0))
+    return min(max(float(a.dot(b)) / (na * nb), 0.0), 1.0)
 
 
 def merge_class_probs(pa: np.ndarray | None, ga: float, pb: np.ndarray | None,

@@ -247,3 +247,41 @@ def test_evidence_voxel_kernels_equal_the_array_code():
     np.testing.assert_array_equal(cent, ((v + 0.5) * 0.05).astype(np.float32))
     np.testing.assert_array_equal(lo, v.min(axis=0) * 0.05)
     np.testing.assert_array_equal(hi, (v.max(axis=0) + 1) * 0.05)
+
+
+def test_aabb_equals_numpy_min_max_and_keeps_nan():
+    rng = np.random.default_rng(11)
+    for dtype in (np.float32, np.float64):
+        pts = rng.normal(size=(257, 3)).astype(dtype)
+        lo, hi = kernels.aabb(pts)
+        np.testing.assert_array_equal(lo, pts.min(axis=0))
+        np.testing.assert_array_equal(hi, pts.max(axis=0))
+    pts = np.array([[1.0, 2.0, 3.0], [np.nan, 0.0, 5.0], [0.0, -1.0, 9.0]])
+    lo, hi = kernels.aabb(pts)
+    np.testing.assert_array_equal(lo, pts.min(axis=0))  # NaN in x, as numpy
+    np.testing.assert_array_equal(hi, pts.max(axis=0))
+
+
+def test_window_medians_equal_the_array_code():
+    # the array code it replaces: a clipped window gathered by fancy indexing, invalid depth
+    # sorted to the end, the lower middle value of the valid ones
+    rng = np.random.default_rng(12)
+    depth = (rng.uniform(0.2, 5.0, (48, 64)) * (rng.uniform(size=(48, 64)) > 0.6)).astype(np.float32)
+    depth[:8, :8] = 0.0  # a corner without valid depth
+    depth[20, 20] = np.nan
+    u, v = rng.uniform(-3, 70, 300), rng.uniform(-3, 50, 300)
+    u[:5], v[:5] = 2.0, 2.0
+    half = 2
+    ui, vi = np.clip(u.astype(int), 0, 63), np.clip(v.astype(int), 0, 47)
+    off = np.arange(-half, half + 1)
+    win = depth[np.clip(vi[:, None, None] + off[None, :, None], 0, 47),
+                np.clip(ui[:, None, None] + off[None, None, :], 0, 63)].reshape(len(u), -1).astype(np.float64)
+    nvalid = (win > 0).sum(axis=1)
+    win[~(win > 0)] = np.inf
+    win.sort(axis=1)
+    want = win[np.arange(len(u)), np.maximum(nvalid - 1, 0) // 2]
+    med, has = kernels.window_medians(depth, u.astype(np.int64), v.astype(np.int64), half)
+    np.testing.assert_array_equal(has, nvalid > 0)
+    assert not has[:5].any() and has.sum() > 250
+    np.testing.assert_array_equal(med[has], want[has])
+    assert np.isinf(med[~has]).all()
