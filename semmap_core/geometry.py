@@ -155,8 +155,8 @@ def iou_of_sizes(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
     b = np.asarray(size_b, dtype=float)
     inter = np.prod(np.minimum(a, b), axis=-1)
     union = np.prod(a, axis=-1) + np.prod(b, axis=-1) - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
+    ok = union > 0  # (a safe divisor rather than np.errstate, whose context costs ~5 us a call)
+    return np.where(ok, inter / np.where(ok, union, 1.0), 0.0)
 
 
 def overlap_aabb(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> np.ndarray:

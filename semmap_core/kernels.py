@@ -1029,6 +1029,32 @@ def window_medians(depth, u, v, half):
 
 
 @nb.njit(**_JIT)
+def seen_behind(pc, depth, fx, fy, cx, cy, near_z, margin):
+    """``ObjectMap._seen_through``'s counts for camera-frame (N, 3) points ``pc``: of the points
+    with z > 0.1 whose pixel floor(x / z * fx + cx), floor(y / z * fy + cy) lies in the image and
+    shows depth d > 0 with d >= ``near_z`` - ``margin`` (float64), how many there are and how many
+    see d > z + ``margin``. Returns ``(n_valid, n_behind)``."""
+    h, w = depth.shape[0], depth.shape[1]
+    n = 0
+    behind = 0
+    lim = near_z - margin
+    for i in range(pc.shape[0]):
+        z = pc[i, 2]
+        if not z > 0.1:
+            continue
+        fu = np.floor(pc[i, 0] / z * fx + cx)
+        fv = np.floor(pc[i, 1] / z * fy + cy)
+        if not (0.0 <= fu < w and 0.0 <= fv < h):
+            continue
+        d = np.float64(depth[np.int64(fv), np.int64(fu)])
+        if d > 0.0 and d >= lim:
+            n += 1
+            if d > z + margin:
+                behind += 1
+    return n, behind
+
+
+@nb.njit(**_JIT)
 def _block_index(f):
     # a block index from a float32 floor; a non-finite or absurd one (a degenerate homography)
     # becomes far off the grid, as numpy's int cast of such values does
@@ -1363,6 +1389,7 @@ def warm_up() -> float:
                 5.0, 0.05, 0.1, 1, 100, 0.75, 0.5)
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     aabb(cent)
+    seen_behind(pts, depth, 1.0, 1.0, 2.0, 2.0, 0.0, 0.1)
     aabb(pts)
     window_medians(depth, px[:2], px[:2], 2)
     plane_counts(pts, np.eye(3), np.zeros(3), 0.1)

@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import invert_pose, iou_of_sizes, iou_pair, is_rigid, overlap_aabb, project, transform_points
+from .geometry import invert_pose, iou_of_sizes, iou_pair, is_rigid, overlap_aabb, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import max_extent_by_id, voxel_downsample
@@ -189,6 +189,16 @@ class _Grid:
         self.cell = float(cell)
         self.cells: dict[tuple[int, int, int], set[int]] = {}
         self.where: dict[int, tuple[int, int, int]] = {}
+        # the occupied cells' keys (C, 3) and id sets for query_box's scan; None after a cell is
+        # added or removed (the sets themselves are shared, so ids moving within cells need nothing)
+        self._occupied: tuple[np.ndarray, list[set[int]]] | None = None
+
+    def _cell(self, k: tuple[int, int, int]) -> set[int]:
+        s = self.cells.get(k)
+        if s is None:
+            s = self.cells[k] = set()
+            self._occupied = None
+        return s
 
     def key(self, p: np.ndarray) -> tuple[int, int, int]:
         c = self.cell
@@ -196,7 +206,7 @@ class _Grid:
 
     def insert(self, oid: int, p: np.ndarray) -> None:
         k = self.key(p)
-        self.cells.setdefault(k, set()).add(oid)
+        self._cell(k).add(oid)
         self.where[oid] = k
 
     def move(self, oid: int, p: np.ndarray) -> None:
@@ -206,7 +216,7 @@ class _Grid:
             return
         if old is not None:
             self._discard(oid, old)
-        self.cells.setdefault(k, set()).add(oid)
+        self._cell(k).add(oid)
         self.where[oid] = k
 
     def remove(self, oid: int) -> None:
@@ -220,6 +230,7 @@ class _Grid:
             s.discard(oid)
             if not s:
                 del self.cells[k]
+                self._occupied = None
 
     def query_box(self, lo: np.ndarray, hi: np.ndarray) -> list[int]:
         """Ids of objects whose cell overlaps the axis-aligned box [lo, hi]."""
@@ -227,10 +238,14 @@ class _Grid:
         n = (k1[0] - k0[0] + 1) * (k1[1] - k0[1] + 1) * (k1[2] - k0[2] + 1)
         out: list[int] = []
         if n > len(self.cells):
-            # A huge query box over a sparse map: cheaper to test the occupied cells.
-            for k, ids in self.cells.items():
-                if all(k0[i] <= k[i] <= k1[i] for i in range(3)):
-                    out.extend(ids)
+            # A huge query box over a sparse map: cheaper to test the occupied cells, all at once
+            # (in the dict's order, as a scan of it would give them).
+            if self._occupied is None:
+                self._occupied = (np.array(list(self.cells), dtype=np.int64).reshape(-1, 3), list(self.cells.values()))
+            keys, sets = self._occupied
+            hit = ((keys >= np.array(k0)) & (keys <= np.array(k1))).all(axis=1)
+            for i in np.flatnonzero(hit):
+                out.extend(sets[i])
             return out
         cells = self.cells
         for x in range(k0[0], k1[0] + 1):
@@ -695,22 +710,17 @@ class ObjectMap:
             pw = pw[c_w - pw @ n_w > _EMPTY_FLOOR]  # off the floor
         cam_from_world = invert_pose(T)
         pc = transform_points(cam_from_world, pw)
-        pc = pc[pc[:, 2] > 0.1]
-        uv = np.floor(project(pc, intr)[0]).astype(np.int64)
-        u, v = uv[:, 0], uv[:, 1]
-        ok = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
-        d = frame.depth[v[ok], u[ok]]
         # Points hidden by something in front of the whole object (the table in front of a chair
         # seen across it: depth nearer than the object's box) say nothing either way, so they are
         # left out of the count; with them, the place of a removed chair behind a table never
         # showed empty (office seed 1 kept it 3 s after the camera saw the place). Points hidden
         # by the object's own surface (a laptop's keyboard behind its screen) still count.
         corners = transform_points(cam_from_world, o.position + o.size * _CORNERS)
-        valid = (d > 0) & (d >= corners[:, 2].min() - _EMPTY_MARGIN)
-        n = int(valid.sum())
+        n, behind = kernels.seen_behind(pc, frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
+                                        float(intr.cy), float(corners[:, 2].min()), _EMPTY_MARGIN)
         if n < _EMPTY_MIN:
             return False
-        return int(np.count_nonzero(d[valid] > pc[ok, 2][valid] + _EMPTY_MARGIN)) >= _EMPTY_FRACTION * n
+        return behind >= _EMPTY_FRACTION * n
 
     def _inside_boxes(self, ids: list[int], dets: list[Detection]) -> set[int]:
         """The expected objects among ``ids`` whose projected centre lies in the box of a compatible

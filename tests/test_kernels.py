@@ -285,3 +285,22 @@ def test_window_medians_equal_the_array_code():
     assert not has[:5].any() and has.sum() > 250
     np.testing.assert_array_equal(med[has], want[has])
     assert np.isinf(med[~has]).all()
+
+
+def test_seen_behind_equals_the_array_code():
+    # the array code it replaces in ObjectMap._seen_through: project, floor to pixels, keep those
+    # in the image with valid depth at or behind the object's near side, count those seeing past
+    rng = np.random.default_rng(13)
+    depth = (rng.uniform(0.5, 4.0, (48, 64)) * (rng.uniform(size=(48, 64)) > 0.2)).astype(np.float32)
+    pc = np.column_stack([rng.uniform(-2, 2, 400), rng.uniform(-1.5, 1.5, 400), rng.uniform(-0.5, 4.0, 400)])
+    fx, fy, cx, cy = 50.0, 50.0, 31.5, 23.5
+    for near_z in (0.0, 1.5, 3.0):
+        q = pc[pc[:, 2] > 0.1]
+        u = np.floor(q[:, 0] / q[:, 2] * fx + cx).astype(np.int64)
+        v = np.floor(q[:, 1] / q[:, 2] * fy + cy).astype(np.int64)
+        ok = (u >= 0) & (u < 64) & (v >= 0) & (v < 48)
+        d = depth[v[ok], u[ok]]
+        valid = (d > 0) & (d >= np.float64(near_z) - 0.15)
+        want = (int(valid.sum()), int(np.count_nonzero(d[valid] > q[ok, 2][valid] + 0.15)))
+        assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, near_z, 0.15) == want
+        assert want[0] > 20 and 0 < want[1] < want[0]

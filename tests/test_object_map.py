@@ -788,3 +788,29 @@ def test_the_floor_under_a_removed_object_does_not_hide_that_its_place_is_empty(
             segment=lambda: Segment(det, pts.mean(0), pts.min(0), pts.max(0), pts.astype(np.float32)))
     assert gone[True] is not None and gone[True] <= 15  # p_miss_empty 0.3: 11 misses
     assert gone[False] is None or gone[False] > 40
+
+
+def test_grid_query_box_finds_the_same_ids_by_cell_loop_and_by_scan():
+    # query_box scans the occupied cells when the box spans more cells than are occupied, else
+    # loops over the box's cells; both must give every object whose cell the box overlaps, also
+    # after objects move between cells and cells empty
+    from semmap_core.object_map import _Grid
+
+    rng = np.random.default_rng(4)
+    grid = _Grid(1.0)
+    pos = {i: rng.uniform(-20, 20, 3) for i in range(300)}
+    for i, p in pos.items():
+        grid.insert(i, p)
+    for i in range(0, 300, 3):  # moves, some into new cells, some emptying theirs
+        pos[i] = pos[i] + rng.uniform(-3, 3, 3)
+        grid.move(i, pos[i])
+    for i in range(1, 300, 7):
+        grid.remove(i)
+        del pos[i]
+    for _ in range(40):
+        c, half = rng.uniform(-20, 20, 3), rng.uniform(0.5, 30.0)
+        lo, hi = c - half, c + half
+        k0, k1 = np.floor(lo), np.floor(hi)
+        want = {i for i, p in pos.items() if np.all((np.floor(p) >= k0) & (np.floor(p) <= k1))}
+        got = grid.query_box(lo, hi)
+        assert len(got) == len(set(got)) and set(got) == want
