@@ -774,6 +774,22 @@ def merge_counts(keys, counts, new_keys, new_counts):
 
 
 @nb.njit(**_JIT)
+def counts_at(keys, counts, queries):
+    """``counts`` at each of the ascending ``queries`` in the ascending unique ``keys`` (0 where
+    absent): one merge of the two sorted lists instead of a binary search per query."""
+    out = np.zeros(len(queries), dtype=np.int64)
+    j = 0
+    n = len(keys)
+    for i in range(len(queries)):
+        q = queries[i]
+        while j < n and keys[j] < q:
+            j += 1
+        if j < n and keys[j] == q:
+            out[i] = counts[j]
+    return out
+
+
+@nb.njit(**_JIT)
 def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, weight, penalty, n_box):
     """Segmentation of one box (the body of ``Segmenter._pick``, see there for the reading of eq. 1):
     voxel grid of the box's points (``cols`` (3, N) where ``inside``), clusters of its voxels,
@@ -1376,6 +1392,7 @@ def warm_up() -> float:
     split_touching(pts, np.array([0, len(pts)]), np.zeros((1, 4)), 1.0, 1.0, 2.0, 2.0, np.zeros((0, 2), dtype=np.int64), 0.1)
     cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
     merge_counts(keys[:0], keys[:0], keys[:0], keys[:0])
+    counts_at(keys[:0], keys[:0], keys[:0])
     supported_voxels(keys[:0], keys[:0], 0.2, 0.05)
     supported_footprint(keys, counts.astype(np.int64), 0.2, 0.05, np.array([0.0, 0.0, 1.0]), 0.2)
     unique_voxel_keys(cent, 0.05)

@@ -126,15 +126,11 @@ class _Evidence:
                                            np.ascontiguousarray(up, dtype=np.float64), float(link))
 
     def shares(self, keys: np.ndarray, updates: int) -> np.ndarray:
-        """Per key of ``keys``: the share of this object's ``updates`` detections that hit it (0
-        where none did)."""
-        out = np.zeros(len(keys))
+        """Per key of ``keys`` (sorted): the share of this object's ``updates`` detections that hit
+        it (0 where none did)."""
         if not len(self.keys) or not len(keys):
-            return out
-        idx = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        hit = self.keys[idx] == keys
-        out[hit] = self.counts[idx[hit]] / max(1, updates)
-        return out
+            return np.zeros(len(keys))
+        return kernels.counts_at(self.keys, self.counts, np.asarray(keys, np.int64)) / max(1, updates)
 
     def seen_fraction(self, keys: np.ndarray) -> float:
         """The share of ``keys`` (sorted unique voxel keys) that some detection of this object hit."""
@@ -243,8 +239,8 @@ class _Grid:
             if self._occupied is None:
                 self._occupied = (np.array(list(self.cells), dtype=np.int64).reshape(-1, 3), list(self.cells.values()))
             keys, sets = self._occupied
-            hit = ((keys >= np.array(k0)) & (keys <= np.array(k1))).all(axis=1)
-            for i in np.flatnonzero(hit):
+            hit = ((keys >= k0) & (keys <= k1)).all(axis=1)
+            for i in np.flatnonzero(hit).tolist():
                 out.extend(sets[i])
             return out
         cells = self.cells

@@ -304,3 +304,14 @@ def test_seen_behind_equals_the_array_code():
         want = (int(valid.sum()), int(np.count_nonzero(d[valid] > q[ok, 2][valid] + 0.15)))
         assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, near_z, 0.15) == want
         assert want[0] > 20 and 0 < want[1] < want[0]
+
+
+def test_counts_at_equals_a_binary_search():
+    rng = np.random.default_rng(14)
+    keys = np.unique(rng.integers(0, 5000, 800))
+    counts = rng.integers(1, 50, len(keys))
+    queries = np.unique(rng.integers(-10, 5100, 600))
+    idx = np.minimum(np.searchsorted(keys, queries), len(keys) - 1)
+    want = np.where(keys[idx] == queries, counts[idx], 0)
+    np.testing.assert_array_equal(kernels.counts_at(keys, counts, queries), want)
+    assert (want > 0).sum() > 50
