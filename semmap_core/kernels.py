@@ -637,6 +637,27 @@ def unique_voxel_keys(points, leaf):
 
 
 @nb.njit(**_JIT)
+def first_in_voxels(points, leaf):
+    """Ascending indices of the first point of (N, 3) ``points`` in each ``geometry.voxel_keys``
+    voxel: np.sort(np.unique(voxel_keys(points, leaf), return_index=True)[1])."""
+    n = points.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        k = np.int64(0)
+        for a in range(3):
+            k = (k << 21) | (np.int64(np.floor(np.float64(points[i, a]) / leaf)) + _VOXEL_OFF)
+        keys[i] = k
+    order = np.argsort(keys, kind="mergesort")  # stable: a run of equal keys starts at its first point
+    first = np.empty(n, dtype=np.int64)
+    m = 0
+    for t in range(n):
+        if t == 0 or keys[order[t]] != keys[order[t - 1]]:
+            first[m] = order[t]
+            m += 1
+    return np.sort(first[:m])
+
+
+@nb.njit(**_JIT)
 def _support_need(counts, fraction):
     """The hits a voxel needs to be supported: max(1, ``fraction`` x the largest count)."""
     top = 0
@@ -1397,6 +1418,7 @@ def warm_up() -> float:
     supported_footprint(keys, counts.astype(np.int64), 0.2, 0.05, np.array([0.0, 0.0, 1.0]), 0.2)
     unique_voxel_keys(cent, 0.05)
     unique_voxel_keys(pts, 0.05)
+    first_in_voxels(pts, 0.05)
     inside = np.arange(cols.shape[1]) % 2 == 0
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)

@@ -25,7 +25,7 @@ import numpy as np
 
 from .classes import CLASS_NAMES, MOVING_OBJECT, NUM_CLASSES, SUPPORT_CLASSES, class_id
 from .frame import Detection, Frame
-from .geometry import intersection_xyxy, invert_pose, iou_aabb, overlap_aabb, transform_points, voxel_keys
+from .geometry import intersection_xyxy, invert_pose, iou_aabb, overlap_aabb, transform_points
 
 __all__ = ["detection_distribution", "fuse_class_probs", "class_similarity", "merge_class_probs",
            "top_classes", "top_score", "OverSegmentationMerger", "semantic_state_bytes"]
@@ -301,12 +301,15 @@ class OverSegmentationMerger:
                 # Thin by a coarser voxel grid (one point per occupied coarse cell, splatted at the
                 # coarse cell's size): unlike an even stride it keeps the footprint gap-free, and
                 # eq. 6 is a ratio of pixel counts that a uniform coarsening barely moves.
+                from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
+
+                pw = np.ascontiguousarray(pw)
                 for factor in (2, 3, 4, 6, 8):
                     leaf = factor * self.voxel_size
-                    _, first = np.unique(voxel_keys(pw, leaf), return_index=True)
+                    first = kernels.first_in_voxels(pw, float(leaf))
                     if len(first) <= RENDER_MAX_POINTS:
                         break
-                pw = pw[np.sort(first)]
+                pw = pw[first]
             self._render_pts[int(obj.id)] = (pts, pw, 0.5 * leaf)
             return pw, 0.5 * leaf
         # No stored points: the box's footprint, as a grid of points over its volume.

@@ -315,3 +315,13 @@ def test_counts_at_equals_a_binary_search():
     want = np.where(keys[idx] == queries, counts[idx], 0)
     np.testing.assert_array_equal(kernels.counts_at(keys, counts, queries), want)
     assert (want > 0).sum() > 50
+
+
+def test_first_in_voxels_equals_numpy_unique():
+    from semmap_core.geometry import voxel_keys
+
+    rng = np.random.default_rng(15)
+    pts = rng.uniform(-3, 3, (900, 3))
+    for leaf in (0.1, 0.3, 1.0):
+        want = np.sort(np.unique(voxel_keys(pts, leaf), return_index=True)[1])
+        np.testing.assert_array_equal(kernels.first_in_voxels(pts, leaf), want)
