@@ -1092,6 +1092,20 @@ def seen_behind(pc, depth, fx, fy, cx, cy, near_z, margin):
 
 
 @nb.njit(**_JIT)
+def iou_sizes(sizes, size):
+    """``geometry.iou_of_sizes`` of each row of float64 ``sizes`` (N, 3) with ``size`` (3,): the IoU
+    of two boxes at one centre, products in numpy's order (0 where the union is not positive)."""
+    out = np.zeros(sizes.shape[0])
+    vb = size[0] * size[1] * size[2]
+    for i in range(sizes.shape[0]):
+        inter = min(sizes[i, 0], size[0]) * min(sizes[i, 1], size[1]) * min(sizes[i, 2], size[2])
+        union = sizes[i, 0] * sizes[i, 1] * sizes[i, 2] + vb - inter
+        if union > 0:
+            out[i] = inter / union
+    return out
+
+
+@nb.njit(**_JIT)
 def _block_index(f):
     # a block index from a float32 floor; a non-finite or absurd one (a degenerate homography)
     # becomes far off the grid, as numpy's int cast of such values does
@@ -1428,6 +1442,7 @@ def warm_up() -> float:
                 5.0, 0.05, 0.1, 1, 100, 0.75, 0.5)
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     aabb(cent)
+    iou_sizes(pts, pts[0])
     seen_behind(pts, depth, 1.0, 1.0, 2.0, 2.0, 0.0, 0.1)
     aabb(pts)
     window_medians(depth, px[:2], px[:2], 2)

@@ -32,7 +32,7 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import invert_pose, iou_of_sizes, iou_pair, is_rigid, overlap_aabb, transform_points
+from .geometry import invert_pose, iou_pair, is_rigid, overlap_aabb, transform_points
 from .persistence import make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import max_extent_by_id, voxel_downsample
@@ -1181,8 +1181,8 @@ class ObjectMap:
 
 
 def _iou_sizes(sizes: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """IoU of sizes of each row of ``sizes`` with ``size`` (geometry.iou_of_sizes, broadcast)."""
-    return iou_of_sizes(sizes, size[None, :])
+    """IoU of sizes of each row of ``sizes`` with ``size`` (geometry.iou_of_sizes, compiled)."""
+    return kernels.iou_sizes(np.ascontiguousarray(sizes, dtype=np.float64), np.asarray(size, dtype=np.float64))
 
 
 def _voxel_centroids(pts: np.ndarray, leaf: float) -> np.ndarray:

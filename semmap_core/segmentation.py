@@ -56,7 +56,9 @@ def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
     if not leaf > 0:
         raise ValueError(f"voxel leaf size must be > 0, got {leaf}")
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    pts = pts[np.isfinite(pts).all(axis=1)]
+    finite = np.isfinite(pts)
+    if not finite.all():
+        pts = pts[finite.all(axis=1)]
     if len(pts) == 0:
         return np.zeros((0, 3), dtype=np.float32)
     return _voxelize(pts, leaf)[0]
@@ -219,6 +221,10 @@ def oriented_extent(points: np.ndarray) -> float:
     return float((proj.max(axis=0) - proj.min(axis=0)).max())
 
 
+# Which of a box's 8 corners take the high bound on each axis (x slowest, z fastest).
+_CORNER_HIGH = np.array([[x, y, z] for x in (False, True) for y in (False, True) for z in (False, True)])
+
+
 # ---- the stage ----------------------------------------------------------------------------------
 class Segmenter:
     """Turns 2D detections into camera-frame 3D segments (``cfg`` is a ``SegmentationConfig``).
@@ -260,6 +266,7 @@ class Segmenter:
         self._floor_world: tuple[np.ndarray, float] | None = None  # the floor so far, map frame
         self._refused: tuple[np.ndarray, int] | None = None  # last fit refused for its tilt, how many in a row
         self._calls = 0  # segment() calls with detections (walls are fitted on every WALL_FIT_EVERY-th)
+        self._sample_grid: tuple | None = None  # (image shape, _samples' pixel grid for it)
         self._max_extent = max_extent_by_id()
         from .classes import class_id
         self._supports = {class_id(name) for name in SUPPORT_CLASSES}
@@ -394,8 +401,10 @@ class Segmenter:
         floor and wall fits (None when fewer than 20)."""
         depth = frame.depth
         h, w = depth.shape[:2]
-        step = max(1, int(np.sqrt(h * w / 2500.0)))
-        vv, uu = np.mgrid[step // 2:h:step, step // 2:w:step]
+        if self._sample_grid is None or self._sample_grid[0] != (h, w):
+            step = max(1, int(np.sqrt(h * w / 2500.0)))
+            self._sample_grid = ((h, w), np.mgrid[step // 2:h:step, step // 2:w:step])
+        vv, uu = self._sample_grid[1]
         z = depth[vv, uu].astype(np.float64)
         ok = np.isfinite(z) & (z > 0) & (z <= self.cfg.max_range)
         if ok.sum() < 20:
@@ -624,7 +633,7 @@ class Segmenter:
         precision 0.914 -> 0.962, recall 0.967 -> 0.958, position error 0.118 -> 0.116 m)."""
         n, off = ground
         lo, hi = seg.box_min, seg.box_max
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        corners = np.where(_CORNER_HIGH, hi, lo)  # (8, 3), x slowest
         pts = np.asarray(seg.points, dtype=np.float64)
         hgt = off - pts @ n  # height above the floor
         top = float(hgt.max())

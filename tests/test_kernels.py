@@ -325,3 +325,13 @@ def test_first_in_voxels_equals_numpy_unique():
     for leaf in (0.1, 0.3, 1.0):
         want = np.sort(np.unique(voxel_keys(pts, leaf), return_index=True)[1])
         np.testing.assert_array_equal(kernels.first_in_voxels(pts, leaf), want)
+
+
+def test_iou_sizes_equals_geometry_iou_of_sizes():
+    from semmap_core.geometry import iou_of_sizes
+
+    rng = np.random.default_rng(16)
+    sizes = rng.uniform(0.0, 2.0, (500, 3))
+    sizes[:20, 1] = 0.0  # empty boxes: union 0 against an empty size
+    for size in (rng.uniform(0.1, 2.0, 3), np.array([0.5, 0.0, 0.3])):
+        np.testing.assert_array_equal(kernels.iou_sizes(sizes, size), iou_of_sizes(sizes, size[None, :]))
