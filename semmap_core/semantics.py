@@ -261,7 +261,7 @@ class OverSegmentationMerger:
         self.cfg = cfg
         self.voxel_size = float(voxel_size)
         self.counts: dict[tuple[int, int], int] = {}
-        self._supports = [class_id(name) for name in SUPPORT_CLASSES]
+        self._supports = {class_id(name) for name in SUPPORT_CLASSES}
         self._last_step: dict[int, int] = {}  # object id -> the last step it was passed in
         self._steps = 0
         # object id -> (points array they were made from, points to splat, splat half-size): kept
@@ -459,7 +459,7 @@ class OverSegmentationMerger:
         bounds = self._projected_bounds(static, frame)  # (N, 4)
         # Bounds clipped to the image (only on-image pixels are rendered) and their overlap with
         # every box, as a fraction of the clipped bounds' area.
-        cb = np.clip(bounds, [0, 0, 0, 0], [intr.width, intr.height, intr.width, intr.height])
+        cb = np.minimum(np.maximum(bounds, 0.0), [intr.width, intr.height, intr.width, intr.height])  # np.clip, ~3x faster
         area = np.maximum(cb[:, 2] - cb[:, 0], 1e-6) * np.maximum(cb[:, 3] - cb[:, 1], 1e-6)
         ow = np.minimum(cb[:, None, 2], grown[None, :, 2]) - np.maximum(cb[:, None, 0], grown[None, :, 0])
         oh = np.minimum(cb[:, None, 3], grown[None, :, 3]) - np.maximum(cb[:, None, 1], grown[None, :, 1])
@@ -548,7 +548,7 @@ class OverSegmentationMerger:
         if g > 0:
             common = overlap_aabb(lo[:, None], hi[:, None], lo[None], hi[None])
             own = np.prod(np.maximum(S, 1e-12), axis=1)
-            holder = ~np.isin([_class_of(o) for o in objects], self._supports)  # (N,) n may hold m
+            holder = np.array([_class_of(o) not in self._supports for o in objects], dtype=bool)  # (N,) n may hold m
             out |= (common >= g * own[:, None]) & holder[None, :]
         return out
 
