@@ -737,13 +737,14 @@ class Segmenter:
         k = len(scores)
         if k == 0:
             return "no cluster within the size limits"
-        clusters = [members[offsets[c]:offsets[c + 1]] for c in range(k)]
+        grouped = cent[members]  # cluster c's voxel centroids are grouped[offsets[c]:offsets[c + 1]]
+        clusters = [grouped[offsets[c]:offsets[c + 1]] for c in range(k)]
         limit = self._max_extent.get(int(det.class_id)) if cfg.size_prior else None
         if limit is not None and k > 1:
             # Not in the paper: a cluster far longer than the class can be (a table top in the box
             # of a chair behind it) is passed over when another cluster is plausible; if none is,
             # eq. 1 decides alone (better a poor segment than none).
-            fits = np.array([oriented_extent(cent[c]) <= cfg.size_prior_scale * limit for c in clusters])
+            fits = np.array([oriented_extent(c) <= cfg.size_prior_scale * limit for c in clusters])
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         if explain is not None and k > 1:
@@ -755,9 +756,8 @@ class Segmenter:
                 scores = np.where(mine, scores, scores - 2.0)
         best = int(np.argmax(scores))
         lo, hi = kernels.cluster_bounds(box_cols, point_voxel, cluster_of, best)
-        return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=cent[clusters[best]],
-                       clusters=[cent[c] for c in clusters], scores=[float(x) for x in scores], chosen=best,
-                       continuation=float(continuation[best]))
+        return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=clusters[best].copy(),
+                       clusters=clusters, scores=scores.tolist(), chosen=best, continuation=float(continuation[best]))
 
 
 def segment(frame: Frame, dets: list[Detection], cfg) -> list[Segment]:
