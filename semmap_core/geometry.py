@@ -137,8 +137,8 @@ def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
     area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
     union = area_a[:, None] + area_b[None, :] - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
+    ok = union > 0  # a safe divisor rather than np.errstate (~5 us a call)
+    return np.where(ok, inter / np.where(ok, union, 1.0), 0.0)
 
 
 def iou_pair(a, b) -> float:

@@ -811,6 +811,22 @@ def counts_at(keys, counts, queries):
 
 
 @nb.njit(**_JIT)
+def common_count(a, b):
+    """How many values two ascending unique int arrays share: len(np.intersect1d(a, b))."""
+    i = j = n = 0
+    while i < len(a) and j < len(b):
+        if a[i] < b[j]:
+            i += 1
+        elif a[i] > b[j]:
+            j += 1
+        else:
+            n += 1
+            i += 1
+            j += 1
+    return n
+
+
+@nb.njit(**_JIT)
 def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, weight, penalty, n_box):
     """Segmentation of one box (the body of ``Segmenter._pick``, see there for the reading of eq. 1):
     voxel grid of the box's points (``cols`` (3, N) where ``inside``), clusters of its voxels,
@@ -1428,6 +1444,7 @@ def warm_up() -> float:
     cluster_table(labels, pts, counts.astype(np.float64), 1, 100)
     merge_counts(keys[:0], keys[:0], keys[:0], keys[:0])
     counts_at(keys[:0], keys[:0], keys[:0])
+    common_count(keys[:0], keys[:0])
     supported_voxels(keys[:0], keys[:0], 0.2, 0.05)
     supported_footprint(keys, counts.astype(np.int64), 0.2, 0.05, np.array([0.0, 0.0, 1.0]), 0.2)
     unique_voxel_keys(cent, 0.05)

@@ -380,7 +380,7 @@ class Segmenter:
             # other objects' boxes that overlap
             rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= _SAME_BOX_IOU]
             vox = voxels(segs[i]) if rivals else None
-            if rivals and any(len(np.intersect1d(vox, kv, assume_unique=True)) > 0.5 * min(len(vox), len(kv))
+            if rivals and any(kernels.common_count(vox, kv) > 0.5 * min(len(vox), len(kv))
                               for _, kv in rivals):
                 self.dropped.append((segs[i].detection, "its cluster belongs to a better-fitting detection"))
                 keep[i] = False

@@ -335,3 +335,10 @@ def test_iou_sizes_equals_geometry_iou_of_sizes():
     sizes[:20, 1] = 0.0  # empty boxes: union 0 against an empty size
     for size in (rng.uniform(0.1, 2.0, 3), np.array([0.5, 0.0, 0.3])):
         np.testing.assert_array_equal(kernels.iou_sizes(sizes, size), iou_of_sizes(sizes, size[None, :]))
+
+
+def test_common_count_equals_intersect1d():
+    rng = np.random.default_rng(17)
+    for n, m in ((0, 5), (40, 0), (300, 500), (1000, 30)):
+        a, b = np.unique(rng.integers(0, 900, n)), np.unique(rng.integers(0, 900, m))
+        assert kernels.common_count(a, b) == len(np.intersect1d(a, b, assume_unique=True))
