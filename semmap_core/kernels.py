@@ -1,5 +1,6 @@
 """Compiled inner loops (numba, nopython, cached on disk next to this file): the segmentation's
-per-point and per-voxel work, the floor and wall fits' RANSAC scoring, the object evidence's count merge,
+per-point and per-voxel work, the floor and wall fits' RANSAC scoring, the object evidence's count merge and
+the object map's small per-object steps (bounds, window medians, the empty-place counts),
 the motion detector's warp, SORT's per-track filter steps.
 
 Why compiled: a detection's box holds ~10^4 depth points and a few hundred to a few thousand
@@ -935,8 +936,9 @@ def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, 
     grown ``outer`` box): its cloud (``box_cloud``; without the walls when more than ``on_wall``
     of the box is wall), the "beyond the range" and "no points" tests, the box's 3D centre
     (``box_center``) and its clusters and eq. 1 scores (``score_clusters``), in one call: the
-    Python between these steps cost ~0.1 ms a box. (Running a frame's boxes on two threads gained
-    nothing measurable here: a frame's boxes take ~0.25 ms each and one large box dominates.)
+    Python between these steps cost ~0.1 ms a box. (Running a frame's boxes on two threads, largest
+    first, with the arguments prepared on the calling thread, was slower in the stage: 6.2 -> 6.7 ms
+    a frame median on office seed 11, though the calls alone went 2.46 -> 1.92 ms.)
     Returns ``(status, cols, inside, center3d, scored)``: status 0 = segmented, 1 = most of
     the box's depth is beyond the range, 2 = no box point, 3 = the object at the box centre is
     beyond the range (or no valid depth near it); ``scored`` is ``score_clusters``' tuple (for
