@@ -791,3 +791,12 @@ def test_two_touching_objects_each_keep_their_own_points():
     split = world_y(base.model_copy(update={"split_touching": True}))
     assert np.mean(split[58] < -0.02) < 0.02 and split[57].max() < 0.0  # each its own side of the gap
     assert len(split[58]) > 0.8 * np.count_nonzero(linked[58] > -0.0125)  # the plant kept its own points
+
+
+def test_support_split_median_equals_numpy_median():
+    from semmap_core.segmentation import _median
+
+    rng = np.random.default_rng(21)
+    for n in (1, 2, 3, 10, 11, 400, 401):
+        x = rng.normal(size=n)
+        assert _median(x) == float(np.median(x))
