@@ -1084,12 +1084,13 @@ def window_medians(depth, u, v, half):
 
 
 @nb.njit(**_JIT)
-def seen_behind(pc, depth, fx, fy, cx, cy, near_z, margin):
+def seen_behind(pc, depth, fx, fy, cx, cy, width, height, near_z, margin):
     """``ObjectMap._seen_through``'s counts for camera-frame (N, 3) points ``pc``: of the points
-    with z > 0.1 whose pixel floor(x / z * fx + cx), floor(y / z * fy + cy) lies in the image and
-    shows depth d > 0 with d >= ``near_z`` - ``margin`` (float64), how many there are and how many
-    see d > z + ``margin``. Returns ``(n_valid, n_behind)``."""
-    h, w = depth.shape[0], depth.shape[1]
+    with z > 0.1 whose pixel floor(x / z * fx + cx), floor(y / z * fy + cy) lies in the image
+    (``width`` x ``height``, the intrinsics', and in ``depth``) and shows depth d > 0 with
+    d >= ``near_z`` - ``margin`` (float64), how many there are and how many see d > z + ``margin``.
+    Returns ``(n_valid, n_behind)``."""
+    h, w = min(depth.shape[0], height), min(depth.shape[1], width)
     n = 0
     behind = 0
     lim = near_z - margin
@@ -1462,7 +1463,7 @@ def warm_up() -> float:
     projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     aabb(cent)
     iou_sizes(pts, pts[0])
-    seen_behind(pts, depth, 1.0, 1.0, 2.0, 2.0, 0.0, 0.1)
+    seen_behind(pts, depth, 1.0, 1.0, 2.0, 2.0, 4, 4, 0.0, 0.1)
     aabb(pts)
     window_medians(depth, px[:2], px[:2], 2)
     plane_counts(pts, np.eye(3), np.zeros(3), 0.1)

@@ -713,7 +713,8 @@ class ObjectMap:
         # by the object's own surface (a laptop's keyboard behind its screen) still count.
         corners = transform_points(cam_from_world, o.position + o.size * _CORNERS)
         n, behind = kernels.seen_behind(pc, frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
-                                        float(intr.cy), float(corners[:, 2].min()), _EMPTY_MARGIN)
+                                        float(intr.cy), int(intr.width), int(intr.height),
+                                        float(corners[:, 2].min()), _EMPTY_MARGIN)
         if n < _EMPTY_MIN:
             return False
         return behind >= _EMPTY_FRACTION * n

@@ -128,13 +128,14 @@ def class_similarity(p: np.ndarray | None, q: np.ndarray | None) -> float:
         return 0.0
     a = np.asarray(p, dtype=np.float64)
     b = np.asarray(q, dtype=np.float64)
-    # np.linalg.norm's arithmetic (sqrt of the dot product) without its call overhead: this runs
-    # for every candidate pair of every frame
-    na = math.sqrt(float(a.dot(a)))
-    nb = math.sqrt(float(b.dot(b)))
+    # np.linalg.norm's arithmetic (the flattened vector's dot product with itself, square-rooted)
+    # without its call overhead: this runs for every candidate pair of every frame
+    ar, br = a.ravel(), b.ravel()
+    na = math.sqrt(float(ar.dot(ar)))
+    nb = math.sqrt(float(br.dot(br)))
     if na <= 0 or nb <= 0 or not math.isfinite(na) or not math.isfinite(nb):
         return 0.0
-    return min(max(float(a.dot(b)) / (na * nb), 0.0), 1.0)
+    return min(max(float(np.dot(a, b)) / (na * nb), 0.0), 1.0)
 
 
 def merge_class_probs(pa: np.ndarray | None, ga: float, pb: np.ndarray | None,

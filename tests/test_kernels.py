@@ -302,8 +302,17 @@ def test_seen_behind_equals_the_array_code():
         d = depth[v[ok], u[ok]]
         valid = (d > 0) & (d >= np.float64(near_z) - 0.15)
         want = (int(valid.sum()), int(np.count_nonzero(d[valid] > q[ok, 2][valid] + 0.15)))
-        assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, near_z, 0.15) == want
+        assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, 64, 48, near_z, 0.15) == want
         assert want[0] > 20 and 0 < want[1] < want[0]
+    # an image narrower than the depth array (the intrinsics') counts only its own pixels
+    q = pc[pc[:, 2] > 0.1]
+    u = np.floor(q[:, 0] / q[:, 2] * fx + cx).astype(np.int64)
+    v = np.floor(q[:, 1] / q[:, 2] * fy + cy).astype(np.int64)
+    ok = (u >= 0) & (u < 32) & (v >= 0) & (v < 48)
+    d = depth[v[ok], u[ok]]
+    valid = d > 0
+    want = (int(valid.sum()), int(np.count_nonzero(d[valid] > q[ok, 2][valid] + 0.15)))
+    assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, 32, 48, 0.0, 0.15) == want
 
 
 def test_counts_at_equals_a_binary_search():

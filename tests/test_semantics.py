@@ -429,3 +429,12 @@ def test_distance_check_follows_replaced_points():
     # the map replaces an object's points array when it grows: the cached answer must not stick
     other.points = np.concatenate([other.points, slab((-0.2, -0.3, 2.3), (0.2, -0.05, 2.6))])
     assert m.step([seat, other], dets, frame(12)) == [(1, 2)]
+
+
+def test_class_similarity_of_strided_vectors_equals_the_norm_form():
+    # the norms are np.linalg.norm's arithmetic also for a strided view (which it flattens first)
+    rng = np.random.default_rng(8)
+    m = rng.uniform(0, 1, (NUM_CLASSES, 3))
+    p, q = m[:, 0], m[:, 2]
+    want = float(np.clip(np.dot(p, q) / (np.linalg.norm(p) * np.linalg.norm(q)), 0.0, 1.0))
+    assert class_similarity(p, q) == want
