@@ -619,8 +619,8 @@ _VOXEL_OFF = 1 << 20
 
 
 @nb.njit(**_JIT)
-def unique_voxel_keys(points, leaf):
-    """Sorted distinct ``geometry.voxel_keys`` of (N, 3) points: np.unique(voxel_keys(points, leaf))."""
+def _voxel_keys(points, leaf):
+    """``geometry.voxel_keys`` of (N, 3) points, one int64 per point."""
     n = points.shape[0]
     keys = np.empty(n, dtype=np.int64)
     for i in range(n):
@@ -628,6 +628,14 @@ def unique_voxel_keys(points, leaf):
         for a in range(3):
             k = (k << 21) | (np.int64(np.floor(np.float64(points[i, a]) / leaf)) + _VOXEL_OFF)
         keys[i] = k
+    return keys
+
+
+@nb.njit(**_JIT)
+def unique_voxel_keys(points, leaf):
+    """Sorted distinct ``geometry.voxel_keys`` of (N, 3) points: np.unique(voxel_keys(points, leaf))."""
+    n = points.shape[0]
+    keys = _voxel_keys(points, leaf)
     keys.sort()
     m = 0
     for i in range(n):
@@ -642,12 +650,7 @@ def first_in_voxels(points, leaf):
     """Ascending indices of the first point of (N, 3) ``points`` in each ``geometry.voxel_keys``
     voxel: np.sort(np.unique(voxel_keys(points, leaf), return_index=True)[1])."""
     n = points.shape[0]
-    keys = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        k = np.int64(0)
-        for a in range(3):
-            k = (k << 21) | (np.int64(np.floor(np.float64(points[i, a]) / leaf)) + _VOXEL_OFF)
-        keys[i] = k
+    keys = _voxel_keys(points, leaf)
     order = np.argsort(keys, kind="mergesort")  # stable: a run of equal keys starts at its first point
     first = np.empty(n, dtype=np.int64)
     m = 0
