@@ -896,6 +896,77 @@ def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, 
 
 
 @nb.njit(**_JIT)
+def support_plane(hgt, band, min_fraction, cols, inside, n, distance, limit):
+    """The tests of ``Segmenter._split_support`` after its first pick, in one pass each: the
+    chosen cluster's heights ``hgt`` (float64, along the support normal ``n``) in ``band`` bins,
+    the dominant bin +-1 (it must hold ``min_fraction`` of them), its median height ``level``;
+    the box's points (``cols`` (3, N) float32, ``inside``: in the box, the rest is the ring)
+    within ``distance`` of that level must carry on past the box (``limit`` x the ring's share
+    of the points) when there is a ring, and some box point must lie off the plane.
+    Returns ``(split, off_cols, off_inside, n_box)``: the points off the plane (to cluster
+    again) and the box's point count; ``split`` false (and nothing to cluster) when a test fails.
+    Same arithmetic as the array code: floor(hgt / band), np.bincount's lowest mode, a sort
+    median, n . p summed left to right in float64, counts over counts."""
+    none = (False, cols[:, :0], inside[:0], 0)
+    m = len(hgt)
+    bins = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        bins[i] = np.int64(np.floor(hgt[i] / band))
+    b0 = bins.min()
+    tally = np.zeros(bins.max() - b0 + 1, dtype=np.int64)
+    for i in range(m):
+        tally[bins[i] - b0] += 1
+    mode = b0 + np.argmax(tally)
+    sel = np.empty(m)
+    k = 0
+    for i in range(m):
+        if abs(bins[i] - mode) <= 1:
+            sel[k] = hgt[i]
+            k += 1
+    if k < min_fraction * m:
+        return none
+    s = np.sort(sel[:k])
+    level = s[k // 2] if k % 2 else (s[k // 2 - 1] + s[k // 2]) / 2.0
+    n_all = cols.shape[1]
+    h_all = np.empty(n_all)
+    n_in = 0
+    for i in range(n_all):
+        h_all[i] = 0.0 + n[0] * np.float64(cols[0, i]) + n[1] * np.float64(cols[1, i]) + n[2] * np.float64(cols[2, i])
+        if inside[i]:
+            n_in += 1
+    if n_in < n_all:
+        # the plane itself must carry on past the box
+        on = 0
+        on_ring = 0
+        for i in range(n_all):
+            if abs(h_all[i] - level) < distance:
+                on += 1
+                if not inside[i]:
+                    on_ring += 1
+        if on_ring / max(1, on) < limit * (1.0 - n_in / n_all):
+            return none
+    n_off = 0
+    off_in = False
+    for i in range(n_all):
+        if abs(h_all[i] - level) >= distance:
+            n_off += 1
+            if inside[i]:
+                off_in = True
+    if not off_in:
+        return none
+    off_cols = np.empty((3, n_off), dtype=cols.dtype)
+    off_inside = np.empty(n_off, dtype=np.bool_)
+    j = 0
+    for i in range(n_all):
+        if abs(h_all[i] - level) >= distance:
+            for a in range(3):
+                off_cols[a, j] = cols[a, i]
+            off_inside[j] = inside[i]
+            j += 1
+    return True, off_cols, off_inside, n_in
+
+
+@nb.njit(**_JIT)
 def _pixel_bounds(x0, y0, x1, y1, w, h):
     # geometry.pixel_bounds: whole-pixel bounds rounded outwards and clipped, none when not finite
     out = np.zeros(4, dtype=np.int64)
@@ -1459,6 +1530,7 @@ def warm_up() -> float:
     inside = np.arange(cols.shape[1]) % 2 == 0
     out = score_clusters(cols, inside, 0.05, 0.1, 1, 100, np.zeros(3), 0.75, 0.5, 1.0)
     cluster_bounds(out[0], out[2], out[3], 0)
+    support_plane(pts[:, 2].copy(), 0.02, 0.3, cols, inside, np.array([0.0, 1.0, 0.0]), 0.04, 0.5)
     explained_clusters(out[1], out[4], out[5], len(out[7]), np.zeros((1, 4)), 1.0, 1.0, 2.0, 2.0, 0.8)
     f4 = np.array([0.0, 0.0, 4.0, 4.0])
     segment_box(depth, 1.0, 1.0, 2.0, 2.0, f4, f4, 1, 5.0, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0, 0.9, 0.5, 0.1,

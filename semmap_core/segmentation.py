@@ -164,14 +164,6 @@ WALL_FIT_EVERY = 3
 _BAND = 0.02  # m: height bands in which the support split and the table trim look for a horizontal surface
 
 
-def _median(x: np.ndarray) -> float:
-    """np.median of non-empty finite 1-D ``x`` (the mean of the two middle values for even
-    sizes), without its ~30 us of call overhead."""
-    s = np.sort(x)
-    m = len(s) // 2
-    return float(s[m]) if len(s) % 2 else float((s[m - 1] + s[m]) / 2.0)
-
-
 def _mode(bins: np.ndarray) -> int:
     """The most common value of non-empty int ``bins`` (the lowest on a tie)."""
     b0 = int(bins.min())
@@ -689,24 +681,16 @@ class Segmenter:
         # leaves nothing or the surface is not mostly horizontal: a wall, a cupboard front).
         n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
         hgt = np.asarray(seg.points, dtype=np.float64) @ n
-        bins = np.floor(hgt / _BAND).astype(np.int64)
-        near = np.abs(bins - _mode(bins)) <= 1
-        if near.sum() < cfg.support_min_fraction * len(hgt):
+        # the dominant 2 cm height band (+-1 band) must hold support_min_fraction of the cluster;
+        # with a ring, the plane itself must carry on past the box (a table's own top ends at its
+        # box even when the chairs pushed under it, linked to it, stick out); and some box point
+        # must lie off the plane: above it (a cup) or below it (a chair)
+        split, off_cols, off_inside, n_box = kernels.support_plane(
+            hgt, _BAND, float(cfg.support_min_fraction), cols, inside, np.asarray(n, dtype=np.float64),
+            float(cfg.ground_distance), float(limit))
+        if not split:
             return seg
-        level = _median(hgt[near])
-        h_all = n @ cols
-        if not inside.all():
-            # the plane itself must carry on past the box (a table's own top ends at its box even
-            # when the chairs pushed under it, linked to it, stick out)
-            on = np.abs(h_all - level) < cfg.ground_distance
-            ring_share = 1.0 - inside.mean()
-            if (on & ~inside).sum() / max(1, on.sum()) < limit * ring_share:
-                return seg
-        above = np.abs(h_all - level) >= cfg.ground_distance  # off the plane: above (a cup) or below (a chair)
-        if not (above & inside).any():
-            return seg
-        again = self._pick(det, self._score(np.compress(above, cols, axis=1), inside[above], center3d,
-                                            int(inside.sum())), explain=explain)
+        again = self._pick(det, self._score(off_cols, off_inside, center3d, n_box), explain=explain)
         return seg if isinstance(again, str) else again
 
     def _score(self, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray, n_box: int) -> tuple:

@@ -793,10 +793,50 @@ def test_two_touching_objects_each_keep_their_own_points():
     assert len(split[58]) > 0.8 * np.count_nonzero(linked[58] > -0.0125)  # the plant kept its own points
 
 
-def test_support_split_median_equals_numpy_median():
-    from semmap_core.segmentation import _median
+def _support_plane_array(hgt, band, min_fraction, cols, inside, n, distance, limit):
+    # the support split's tests as numpy array code (Segmenter._split_support before the kernel)
+    bins = np.floor(hgt / band).astype(np.int64)
+    b0 = int(bins.min())
+    near = np.abs(bins - (b0 + int(np.argmax(np.bincount(bins - b0))))) <= 1
+    if near.sum() < min_fraction * len(hgt):
+        return None
+    level = float(np.median(hgt[near]))
+    h_all = n @ cols
+    if not inside.all():
+        on = np.abs(h_all - level) < distance
+        if (on & ~inside).sum() / max(1, on.sum()) < limit * (1.0 - inside.mean()):
+            return None
+    above = np.abs(h_all - level) >= distance
+    if not (above & inside).any():
+        return None
+    return np.compress(above, cols, axis=1), inside[above], int(inside.sum())
+
+
+def test_support_plane_kernel_equals_array_code():
+    from semmap_core import kernels
 
     rng = np.random.default_rng(21)
-    for n in (1, 2, 3, 10, 11, 400, 401):
-        x = rng.normal(size=n)
-        assert _median(x) == float(np.median(x))
+    splits = refusals = 0
+    for trial in range(300):
+        n_all = int(rng.integers(5, 3000))
+        cols = rng.normal(0.0, rng.uniform(0.02, 1.0), size=(3, n_all)).astype(np.float32)
+        if trial % 3 == 0:  # a plane with things above and below it, as a table top with a cup
+            cols[1, : n_all // 2] = np.float32(0.7)
+        inside = rng.random(n_all) < (1.0 if trial % 4 == 0 else rng.uniform(0.3, 1.0))
+        n = rng.normal(size=3) if trial % 2 else np.array([0.0, 1.0, 0.0])
+        n /= np.linalg.norm(n)
+        pts = cols.T[rng.random(n_all) < 0.5].astype(np.float64)
+        if not len(pts):
+            continue
+        hgt = pts @ n
+        args = (hgt, 0.02, rng.uniform(0.0, 0.6), cols, inside, n, 0.04, rng.uniform(0.0, 0.6))
+        want = _support_plane_array(*args)
+        split, off_cols, off_inside, n_box = kernels.support_plane(*args)
+        assert split == (want is not None)
+        if want is None:
+            refusals += 1
+            continue
+        splits += 1
+        assert np.array_equal(off_cols, want[0]) and off_cols.dtype == np.float32
+        assert np.array_equal(off_inside, want[1]) and n_box == want[2]
+    assert splits > 30 and refusals > 30  # both outcomes were exercised
