@@ -663,7 +663,10 @@ class Segmenter:
                        ground: tuple[np.ndarray, float] | None, explain: tuple | None, scored: tuple) -> Segment | str:
         """``scored``: ``kernels.score_clusters`` of ``cols`` (the first clustering, done with the cloud)."""
         cfg = self.cfg
-        seg = self._pick(det, scored, explain=explain)
+        chosen = self._choose(det, scored, explain)
+        if isinstance(chosen, str):
+            return chosen
+        best, scores = chosen
         cls = int(det.class_id)
         # Furniture on the floor has no support but the floor (removed with the ground), so a
         # horizontal plane that carries on past its box is something else: the top of a table in
@@ -671,8 +674,8 @@ class Segmenter:
         # on less than the table under a cup does (0.35-0.46 on office?parts=1, where eq. 1 chose
         # the top for 17 of 491 chair boxes on seed 3; 3 at 0.2).
         limit = cfg.support_continuation_floor if cls in self._on_floor else cfg.support_continuation
-        if isinstance(seg, str) or not cfg.support_split or seg.continuation < limit or cls in self._supports:
-            return seg
+        if not cfg.support_split or scored[8][best] < limit or cls in self._supports:
+            return self._segment_of(det, scored, best, scores)
         # Support split (not in the paper): the winner still carries on past the box, so it is the
         # object's support (a laptop, cup or book on a table links to the top at 0.1 m tolerance)
         # or background. The points of its dominant horizontal plane (normal = the floor's, else
@@ -680,7 +683,8 @@ class Segmenter:
         # plane and what is under it (a chair pushed under a table) come apart (kept as is when that
         # leaves nothing or the surface is not mostly horizontal: a wall, a cupboard front).
         n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
-        hgt = np.asarray(seg.points, dtype=np.float64) @ n
+        cent, members, offsets = scored[1], scored[4], scored[5]
+        hgt = cent[members[offsets[best]:offsets[best + 1]]].astype(np.float64) @ n  # the winner's heights
         # the dominant 2 cm height band (+-1 band) must hold support_min_fraction of the cluster;
         # with a ring, the plane itself must carry on past the box (a table's own top ends at its
         # box even when the chairs pushed under it, linked to it, stick out); and some box point
@@ -688,10 +692,8 @@ class Segmenter:
         split, off_cols, off_inside, n_box = kernels.support_plane(
             hgt, _BAND, float(cfg.support_min_fraction), cols, inside, np.asarray(n, dtype=np.float64),
             float(cfg.ground_distance), float(limit))
-        if not split:
-            return seg
-        again = self._pick(det, self._score(off_cols, off_inside, center3d, n_box), explain=explain)
-        return seg if isinstance(again, str) else again
+        again = self._pick(det, self._score(off_cols, off_inside, center3d, n_box), explain=explain) if split else ""
+        return self._segment_of(det, scored, best, scores) if isinstance(again, str) else again
 
     def _score(self, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray, n_box: int) -> tuple:
         """``kernels.score_clusters`` of the box's points (``cols`` (3, N) where ``inside``; the
@@ -716,19 +718,24 @@ class Segmenter:
         cluster is left that is not (a cup's cluster in a table's box is explained by the cup's box
         too). ``_exclusive`` only catches the same cluster chosen twice: a chair made of a seat and
         a back gave its seat to the table's box and its back to its own."""
+        chosen = self._choose(det, scored, explain)
+        return chosen if isinstance(chosen, str) else self._segment_of(det, scored, *chosen)
+
+    def _choose(self, det: Detection, scored: tuple, explain: tuple | None) -> tuple[int, np.ndarray] | str:
+        """``_pick``'s choice: the best cluster's index and every cluster's score (after the
+        size prior and ``explained``), or why there is none."""
         cfg = self.cfg
-        box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation = scored
+        cent, members, offsets, scores = scored[1], scored[4], scored[5], scored[7]
         k = len(scores)
         if k == 0:
             return "no cluster within the size limits"
-        grouped = cent[members]  # cluster c's voxel centroids are grouped[offsets[c]:offsets[c + 1]]
-        clusters = [grouped[offsets[c]:offsets[c + 1]] for c in range(k)]
         limit = self._max_extent.get(int(det.class_id)) if cfg.size_prior else None
         if limit is not None and k > 1:
             # Not in the paper: a cluster far longer than the class can be (a table top in the box
             # of a chair behind it) is passed over when another cluster is plausible; if none is,
             # eq. 1 decides alone (better a poor segment than none).
-            fits = np.array([oriented_extent(c) <= cfg.size_prior_scale * limit for c in clusters])
+            fits = np.array([oriented_extent(cent[members[offsets[c]:offsets[c + 1]]]) <= cfg.size_prior_scale * limit
+                             for c in range(k)])
             if fits.any() and not fits.all():
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         if explain is not None and k > 1:
@@ -738,7 +745,14 @@ class Segmenter:
                                                float(cfg.explained))
             if mine.any() and not mine.all():
                 scores = np.where(mine, scores, scores - 2.0)
-        best = int(np.argmax(scores))
+        return int(np.argmax(scores)), scores
+
+    @staticmethod
+    def _segment_of(det: Detection, scored: tuple, best: int, scores: np.ndarray) -> Segment:
+        """The Segment of cluster ``best`` of ``scored`` (``scores``: every cluster's, as chosen)."""
+        box_cols, cent, point_voxel, cluster_of, members, offsets, centres, _, continuation = scored
+        grouped = cent[members]  # cluster c's voxel centroids are grouped[offsets[c]:offsets[c + 1]]
+        clusters = [grouped[offsets[c]:offsets[c + 1]] for c in range(len(scores))]
         lo, hi = kernels.cluster_bounds(box_cols, point_voxel, cluster_of, best)
         return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=clusters[best].copy(),
                        clusters=clusters, scores=scores.tolist(), chosen=best, continuation=float(continuation[best]))
