@@ -309,6 +309,7 @@ class ObjectMap:
         self.last_time: float | None = None
         self.merger = semantics.OverSegmentationMerger(cfg.semantics, cfg.segmentation.voxel_size)
         self._distributions: dict[int, np.ndarray] = {}
+        self._rays: tuple | None = None  # (camera key, the view frustum's 9 corner rays), see _expectation
 
     # ------------------------------------------------------------------ public
     def set_config(self, cfg: PipelineConfig) -> None:
@@ -608,7 +609,7 @@ class ObjectMap:
         # camera-frame box's corners transformed, which would inflate it under rotation. The
         # position is the segment's centre transformed (paper: x_i^camera -> x_i^map).
         pos = transform_points(T, np.asarray(seg.center, dtype=np.float64).reshape(1, 3))[0]
-        if not np.all(np.isfinite(pos)):
+        if not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
             return None
         # A single voxel still has the voxel's extent: never a zero-size box (IoU would be 0).
         size = np.maximum(hi - lo, self.cfg.segmentation.voxel_size)
@@ -639,10 +640,13 @@ class ObjectMap:
         # Bounding box of the range-limited view frustum: the camera and rays through the image
         # corners, edge midpoints and centre at length r (padded for the spherical far cap).
         w, h = intr.width, intr.height
-        us = np.array([0, w / 2, w, 0, w / 2, w, 0, w / 2, w], float)
-        vs = np.array([0, 0, 0, h / 2, h / 2, h / 2, h, h, h], float)
-        rays = np.stack([(us - intr.cx) / intr.fx, (vs - intr.cy) / intr.fy, np.ones(9)], axis=1)
-        rays = rays / np.linalg.norm(rays, axis=1, keepdims=True) * r
+        key = (w, h, intr.fx, intr.fy, intr.cx, intr.cy, r)
+        if self._rays is None or self._rays[0] != key:  # the same for every frame of a camera
+            us = np.array([0, w / 2, w, 0, w / 2, w, 0, w / 2, w], float)
+            vs = np.array([0, 0, 0, h / 2, h / 2, h / 2, h, h, h], float)
+            rays = np.stack([(us - intr.cx) / intr.fx, (vs - intr.cy) / intr.fy, np.ones(9)], axis=1)
+            self._rays = (key, rays / np.linalg.norm(rays, axis=1, keepdims=True) * r)
+        rays = self._rays[1]
         pts = np.vstack([cam, rays @ R.T + cam])
         pad = 0.1 * r
         ids = self._grid.query_box(pts.min(axis=0) - pad, pts.max(axis=0) + pad)
@@ -665,7 +669,8 @@ class ObjectMap:
         # (b) the projected 3D box, clipped to the image
         x0, y0, x1, y1 = _projected_boxes(P, S, R, cam, intr).T
         area = np.maximum(x1 - x0, 1e-9) * np.maximum(y1 - y0, 1e-9)
-        inside = (np.clip(x1, 0, w) - np.clip(x0, 0, w)) * (np.clip(y1, 0, h) - np.clip(y0, 0, h))
+        inside = ((np.minimum(np.maximum(x1, 0), w) - np.minimum(np.maximum(x0, 0), w))  # np.clip, ~3x faster
+                  * (np.minimum(np.maximum(y1, 0), h) - np.minimum(np.maximum(y0, 0), h)))
         framed = ok & (inside / area >= a.min_visible_fraction)
         # (c) too small to be detected: every detector has a smallest box it reports
         big = inside >= a.min_expected_area * w * h
