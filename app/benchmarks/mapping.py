@@ -81,7 +81,41 @@ def _core_stages(quick: bool) -> list[Figure]:
     figs += median_p95(AREA, "map update", mp, note)
     figs += median_p95(AREA, "map update without merge", mp2, note + "; semantics.merge_enabled = false")
     figs += median_p95(AREA, "tracking+segmentation+map", tot, note + "; target median <= 5 ms")
+    figs += median_p95(AREA, "tracking+segmentation+map, paper's steps only", _paper_steps(frames, fused),
+                       note + "; every step not in the paper switched off (PAPER_STEPS_ONLY)")
     return figs
+
+
+# The switches of the steps this project added to the main paper's (each one's config help says
+# "not in the paper", or it is the second paper's over-segmentation merge). Switched off, the core runs the paper's steps with our speed measures (the
+# compiled kernels, the pixel stride of large boxes): what the paper's algorithm costs in this code.
+PAPER_STEPS_ONLY = {
+    "segmentation.ground_removal": False, "segmentation.wall_removal": False,
+    "segmentation.context_margin": 0.0, "segmentation.exclusive": False, "segmentation.split_touching": False,
+    "segmentation.floor_standing": False, "segmentation.min_depth": False, "segmentation.support_split": False,
+    "segmentation.trim_above_top": False, "segmentation.explained": 0.0, "association.box_rule": "mean",
+    "association.evidence_owner": False, "association.merge_duplicates": False, "semantics.merge_enabled": False,
+}
+
+
+def _paper_steps(frames, fused) -> list[float]:
+    """ms per frame of tracking + segmentation + map with ``PAPER_STEPS_ONLY`` on the same frames."""
+    from semmap_core.config import PipelineConfig
+    from semmap_core.object_map import ObjectMap
+    from semmap_core.segmentation import Segmenter
+    from semmap_core.tracking import Sort
+
+    cfg = PipelineConfig()
+    for key, value in PAPER_STEPS_ONLY.items():
+        cfg = cfg.with_value(key, value)
+    sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
+    out = []
+    for f, dets in zip(frames, fused):
+        t0 = time.perf_counter()
+        segs = seg.segment(f, sort.update(dets))
+        omap.update(segs, f, floor=seg.ground)
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
 
 
 def _map_size(quick: bool) -> list[Figure]:
