@@ -674,7 +674,8 @@ class Segmenter:
         # on less than the table under a cup does (0.35-0.46 on office?parts=1, where eq. 1 chose
         # the top for 17 of 491 chair boxes on seed 3; 3 at 0.2).
         limit = cfg.support_continuation_floor if cls in self._on_floor else cfg.support_continuation
-        if not cfg.support_split or scored[8][best] < limit or cls in self._supports:
+        cent, members, offsets, continuation = scored[1], scored[4], scored[5], scored[8]
+        if not cfg.support_split or continuation[best] < limit or cls in self._supports:
             return self._segment_of(det, scored, best, scores)
         # Support split (not in the paper): the winner still carries on past the box, so it is the
         # object's support (a laptop, cup or book on a table links to the top at 0.1 m tolerance)
@@ -683,7 +684,6 @@ class Segmenter:
         # plane and what is under it (a chair pushed under a table) come apart (kept as is when that
         # leaves nothing or the surface is not mostly horizontal: a wall, a cupboard front).
         n = ground[0] if ground is not None else np.array([0.0, 1.0, 0.0])
-        cent, members, offsets = scored[1], scored[4], scored[5]
         hgt = cent[members[offsets[best]:offsets[best + 1]]].astype(np.float64) @ n  # the winner's heights
         # the dominant 2 cm height band (+-1 band) must hold support_min_fraction of the cluster;
         # with a ring, the plane itself must carry on past the box (a table's own top ends at its
@@ -692,7 +692,9 @@ class Segmenter:
         split, off_cols, off_inside, n_box = kernels.support_plane(
             hgt, _BAND, float(cfg.support_min_fraction), cols, inside, np.asarray(n, dtype=np.float64),
             float(cfg.ground_distance), float(limit))
-        again = self._pick(det, self._score(off_cols, off_inside, center3d, n_box), explain=explain) if split else ""
+        if not split:
+            return self._segment_of(det, scored, best, scores)
+        again = self._pick(det, self._score(off_cols, off_inside, center3d, n_box), explain=explain)
         return self._segment_of(det, scored, best, scores) if isinstance(again, str) else again
 
     def _score(self, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray, n_box: int) -> tuple:
