@@ -934,24 +934,22 @@ def support_plane(hgt, band, min_fraction, cols, inside, n, distance, limit):
         h_all[i] = 0.0 + n[0] * np.float64(cols[0, i]) + n[1] * np.float64(cols[1, i]) + n[2] * np.float64(cols[2, i])
         if inside[i]:
             n_in += 1
-    if n_in < n_all:
-        # the plane itself must carry on past the box
-        on = 0
-        on_ring = 0
-        for i in range(n_all):
-            if abs(h_all[i] - level) < distance:
-                on += 1
-                if not inside[i]:
-                    on_ring += 1
-        if on_ring / max(1, on) < limit * (1.0 - n_in / n_all):
-            return none
-    n_off = 0
+    on = 0  # points on the plane, and how many of them are in the ring
+    on_ring = 0
+    n_off = 0  # points off the plane, and whether one is in the box
     off_in = False
     for i in range(n_all):
-        if abs(h_all[i] - level) >= distance:
+        e = abs(h_all[i] - level)
+        if e < distance:
+            on += 1
+            if not inside[i]:
+                on_ring += 1
+        elif e >= distance:
             n_off += 1
             if inside[i]:
                 off_in = True
+    if n_in < n_all and on_ring / max(1, on) < limit * (1.0 - n_in / n_all):
+        return none  # with a ring, the plane itself must carry on past the box
     if not off_in:
         return none
     off_cols = np.empty((3, n_off), dtype=cols.dtype)
