@@ -38,6 +38,8 @@ def _decode(path: Path, frame: int | None, what: str) -> tuple[np.ndarray, bytes
     """Read, check for truncation and decode an image file as stored (no colour conversion);
     returns the image and the file's bytes."""
     data = _read_bytes(path, frame)
+    if not data:  # OpenCV asserts (a cv2.error) on an empty buffer instead of returning None
+        raise RecordingError(path, f"empty file (0 bytes), not a {what}", frame)
     _check_complete(path, data, frame)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
