@@ -192,3 +192,57 @@ def test_glob_patterns_and_png_depth(shared, tmp_path):
     (tmp_path / "a9.png").write_bytes(b"")  # one depth file more than colour files
     with pytest.raises(RecordingError, match="3 colour files .* but 4 depth files"):
         open_source(tmp_path / "x.manifest.toml")
+
+
+# ---- one rule for every path key (issue 36): relative to the manifest file unless absolute ----
+def _gen():
+    import gen_recordings
+
+    return gen_recordings
+
+
+def test_folder_is_relative_to_the_manifest_not_the_cwd(tmp_path, monkeypatch):
+    p = _gen().manifest(tmp_path / "rec", folder="frames")
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    src = open_source("../rec/manifest.toml")
+    assert src.folder == (tmp_path / "rec" / "frames").resolve() and len(src) == 6
+    p.write_text(p.read_text().replace('folder = "frames"', f'folder = "{tmp_path / "rec" / "frames"}"'))
+    assert len(open_source(p)) == 6  # absolute
+
+
+def test_poses_beside_the_manifest_not_in_the_frames_folder(tmp_path):
+    p = _gen().manifest(tmp_path, folder="frames", poses="poses.txt")
+    src = open_source(p)
+    assert src.pose_source == "file" and src.poses_file == (tmp_path / "poses.txt").resolve()
+    assert np.isclose(src.read(3).world_from_camera[0, 3], 0.03)
+    # in the frames folder only: the error names the rule and says where the file is
+    (tmp_path / "poses.txt").rename(tmp_path / "frames" / "poses.txt")
+    with pytest.raises(RecordingError, match="relative to the manifest file's folder unless absolute") as exc:
+        open_source(p)
+    assert str(tmp_path / "poses.txt") in str(exc.value) and "frames folder" in str(exc.value)
+    p.write_text(p.read_text().replace('poses = "poses.txt"', f'poses = "{tmp_path / "frames" / "poses.txt"}"'))
+    assert open_source(p).pose_source == "file"  # absolute
+
+
+@pytest.mark.parametrize("key", ["color", "depth"])
+def test_image_patterns_are_relative_to_folder_or_the_manifest(tmp_path, key):
+    p = _gen().manifest(tmp_path, folder="frames")
+    letter, text = key[0], p.read_text()
+    # relative to `folder`, which may hold sub-folders
+    (tmp_path / "frames" / "sub").mkdir()
+    for f in (tmp_path / "frames").glob(f"{letter}0*"):
+        f.rename(tmp_path / "frames" / "sub" / f.name)
+    p.write_text(text.replace(f'"{letter}%04d', f'"sub/{letter}%04d'))
+    src = open_source(p)
+    assert len(src) == 6 and src.read(5).depth.max() == pytest.approx(2.0)
+    # an absolute pattern is used as it is, whatever `folder` says
+    p.write_text(text.replace(f'"{letter}%04d', f'"{tmp_path / "frames" / "sub"}/{letter}%04d'))
+    assert len(open_source(p)) == 6
+    # no `folder`: relative to the manifest's own folder
+    for f in (tmp_path / "frames" / "sub").iterdir():
+        f.rename(tmp_path / "frames" / f.name)
+    p.write_text(text.replace('folder = "frames"\n', "").replace('"c%04d', '"frames/c%04d')
+                 .replace('"d%04d', '"frames/d%04d'))
+    src = open_source(p)
+    assert len(src) == 6 and src.folder == tmp_path.resolve()

@@ -3,8 +3,8 @@
 The manifest is a file named ``*.manifest.toml`` / ``manifest.toml`` (or a folder holding
 ``manifest.toml``). Keys (README "Recordings" has a full example):
 
-    folder = "images1"                  # optional: where the images are, relative to the manifest
-    color = "images%08d.jpg"            # printf pattern of the frame number, or a glob
+    folder = "images1"                  # optional: where the images are (default: beside the manifest)
+    color = "images%08d.jpg"            # printf pattern of the frame number, or a glob (in `folder`)
     depth = "images%08d.mat"            # .png (16-bit), .npy or .mat
     depth_variable = "depth_array"      # .mat only: the variable holding the depth array
     depth_scale = 1000.0                # depth units per metre (1.0 for float metres in .npy)
@@ -19,11 +19,14 @@ The manifest is a file named ``*.manifest.toml`` / ``manifest.toml`` (or a folde
                                         #     p_color = R p_depth + t
 
 Without ``poses`` or ``static_camera`` the recording has no poses and ``open_source`` runs
-odometry. Required keys missing, or of the wrong type, are errors naming the manifest.
+odometry. Paths (``folder``, ``poses``) are relative to the manifest file's folder unless
+absolute; the ``color`` / ``depth`` patterns are relative to ``folder``. Required keys missing,
+or any key's value of the wrong type, are errors naming the manifest and the key.
 """
 from __future__ import annotations
 
 import glob as _glob
+import logging
 import re
 import sys
 from pathlib import Path
@@ -42,6 +45,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MANIFEST_NAME = "manifest.toml"
+log = logging.getLogger("semmap.sources")
 
 
 def manifest_path(uri: str) -> Path | None:
@@ -59,6 +63,38 @@ def matches(uri: str) -> bool:
     return manifest_path(uri) is not None
 
 
+# Every top-level key and the type its value must have (TOML already parsed it): a value of
+# another type is an error naming the key, never coerced (bool("false") is True).
+_KEY_TYPES: dict[str, tuple[str, tuple[type, ...]]] = {
+    "folder": ("a path string", (str,)), "color": ("a file pattern string", (str,)),
+    "depth": ("a file pattern string", (str,)), "poses": ("a path string", (str,)),
+    "depth_variable": ("a variable name string", (str,)),
+    "depth_scale": ("a positive number", (int, float)), "frame_rate": ("a positive number", (int, float)),
+    "depth_invalid": ("a number", (int, float)), "first": ("an integer frame number", (int,)),
+    "last": ("an integer frame number", (int,)), "static_camera": ("true or false", (bool,)),
+    "color_intrinsics": ("a table with fx, fy, cx, cy", (dict,)),
+    "depth_intrinsics": ("a table with fx, fy, cx, cy", (dict,)),
+    "depth_to_color": ("a table with rotation and translation", (dict,)),
+}
+_POSITIVE = ("depth_scale", "frame_rate")
+PATH_RULE = ("manifest paths are relative to the manifest file's folder unless absolute; "
+             "the color and depth patterns to `folder`")
+
+
+def _check_types(m: dict, path: Path) -> None:
+    for key, value in m.items():
+        if key not in _KEY_TYPES:
+            log.warning("%s: unknown key %r ignored (known: %s)", path, key, ", ".join(_KEY_TYPES))
+            continue
+        what, kinds = _KEY_TYPES[key]
+        # bool is an int in Python: only static_camera may be true/false.
+        ok = isinstance(value, kinds) and (bool not in kinds) == (not isinstance(value, bool))
+        if ok and kinds == (int, float):
+            ok = bool(np.isfinite(value)) and (key not in _POSITIVE or value > 0)
+        if not ok:
+            raise RecordingError(path, f"{key} must be {what}, got {value!r}")
+
+
 def _intrinsics_of(m: dict, key: str, path: Path) -> tuple[float, float, float, float]:
     sec = m.get(key)
     if not isinstance(sec, dict):
@@ -68,7 +104,7 @@ def _intrinsics_of(m: dict, key: str, path: Path) -> tuple[float, float, float, 
         if k not in sec:
             raise RecordingError(path, f"missing key {key}.{k}")
         v = sec[k]
-        if not isinstance(v, (int, float)) or not np.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
             raise RecordingError(path, f"{key}.{k} must be a number, got {v!r}")
         vals.append(float(v))
     if vals[0] <= 0 or vals[1] <= 0:
@@ -92,11 +128,10 @@ class ManifestSource(IndexedSource, Source):
         for key in ("color", "depth"):
             if key not in m:
                 raise RecordingError(mp, f"missing key {key!r} (file pattern)")
-            if not isinstance(m[key], str):
-                raise RecordingError(mp, f"{key!r} must be a file pattern string")
-        self.folder = (mp.parent / m.get("folder", ".")).resolve()
+        _check_types(m, mp)
+        self.folder = self._path(m.get("folder", "."))
         if not self.folder.is_dir():
-            raise RecordingError(mp, f"folder {self.folder} does not exist")
+            raise RecordingError(mp, f"folder {self.folder} does not exist ({PATH_RULE})")
         self.depth_kind = Path(m["depth"]).suffix.lower().lstrip(".")
         if self.depth_kind not in ("png", "npy", "mat"):
             raise RecordingError(mp, f"depth files must be .png, .npy or .mat, got {m['depth']!r}")
@@ -105,8 +140,6 @@ class ManifestSource(IndexedSource, Source):
         if "depth_scale" not in m:
             raise RecordingError(mp, "missing key 'depth_scale' (depth units per metre, e.g. 1000 for mm)")
         self.depth_scale = float(m["depth_scale"])
-        if not self.depth_scale > 0:
-            raise RecordingError(mp, "depth_scale must be positive")
         self.frame_rate = float(m.get("frame_rate", 30.0))
         self._Kc = _intrinsics_of(m, "color_intrinsics", mp)
         self.registered = "depth_intrinsics" not in m and "depth_to_color" not in m
@@ -118,11 +151,12 @@ class ManifestSource(IndexedSource, Source):
             self._numbers, self._pairs = self._numbers[:frames], self._pairs[:frames]
         if not self._pairs:
             raise RecordingError(mp, f"no colour files match {m['color']!r} in {self.folder}")
-        self.static = bool(m.get("static_camera", False))
+        self.static = m.get("static_camera", False)
         self._poses: dict[int, np.ndarray] | None = None
+        self.poses_file: Path | None = None
         if "poses" in m:
-            self._poses = self._read_poses(self.folder / m["poses"] if not Path(m["poses"]).is_absolute()
-                                           else Path(m["poses"]))
+            self.poses_file = self._path(m["poses"])
+            self._poses = self._read_poses(self.poses_file)
             self.pose_source = "file"
         elif self.static:
             self.pose_source = "static"
@@ -130,6 +164,11 @@ class ManifestSource(IndexedSource, Source):
             self.pose_source = "none"
         self.has_poses = self.pose_source != "none"
         self._open_first()
+
+    def _path(self, value: str) -> Path:
+        """A path key's file: relative to the manifest file's folder unless absolute."""
+        p = Path(value).expanduser()
+        return p if p.is_absolute() else (self.manifest.parent / p).resolve()
 
     @staticmethod
     def _extrinsics(m: dict, mp: Path) -> np.ndarray:
@@ -152,8 +191,15 @@ class ManifestSource(IndexedSource, Source):
     def _find_frames(self, m: dict, mp: Path) -> tuple[list[int], list[tuple[Path, Path]]]:
         cpat, dpat = m["color"], m["depth"]
         if "%" in cpat:
+            for key, pat in (("color", cpat), ("depth", dpat)):
+                try:  # both must hold one integer field: "%d" / "%06d"
+                    pat % 0
+                except (TypeError, ValueError) as exc:
+                    raise RecordingError(mp, f"{key} {pat!r}: with a printf colour pattern, {key} must be a "
+                                             f"printf pattern with one %d field too ({exc})") from None
             # printf pattern: find the numbers present by globbing with the field replaced.
-            rx = re.compile("^" + re.sub(r"%0?\d*d", r"(\\d+)", re.escape(cpat)) + "$")
+            # (matched on the file name: the pattern may hold folders, "frames/c%04d.jpg")
+            rx = re.compile("^" + re.sub(r"%0?\d*d", r"(\\d+)", re.escape(Path(cpat).name)) + "$")
             globbed = _glob.glob(str(self.folder / re.sub(r"%0?\d*d", "*", cpat)))
             nums = sorted(int(mm.group(1)) for g in globbed if (mm := rx.match(Path(g).name)))
             first, last = m.get("first"), m.get("last")
@@ -169,7 +215,10 @@ class ManifestSource(IndexedSource, Source):
 
     def _read_poses(self, path: Path) -> dict[int, np.ndarray]:
         if not path.is_file():
-            raise RecordingError(path, "pose file not found")
+            hint = ""
+            if (self.folder / self._m["poses"]).is_file() and self.folder != self.manifest.parent:
+                hint = f"; it is in the frames folder: poses = \"{self.folder / self._m['poses']}\""
+            raise RecordingError(path, f"pose file not found (manifest {self.manifest}: {PATH_RULE}{hint})")
         poses: dict[int, np.ndarray] = {}
         for n, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
             line = line.strip()
@@ -235,7 +284,7 @@ class ManifestSource(IndexedSource, Source):
         check_sizes(rgb, depth, dpath, n)
         if self._poses is not None:
             if n not in self._poses:
-                raise RecordingError(self.folder / self._m["poses"], f"no pose for frame {n}", n)
+                raise RecordingError(self.poses_file, f"no pose for frame {n}", n)
             pose = self._poses[n].copy()
         else:
             pose = np.eye(4) if self.static else None
