@@ -102,6 +102,16 @@ class MotionConfig(Section):
     var_noise: float = param(2500.0, "Warped variance above which the model's age decays (50^2)", ge=0.0,
                              le=65025.0, unit="intensity^2", step=50.0)
 
+    static_check: float = param(0.7, "Static-world check (not in the paper): a box whose flagged pixels land, "
+                                     "projected with depth and poses into an earlier frame, on the surface that frame "
+                                     "measured in at least this fraction is static geometry seen with parallax and "
+                                     "dropped; 0 = off (needs poses)", ge=0.0, le=1.0, step=0.05)
+    static_check_gap: float = param(0.3, "Static-world check: how far back the earlier frame is (a mover must have "
+                                         "moved off its own surface by then)", ge=0.02, le=5.0, unit="s", step=0.02)
+    static_check_tolerance: float = param(0.03, "Static-world check: a pixel lands on the earlier surface when the "
+                                                "depths differ by at most this fraction of the depth (5 cm at least)",
+                                          ge=0.0, le=0.5, step=0.005)
+
     @field_validator("median_ksize")
     @classmethod
     def _odd_aperture(cls, v: int) -> int:
@@ -110,13 +120,92 @@ class MotionConfig(Section):
         return v
 
 
+def _default_sim_class_rates() -> dict[str, float]:
+    return {"chair": 0.45, "cup": 0.45, "dining table": 0.55, "tv": 0.85, "default": 0.6}
+
+
+def _default_sim_hold() -> dict[str, float]:
+    return {"chair": 4.0, "cup": 4.0, "dining table": 4.0, "tv": 4.0, "default": 4.0}
+
+
+def _default_sim_false_places() -> dict[str, float]:
+    return {"chair": 2.0, "cup": 3.0, "dining table": 1.0, "tv": 1.0, "bench": 1.0, "bottle": 2.0, "book": 2.0}
+
+
+def _default_sim_confusions() -> dict[str, float]:
+    return {"chair->bench": 0.03, "chair->couch": 0.02, "dining table->bench": 0.03, "tv->laptop": 0.03,
+            "cup->vase": 0.03, "cup->bottle": 0.03, "couch->chair": 0.05, "bottle->vase": 0.05,
+            "book->laptop": 0.02, "potted plant->vase": 0.05, "refrigerator->oven": 0.03,
+            "microwave->oven": 0.05, "clock->tv": 0.03, "bench->chair": 0.05, "laptop->tv": 0.05}
+
+
+def _check_sim_classes(v: dict[str, float], pairs: bool = False) -> dict[str, float]:
+    from .classes import CLASS_NAMES
+
+    names = [n for k in v for n in (k.split("->") if pairs else [k])]
+    bad = [n for n in names if n not in CLASS_NAMES and n != "default"]
+    if bad or (pairs and any(k.count("->") != 1 for k in v)):
+        raise ValueError(f"unknown class names {bad}" if bad else "confusions are 'true->reported' pairs")
+    if any(not 0 <= x <= 1e4 for x in v.values()):
+        raise ValueError("values must be >= 0")
+    return v
+
+
 class SimDetectorConfig(Section):
-    miss_rate: float = param(0.2, "Probability that a visible object is not detected", ge=0, le=1, step=0.01)
-    false_positives: float = param(0.3, "Mean false boxes per frame (stratified in time: over N frames exactly "
-                                        "N x this, at random frames)", ge=0, le=20, step=0.05)
-    confusion: float = param(0.05, "Probability of reporting a confusable class (chair<->bench, tv<->laptop)",
-                             ge=0, le=1, step=0.01)
-    jitter: float = param(0.05, "Box corner noise as a fraction of the box size", ge=0, le=1, step=0.01)
+    """The simulated CNN detector (``detectors/simulated.py``; the calibrated model is described there)."""
+
+    model: Literal["calibrated", "independent"] = Field(
+        "calibrated", description="calibrated: detection probability from each object's visibility and size, "
+                                  "misses in runs, boxes with realistic errors, false boxes at fixed clutter "
+                                  "places (fitted to YOLOX-Nano on real frames); independent: the old model "
+                                  "(each object missed with miss_rate every frame, boxes on the instance pixels, "
+                                  "false boxes anywhere at false_positives per frame)")
+    miss_rate: float = param(0.2, "independent model: probability that a visible object is not detected", ge=0,
+                             le=1, step=0.01)
+    false_positives: float = param(0.3, "independent model: mean false boxes per frame (stratified in time: over "
+                                        "N frames exactly N x this, at random frames)", ge=0, le=20, step=0.05)
+    confusion: float = param(0.05, "independent model: probability of reporting a confusable class "
+                                   "(chair<->bench, tv<->laptop)", ge=0, le=1, step=0.01)
+    jitter: float = param(0.05, "Box corner noise (standard deviation) as a fraction of the box size", ge=0, le=1,
+                          step=0.01)
+    class_rates: dict[str, float] = Field(
+        default_factory=_default_sim_class_rates,
+        description="calibrated: detection probability (0-1) of a fully visible, large object, per class name; "
+                    "'default' for the other classes")
+    object_spread: float = param(0.8, "calibrated: spread of the detection probability between objects of one "
+                                      "class: standard deviation of a per-object offset on its log-odds "
+                                      "(0 = all alike)", ge=0, le=5, step=0.05)
+    size_half: float = param(40.0, "calibrated: object size (square root of its full projected area) at which "
+                                   "the detection probability is half its large-object value", ge=1, le=1000,
+                             unit="px", step=1)
+    size_slope: float = param(2.0, "calibrated: steepness of the size factor (size/size_half)^k / (1 + ...)",
+                              ge=0.1, le=20, step=0.1)
+    visible_min: float = param(0.15, "calibrated: visible fraction (visible pixels / full silhouette: occlusion "
+                                     "and truncation by the image border) at or below which an object is "
+                                     "never detected", ge=0, le=1, step=0.01)
+    visible_full: float = param(0.6, "calibrated: visible fraction from which visibility no longer lowers the "
+                                     "detection probability (linear in between)", ge=0, le=1, step=0.01)
+    hold_frames: dict[str, float] = Field(
+        default_factory=_default_sim_hold,
+        description="calibrated: per class ('default' for the others), mean frames (>= 1) an object's hit/miss "
+                    "draw is kept before it is drawn anew: misses come in runs of mean hold/p frames and hits "
+                    "in runs of hold/(1-p) at detection probability p (1 = independent frames)")
+    amodal: float = param(0.5, "calibrated: a box reaches up to this fraction (uniform) of the way from the "
+                               "visible pixels' box towards the object's full projection (0 = visible part "
+                               "only)", ge=0, le=1, step=0.05)
+    false_places: dict[str, float] = Field(
+        default_factory=_default_sim_false_places,
+        description="calibrated: mean number of clutter places per class (Poisson per seed) where false boxes "
+                    "of that class appear: fixed world points on the scene's furniture and walls")
+    false_on: float = param(0.3, "calibrated: probability that a clutter place in view gives a false box in a "
+                                 "frame", ge=0, le=1, step=0.01)
+    false_hold: float = param(6.0, "calibrated: mean frames (>= 1) a clutter place keeps its on/off draw: false "
+                                   "boxes last hold/(1-false_on) frames on average", ge=1, le=1000, unit="frames",
+                              step=0.5)
+    confusions: dict[str, float] = Field(
+        default_factory=_default_sim_confusions,
+        description="calibrated: probability (0-1) that a detection of the first class is reported as the "
+                    "second, as 'true->reported' pairs")
     seed: int = param(0, "Seed of the simulated detectors' randomness", ge=0, le=2**31 - 1, step=1, rebuild=True)
     min_area: float = param(0.0015, "Smallest visible area (fraction of the image) of an object that can be "
                                     "detected (0.0015 = 460 px at 640x480)", ge=0, le=1, step=0.0005)
@@ -125,8 +214,24 @@ class SimDetectorConfig(Section):
     score_low: float = param(0.5, "Scores of true detections are drawn in [score_low, 1], skewed high", ge=0,
                              le=1, step=0.01)
 
+    @field_validator("class_rates", "hold_frames", "false_places")
+    @classmethod
+    def _class_keys(cls, v: dict[str, float]) -> dict[str, float]:
+        return _check_sim_classes(v)
+
+    @field_validator("confusions")
+    @classmethod
+    def _pair_keys(cls, v: dict[str, float]) -> dict[str, float]:
+        return _check_sim_classes(v, pairs=True)
+
 
 class SimMotionConfig(Section):
+    """The simulated motion detector (``detectors/simulated_motion.py``)."""
+
+    model: Literal["parallax", "turns"] = Field(
+        "parallax", description="parallax: false alarms also where the camera's translation moves near surfaces "
+                                "in the image (as on real static scenes); turns: the old model, false alarms on "
+                                "fast turns only")
     miss_rate: float = param(0.1, "Probability that a moving object in view gets no motion box", ge=0, le=1,
                              step=0.01)
     min_speed: float = param(0.15, "Objects moving slower than this are not seen as moving", ge=0, le=10,
@@ -140,6 +245,14 @@ class SimMotionConfig(Section):
                                    "gives a motion box", ge=0, le=1, step=0.0005)
     seed: int = param(0, "Seed of the simulated motion detector's randomness", ge=0, le=2**31 - 1, step=1,
                       rebuild=True)
+    parallax_px: float = param(1.5, "parallax: residual image motion (after the best homography, taken for the "
+                                    "plane at the median depth) above which a pixel looks moving", ge=0.1, le=50,
+                               unit="px/frame", step=0.1)
+    parallax_rate: float = param(2.0, "parallax: false alarms per frame per image fraction of a region moving by "
+                                      "parallax (each region fires with probability 1 - exp(-rate x fraction))",
+                                 ge=0, le=100, step=0.1)
+    parallax_min_area: float = param(0.01, "parallax: smallest region (fraction of the image) that can give a "
+                                           "false alarm", ge=0, le=1, step=0.005)
 
 
 def _default_warehouse_classes() -> dict[str, list[list[float]]]:
@@ -453,6 +566,10 @@ class PersistenceConfig(Section):
                                      "object's points off the floor: the place is empty (not in the paper; = p_miss "
                                      "turns it off)",
                                 ge=0.0, le=1.0, step=0.01)
+    presence_fraction: float = param(0.5, "A confirmed static object missed by the detector while at least this "
+                                          "fraction of its stored points in view see their own surface in the depth "
+                                          "image is not missed (the detector failed, not the object; not in the "
+                                          "paper); 0 = off", ge=0.0, le=1.0, step=0.05)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
     max_extent_scale: float = param(1.0, "A static object whose box is longer along the floor than this x its "

@@ -1157,14 +1157,16 @@ def window_medians(depth, u, v, half):
 
 @nb.njit(**_JIT)
 def seen_behind(pc, depth, fx, fy, cx, cy, width, height, near_z, margin):
-    """``ObjectMap._seen_through``'s counts for camera-frame (N, 3) points ``pc``: of the points
+    """``ObjectMap._depth_evidence``'s counts for camera-frame (N, 3) points ``pc``: of the points
     with z > 0.1 whose pixel floor(x / z * fx + cx), floor(y / z * fy + cy) lies in the image
     (``width`` x ``height``, the intrinsics', and in ``depth``) and shows depth d > 0 with
-    d >= ``near_z`` - ``margin`` (float64), how many there are and how many see d > z + ``margin``.
-    Returns ``(n_valid, n_behind)``."""
+    d >= ``near_z`` - ``margin`` (float64), how many there are, how many see d > z + ``margin``
+    (the space behind the point) and how many see |d - z| <= ``margin`` (the point's own surface).
+    Returns ``(n_valid, n_behind, n_in_place)``."""
     h, w = min(depth.shape[0], height), min(depth.shape[1], width)
     n = 0
     behind = 0
+    in_place = 0
     lim = near_z - margin
     for i in range(pc.shape[0]):
         z = pc[i, 2]
@@ -1179,7 +1181,9 @@ def seen_behind(pc, depth, fx, fy, cx, cy, width, height, near_z, margin):
             n += 1
             if d > z + margin:
                 behind += 1
-    return n, behind
+            elif d >= z - margin:
+                in_place += 1
+    return n, behind, in_place
 
 
 @nb.njit(**_JIT)

@@ -47,7 +47,7 @@ _DEPTH_WINDOW = 2
 # An expected object's place is empty when this fraction of its points (at least _EMPTY_MIN of
 # them in view and not hidden, those within _EMPTY_FLOOR of the floor left out: where a removed
 # chair stood the floor still shows its footprint) see depth more than _EMPTY_MARGIN behind them
-# (``_seen_through``).
+# (``_depth_evidence``).
 _EMPTY_FRACTION, _EMPTY_MIN, _EMPTY_MARGIN, _EMPTY_FLOOR = 0.8, 10, 0.15, 0.1
 
 
@@ -399,9 +399,13 @@ class ObjectMap:
         for oid in expected:
             o = self._objects[oid]
             if not o.associated and oid not in seen_2d:
-                # Not in the paper: a miss where the depth image shows the space behind the
-                # object's points is stronger evidence than a detector's miss (the place is empty)
-                self._miss(o, t, empty=not o.dynamic and self._seen_through(o, frame, T))
+                # Not in the paper: the depth image at the object's stored points weighs the
+                # detector's miss. Its space seen behind them: the place is empty (p_miss_empty);
+                # its own surface seen in place: the detector failed, not the object (no update).
+                place = self._depth_evidence(o, frame, T) if not o.dynamic else None
+                if place == "present" and self._confirmed(o):
+                    continue
+                self._miss(o, t, empty=place == "empty")
                 touched.add(oid)
         # Not in the paper: an object cut off by the image border is not expected (no detector
         # reports it), but where the depth shows the space behind its points in view the place is
@@ -409,7 +413,7 @@ class ObjectMap:
         # lived on for 6 s through its neighbours' detections on office seed 20).
         for oid in self._cut_off:
             o = self._objects[oid]
-            if not o.dynamic and not o.associated and self._seen_through(o, frame, T):
+            if not o.dynamic and not o.associated and self._depth_evidence(o, frame, T) == "empty":
                 self._miss(o, t, empty=True)
                 touched.add(oid)
         # Unexpected dynamic objects: predict the filter forward (the paper's "it should also
@@ -696,14 +700,16 @@ class ObjectMap:
         o.persistence = o.filter.predict(t)
         o.misses += 1
 
-    def _seen_through(self, o: MapObject, frame: Frame, T: np.ndarray) -> bool:
-        """The depth image shows the space behind the object: at least ``_EMPTY_FRACTION`` of its
-        stored points off the floor that project into the image with valid depth not hidden by
-        something in front of it (and at least ``_EMPTY_MIN`` of them) see depth more than
-        ``_EMPTY_MARGIN`` behind them. A present object, also one missed by the detector or
-        partly hidden, shows its own surface there."""
+    def _depth_evidence(self, o: MapObject, frame: Frame, T: np.ndarray) -> str | None:
+        """What the depth image says of a static object's place: "empty" when at least
+        ``_EMPTY_FRACTION`` of its stored points off the floor that project into the image with
+        valid depth not hidden by something in front of it (and at least ``_EMPTY_MIN`` of them) see
+        depth more than ``_EMPTY_MARGIN`` behind them; "present" when at least
+        ``persistence.presence_fraction`` of them see their own surface (depth within the margin);
+        else None. A present object, also one missed by the detector or partly hidden, shows its
+        own surface there."""
         if not len(o.points):
-            return False
+            return None
         intr = frame.intrinsics
         pw = np.asarray(o.points, dtype=np.float64)
         if self._floor_w is not None:
@@ -713,16 +719,20 @@ class ObjectMap:
         pc = transform_points(cam_from_world, pw)
         # Points hidden by something in front of the whole object (the table in front of a chair
         # seen across it: depth nearer than the object's box) say nothing either way, so they are
-        # left out of the count; with them, the place of a removed chair behind a table never
-        # showed empty (office seed 1 kept it 3 s after the camera saw the place). Points hidden
-        # by the object's own surface (a laptop's keyboard behind its screen) still count.
+        # left out of the count. Points hidden by the object's own surface (a laptop's keyboard
+        # behind its screen) still count.
         corners = transform_points(cam_from_world, o.position + o.size * _CORNERS)
-        n, behind = kernels.seen_behind(pc, frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
-                                        float(intr.cy), int(intr.width), int(intr.height),
-                                        float(corners[:, 2].min()), _EMPTY_MARGIN)
+        n, behind, in_place = kernels.seen_behind(pc, frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
+                                                  float(intr.cy), int(intr.width), int(intr.height),
+                                                  float(corners[:, 2].min()), _EMPTY_MARGIN)
         if n < _EMPTY_MIN:
-            return False
-        return behind >= _EMPTY_FRACTION * n
+            return None
+        if behind >= _EMPTY_FRACTION * n:
+            return "empty"
+        frac = self.cfg.persistence.presence_fraction
+        if frac > 0 and in_place >= frac * n:
+            return "present"
+        return None
 
     def _inside_boxes(self, ids: list[int], dets: list[Detection]) -> set[int]:
         """The expected objects among ``ids`` whose projected centre lies in the box of a compatible

@@ -190,7 +190,7 @@ def score_against_truth(objects: Sequence[ObjectView], deleted: Sequence[Deleted
             j = next(j for a, j, _ in pairs if a == i)
             t = truth.objects[j]
             report.append({"kind": "matched", "id": int(o.id), "class": o.class_name, "updates": int(o.updates),
-                           "truth_id": t.id, "optional": t.optional, "error_m": matched_truth[j][1]})
+                           "truth_id": t.id, "truth_class": t.class_name, "optional": t.optional, "error_m": matched_truth[j][1]})
             continue
         near = [t for t in truth.objects if t.class_id == o.class_id and truth.gate(o.position, t)]
         kind = "duplicate" if near else "false positive"
@@ -201,7 +201,8 @@ def score_against_truth(objects: Sequence[ObjectView], deleted: Sequence[Deleted
         if not near:
             false_ids.append(int(o.id))
         report.append({"kind": kind, "id": int(o.id), "class": o.class_name, "updates": int(o.updates),
-                       "truth_id": near[0].id if near else None, "optional": bool(near and near[0].optional),
+                       "truth_id": near[0].id if near else None, "truth_class": near[0].class_name if near else None,
+                       "optional": bool(near and near[0].optional),
                        "error_m": None})
     scored = len(statics) - n_optional_matched
     missed = [truth.objects[j] for j in required if j not in matched_truth]

@@ -288,7 +288,7 @@ def test_window_medians_equal_the_array_code():
 
 
 def test_seen_behind_equals_the_array_code():
-    # the array code it replaces in ObjectMap._seen_through: project, floor to pixels, keep those
+    # the array code it replaces in ObjectMap._depth_evidence: project, floor to pixels, keep those
     # in the image with valid depth at or behind the object's near side, count those seeing past
     rng = np.random.default_rng(13)
     depth = (rng.uniform(0.5, 4.0, (48, 64)) * (rng.uniform(size=(48, 64)) > 0.2)).astype(np.float32)
@@ -301,9 +301,11 @@ def test_seen_behind_equals_the_array_code():
         ok = (u >= 0) & (u < 64) & (v >= 0) & (v < 48)
         d = depth[v[ok], u[ok]]
         valid = (d > 0) & (d >= np.float64(near_z) - 0.15)
-        want = (int(valid.sum()), int(np.count_nonzero(d[valid] > q[ok, 2][valid] + 0.15)))
+        z = q[ok, 2][valid]
+        want = (int(valid.sum()), int(np.count_nonzero(d[valid] > z + 0.15)),
+                int(np.count_nonzero(np.abs(d[valid] - z) <= 0.15)))
         assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, 64, 48, near_z, 0.15) == want
-        assert want[0] > 20 and 0 < want[1] < want[0]
+        assert want[0] > 20 and 0 < want[1] < want[0] and 0 < want[2] < want[0]
     # an image narrower than the depth array (the intrinsics') counts only its own pixels
     q = pc[pc[:, 2] > 0.1]
     u = np.floor(q[:, 0] / q[:, 2] * fx + cx).astype(np.int64)
@@ -311,7 +313,8 @@ def test_seen_behind_equals_the_array_code():
     ok = (u >= 0) & (u < 32) & (v >= 0) & (v < 48)
     d = depth[v[ok], u[ok]]
     valid = d > 0
-    want = (int(valid.sum()), int(np.count_nonzero(d[valid] > q[ok, 2][valid] + 0.15)))
+    z = q[ok, 2][valid]
+    want = (int(valid.sum()), int(np.count_nonzero(d[valid] > z + 0.15)), int(np.count_nonzero(np.abs(d[valid] - z) <= 0.15)))
     assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, 32, 48, 0.0, 0.15) == want
 
 

@@ -1,5 +1,6 @@
-"""``semmap eval RECORDING``: run the mapper on a simulated recording and score it against the
-truth (or, with ``--map``, score a saved map file)."""
+"""``semmap eval RECORDING``: run the mapper on a recording and score it against its truth: the
+simulator's own (``sim://``) or a truth file (``--truth``, format in ``semmap_core.truth``); with
+``--map``, score a saved map file instead of running the mapper."""
 from __future__ import annotations
 
 import json
@@ -16,6 +17,8 @@ from semmap_app.cli import cli
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
 
+TRUTH_KEYS = ("precision", "recall", "f1", "position_error_m", "matched", "required", "map_objects", "duplicates",
+              "false_positives", "churn", "dynamic_left", "missed_ids", "false_positive_ids", "frames")
 KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts", "ghosts_ever", "dynamic_ghosts_ever",
         "static_lost", "static_lost_out_of_view", "id_switches", "dynamic_coverage", "trajectory_error_m", "duplicates",
         "parts_merged", "matched", "map_objects", "true_objects", "frames")
@@ -58,6 +61,59 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
     return out
 
 
+def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth, max_frames: int | None = None,
+                        export_map: Path | None = None, progress=None, detections: list | None = None) -> dict:
+    """Mapper over any recording, its final map and deletions scored against a truth file
+    (``semmap_core.truth.RecordingTruth``). ``detections`` (one per-detector dict per frame)
+    replaces the detectors, so configuration variants can be compared on the same boxes."""
+    from semmap_core.detectors import build_detectors
+    from semmap_core.pipeline import Pipeline
+    from semmap_core.sources import open_source
+    from semmap_core.truth import score_against_truth
+
+    src = open_source(uri)
+    n = len(src) if max_frames is None else min(len(src), max_frames)
+    if n == 0:
+        raise SemmapError(f"{uri}: the recording has no frames to evaluate")
+    pipe = Pipeline(config, None if detections is not None else build_detectors(detectors, config))
+    total_ms, skipped, done = [], 0, 0
+    try:
+        it = iter(src)
+        for i in range(n):
+            try:
+                frame = next(it)
+            except StopIteration:
+                break
+            result = pipe.process(frame, None if detections is None else detections[i])
+            skipped += len(result.skipped)
+            done += 1
+            total_ms.append(result.timings_ms.get("total", 0.0))
+            if progress is not None:
+                progress(i + 1, n)
+        if export_map is not None:
+            pipe.export_map(export_map, {"recording": uri})
+        out = score_against_truth(pipe.map.objects(), pipe.deleted, truth)
+    finally:
+        pipe.close()
+        src.close()
+    out["frames"] = done
+    out["map_skipped_frames"] = skipped
+    out["pipeline_ms_median"] = float(sorted(total_ms)[len(total_ms) // 2]) if total_ms else None
+    return out
+
+
+def score_saved_map_with_truth(map_path: Path, truth) -> dict:
+    """Score a saved map file (its objects and its deleted list) against a truth file."""
+    from semmap_core.map_io import objects_from_map, read_map
+    from semmap_core.truth import score_against_truth
+
+    doc = read_map(map_path)
+    objects, deleted = objects_from_map(doc)
+    out = score_against_truth(objects, deleted, truth)
+    out["frames"] = int(doc.get("frames") or 0)
+    return out
+
+
 def score_saved_map(uri: str, map_path: Path) -> dict:
     """Score a map file against the truth of the recording it was made from."""
     from semmap_core.evaluation import score_map
@@ -89,43 +145,66 @@ def object_table(summary: dict) -> Table:
         table.add_row(o["kind"], str(o["id"]), o["class"], str(o["updates"]), truth, err)
     for o in summary.get("missed", []):
         table.add_row("missed", "-", "-", "-", f'{o["class"]} #{o["truth_id"]}', "-")
+    for o in summary.get("churned", []):
+        table.add_row("churned", str(o["id"]), o["class"], "-", f'{o["class"]} #{o["truth_id"]}', f'frame {o["frame"]}')
     return table
 
 
 @cli.command("eval", rich_help_panel="Measure")
 def eval_cmd(
-    recording: str = typer.Argument("sim://office", help="A simulated recording, e.g. sim://office?seed=3&frames=900"),
+    recording: str = typer.Argument("sim://office", help="A recording: sim://office?seed=3&frames=900 (scored "
+                                                         "against the simulator's truth) or any recording with --truth"),
+    truth_file: Optional[Path] = typer.Option(None, "--truth", help="Truth file of a real recording "
+                                                                    "(format semmap-truth, see semmap_core/truth.py)"),
+    model: Optional[Path] = typer.Option(None, "--model", help="YOLOX ONNX model file (default: the model cache)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics (and per-frame scores) here"),
     map_file: Optional[Path] = typer.Option(None, "--map", help="Score this saved map (JSON) instead of running the mapper"),
     config_file: Optional[Path] = typer.Option(None, "--config", help="Pipeline config (.toml/.yaml/.json)"),
-    detectors: str = typer.Option("sim,sim-motion", "--detectors", help="Detectors the mapper runs"),
+    detectors: Optional[str] = typer.Option(None, "--detectors", help="Detectors the mapper runs (default: sim,sim-motion "
+                                                                      "for sim://, else yolox,motion)"),
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Evaluate only the first N frames"),
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Also save the final map (JSON)"),
     objects: bool = typer.Option(False, "--objects", help="Also list the map's objects at the end: false positives, "
                                                           "duplicates, wrong classes, position errors, missed objects"),
 ) -> None:
-    """Score the object map against the simulator's ground truth and print the metrics."""
-    if not recording.startswith("sim://"):
-        raise SemmapError(f"{recording}: evaluation needs ground truth, i.e. a simulated recording (sim://...)")
+    """Score the object map against the recording's truth (the simulator's, or --truth FILE) and print the metrics."""
+    from semmap_app.commands.run import default_detectors
+
+    truth = None
+    if truth_file is not None:
+        from semmap_core.truth import load_truth
+
+        truth = load_truth(truth_file)
+    elif not recording.startswith("sim://"):
+        raise SemmapError(f"{recording}: evaluation needs ground truth: a simulated recording (sim://...) "
+                          "or a truth file (--truth FILE)")
     console = Console()
     if map_file is not None:
-        summary = score_saved_map(recording, map_file)
+        summary = score_saved_map_with_truth(map_file, truth) if truth else score_saved_map(recording, map_file)
     else:
-        try:
-            import semmap_core.pipeline  # noqa: F401
-        except ImportError:
-            raise SemmapError("the mapper (semmap_core.pipeline) is not available; score a saved map with --map") from None
         cfg = PipelineConfig.load(config_file) if config_file else PipelineConfig()
+        if model is not None:
+            if not model.is_file():
+                raise SemmapError(f"--model {model}: no such file")
+            cfg = cfg.with_value("detectors.yolox.model", str(model))
+        names = detectors or default_detectors(recording)
         with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       console=console, transient=True) as prog:
             task = prog.add_task("eval", total=None)
-            summary = evaluate_recording(recording, cfg, detectors, frames, export_map,
-                                         lambda i, n: prog.update(task, completed=i, total=n))
-    table = Table(title=f"semmap eval {recording}" + (f" --map {map_file}" if map_file else ""))
+            step = lambda i, n: prog.update(task, completed=i, total=n)  # noqa: E731
+            if truth is not None:
+                summary = evaluate_with_truth(recording, cfg, names, truth, frames, export_map, step)
+            else:
+                summary = evaluate_recording(recording, cfg, names, frames, export_map, step)
+    title = f"semmap eval {recording}" + (f" --truth {truth_file}" if truth_file else "") + \
+        (f" --map {map_file}" if map_file else "")
+    table = Table(title=title)
     table.add_column("metric")
     table.add_column("value", justify="right")
-    for k in KEYS:
+    for k in (TRUTH_KEYS if truth is not None else KEYS):
         v = summary.get(k)
+        if isinstance(v, list):
+            v = ", ".join(str(x) for x in v) or "-"
         table.add_row(k, "n/a" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v)))
     console.print(table)
     if objects:

@@ -53,6 +53,13 @@ state agrees to float rounding. Places where this module differs from the refere
    take the boxes of 8-connected blobs (outer contours). "Enclosing more than 1000 pixels"
    (paper, section 5) is read as the box area w*h > min_area. The score is the fraction of
    foreground pixels in the box (the reference has no confidence; fusion weights boxes by score).
+9. Static-world check (``static_check``, not in the reference): a homography compensates the
+   camera's rotation only, so near geometry seen from a translating camera moves in the image
+   (parallax) and is flagged. With depth and poses the flagged pixels can be tested directly:
+   each one's 3D point is projected into a frame ``static_check_gap`` seconds earlier; a static
+   surface lands on the depth that frame measured, a mover does not. A box whose flagged pixels
+   mostly land on their own surface (fraction >= ``static_check``) is static geometry and dropped
+   (see ``StaticWorldCheck``).
 """
 from __future__ import annotations
 
@@ -223,6 +230,74 @@ class GridKLT:
         return self.H
 
 
+class StaticWorldCheck:
+    """Drops motion boxes whose flagged pixels are static geometry (module docstring, item 9).
+
+    Keeps the depth and pose of the last ``static_check_gap`` seconds of frames; a frame without a
+    finite pose (or none old enough) leaves every box in place."""
+
+    MAX_SAMPLES = 1500  # flagged pixels tested per box (evenly thinned): enough for a fraction
+
+    def __init__(self) -> None:
+        self._past: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, depth, camera_from_world)
+
+    def reset(self) -> None:
+        self._past = []
+
+    def _reference(self, t: float, gap: float):
+        best = None
+        for rec in self._past:
+            if t - rec[0] >= gap:
+                best = rec  # the newest frame at least ``gap`` old
+        return best
+
+    def push(self, frame: Frame, gap: float) -> None:
+        T = frame.world_from_camera
+        if T is None or not np.all(np.isfinite(T)):
+            return
+        self._past.append((float(frame.timestamp), frame.depth, np.linalg.inv(np.asarray(T, float))))
+        # keep one frame older than the gap, drop the rest beyond it
+        while len(self._past) > 2 and float(frame.timestamp) - self._past[1][0] >= gap:
+            self._past.pop(0)
+
+    def static_fraction(self, frame: Frame, mask: np.ndarray, box: np.ndarray, gap: float, tol: float) -> float | None:
+        """Fraction of the box's flagged pixels with valid depth whose 3D point lands on the
+        surface the reference frame measured (within ``tol`` x depth, at least 5 cm), or None."""
+        T = frame.world_from_camera
+        ref = self._reference(float(frame.timestamp), gap)
+        if ref is None or T is None or not np.all(np.isfinite(T)):
+            return None
+        _, ref_depth, ref_from_world = ref
+        x0, y0, x1, y1 = (int(v) for v in box)
+        vs, us = np.nonzero(mask[y0:y1, x0:x1])
+        z = frame.depth[vs + y0, us + x0]
+        ok = z > 0
+        if ok.sum() < 20:
+            return None
+        us, vs, z = us[ok] + x0, vs[ok] + y0, z[ok].astype(np.float64)
+        if len(z) > self.MAX_SAMPLES:
+            k = np.linspace(0, len(z) - 1, self.MAX_SAMPLES).astype(np.int64)
+            us, vs, z = us[k], vs[k], z[k]
+        K = frame.intrinsics
+        pc = np.column_stack([(us - K.cx) / K.fx * z, (vs - K.cy) / K.fy * z, z])
+        M = ref_from_world @ np.asarray(T, float)  # reference camera from current camera
+        q = pc @ M[:3, :3].T + M[:3, 3]
+        front = q[:, 2] > 0.1
+        u = np.floor(q[:, 0] / np.where(front, q[:, 2], 1.0) * K.fx + K.cx)
+        v = np.floor(q[:, 1] / np.where(front, q[:, 2], 1.0) * K.fy + K.cy)
+        h, w = ref_depth.shape
+        inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        if inside.sum() < 20:
+            return None
+        d = ref_depth[v[inside].astype(np.int64), u[inside].astype(np.int64)].astype(np.float64)
+        zq = q[inside, 2]
+        valid = d > 0
+        if valid.sum() < 20:
+            return None
+        same = np.abs(d[valid] - zq[valid]) <= np.maximum(tol * zq[valid], 0.05)
+        return float(same.mean())
+
+
 class MotionDetector(Detector):
     name = "motion"
 
@@ -234,11 +309,14 @@ class MotionDetector(Detector):
         self.klt: GridKLT | None = None
         self.last_mask: np.ndarray | None = None  # for debugging views
         self.gain = 1.0  # last exposure gain applied
+        self.static = StaticWorldCheck()
+        self.dropped_static = 0  # boxes dropped by the static-world check so far
 
     def reset(self) -> None:
         self._prev = None
         self._last_index = None
         self.model = None
+        self.static.reset()
 
     def _gray(self, rgb: np.ndarray) -> np.ndarray:
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
@@ -253,6 +331,7 @@ class MotionDetector(Detector):
         self._last_index = frame.index
         if restart:
             log.debug("motion model (re)initialised at frame %d", frame.index)
+            self.static.reset()
             self.model = BlockModel(self.cfg, gray.shape)
             self.klt = GridKLT(self.cfg, gray.shape)
             self.model.init(gray)
@@ -303,7 +382,20 @@ class MotionDetector(Detector):
 
     def detect(self, frame: Frame) -> list[Detection]:
         mask = self.foreground(frame)
-        return boxes_from_mask(mask, self.cfg)
+        boxes = boxes_from_mask(mask, self.cfg)
+        cfg = self.cfg
+        if cfg.static_check > 0 and boxes:
+            kept = []
+            for b in boxes:
+                f = self.static.static_fraction(frame, mask, b.box, cfg.static_check_gap, cfg.static_check_tolerance)
+                if f is not None and f >= cfg.static_check:
+                    self.dropped_static += 1
+                    continue
+                kept.append(b)
+            boxes = kept
+        if cfg.static_check > 0:
+            self.static.push(frame, cfg.static_check_gap)
+        return boxes
 
     def set_config(self, cfg: MotionConfig | PipelineConfig) -> None:
         """Thresholds apply from the next frame; block size or grid changes restart the model."""
