@@ -46,6 +46,7 @@ they change.
 """
 from __future__ import annotations
 
+import atexit
 import colorsys
 import cv2
 import numpy as np
@@ -496,6 +497,26 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
 
 
+# Web viewers started and not yet stopped: stopped at interpreter exit too, so an exit path that
+# never reaches Viewer.close() (an exception before it exists in the caller) leaves no orphan.
+_WEB_VIEWERS: set = set()
+
+
+def _stop_web_viewers_at_exit() -> None:
+    import os
+    import signal
+
+    for proc in list(_WEB_VIEWERS):
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=5)
+        except Exception:
+            pass
+
+
+atexit.register(_stop_web_viewers_at_exit)
+
+
 class Viewer:
     """The recording stream and its sinks: a file (``save``), a web viewer served on 127.0.0.1
     (``serve``), the native viewer (``spawn``) and/or a running viewer (``connect``).
@@ -531,6 +552,24 @@ class Viewer:
         self.url: str | None = None
         self.grpc_url: str | None = None
         self._web = None
+        connect_url = None
+        if connect:  # checked before anything is started: nothing to stop when it fails
+            connect_url = _connect_url(connect)
+            _check_listening(connect_url, connect)
+        try:
+            self._set_sinks(save, serve, spawn, connect_url, web_port, grpc_port, server_memory_limit,
+                            write_footer, default_blueprint)
+        except BaseException as exc:
+            # Whatever was started (the web viewer in its own session) must not outlive the failure.
+            self.rec.disconnect()
+            if self._web is not None:
+                self._stop_web_viewer()
+            if isinstance(exc, RuntimeError):  # Rerun's own errors, e.g. a file it cannot create
+                raise SemmapError(f"Rerun sink{f' {save}' if save else ''}: {exc}") from None
+            raise
+
+    def _set_sinks(self, save, serve, spawn, connect_url, web_port, grpc_port, server_memory_limit,
+                   write_footer, default_blueprint) -> None:
         sinks: list = []
         if save:
             sinks.append(rr.FileSink(str(save), write_footer=write_footer))
@@ -546,10 +585,8 @@ class Viewer:
             port = _free_port()
             self.rec.spawn(port=port, connect=False)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
-        if connect:
-            url = _connect_url(connect)
-            _check_listening(url, connect)
-            sinks.append(rr.GrpcSink(url))
+        if connect_url:
+            sinks.append(rr.GrpcSink(connect_url))
         self.enabled = bool(sinks)
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=default_blueprint())
@@ -564,6 +601,7 @@ class Viewer:
              "--web-viewer-port", str(port), self.grpc_url],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
             start_new_session=True)  # Ctrl-C reaches semmap only; semmap stops the viewer itself
+        _WEB_VIEWERS.add(self._web)
         self.url = f"http://127.0.0.1:{port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
 
     def close(self) -> None:
@@ -593,4 +631,5 @@ class Viewer:
                 os.killpg(self._web.pid, signal.SIGKILL)
             except Exception:
                 pass
+        _WEB_VIEWERS.discard(self._web)
         self._web = None

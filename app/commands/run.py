@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -75,6 +75,108 @@ def load_config(opts: RunOptions) -> PipelineConfig:
     return cfg
 
 
+def check_output(path: Path, option: str, *, folder_must_exist: bool = False) -> None:
+    """Refuse, before the first frame, an output file that cannot be written (a folder, under a
+    file, a read-only or, with ``folder_must_exist``, a missing folder): found at the end, the
+    whole run's work would be lost."""
+    import tempfile
+
+    p = Path(path).expanduser()
+    if p.is_dir():
+        raise SemmapError(f"{option} {p}: is a directory (give a file name)")
+    folder = p.parent
+    if folder_must_exist and not folder.exists():
+        raise SemmapError(f"{option} {p}: the folder {folder} does not exist")
+    while not folder.exists():  # the writer creates missing folders: check the first that exists
+        folder = folder.parent
+    if not folder.is_dir():
+        raise SemmapError(f"{option} {p}: {folder} is not a folder")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise SemmapError(f"{option} {p}: the file is not writable")
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as exc:
+        raise SemmapError(f"{option} {p}: cannot write into {folder}: {exc.strerror or exc}") from None
+
+
+def check_outputs(opts: "RunOptions") -> None:
+    if opts.save:
+        check_output(opts.save, "--save", folder_must_exist=True)
+    for option, path in (("--export-map", opts.export_map), ("--export-mesh", opts.export_mesh),
+                         ("--export-grid", opts.export_grid)):
+        if path is not None:
+            check_output(path, option)
+
+
+def check_frames(source: Any, rng: Any, opts: "RunOptions") -> None:
+    """``--frames`` that selects none of the recording's frame numbers is an error, not a run of
+    0 frames that writes an empty map."""
+    span = getattr(source, "inner", source).frame_span()  # an OdometrySource wraps the reader
+    if span and (rng.start > span[1] or (rng.end is not None and rng.end <= span[0])):
+        raise SemmapError(f"{opts.recording}: --frames {opts.frames} selects none of its frames, which are "
+                          f"numbered {span[0]} to {span[1]}")
+
+
+def export_map_safely(pipeline: Any, opts: "RunOptions", extra: dict, frames: int, console: Console) -> str | None:
+    """Write the map to ``--export-map``; if that fails now (checked before the run), beside it
+    or in the cache, and return the message saying where. With no frame mapped, an existing file
+    is kept (never an empty map over a good one)."""
+    from semmap_core.models import cache_dir
+
+    path = Path(opts.export_map)
+    if frames == 0 and path.exists():
+        console.print(f"map not written: no frame was mapped, {path} keeps its earlier map", style="yellow",
+                      highlight=False)
+        return ""
+    try:
+        pipeline.export_map(path, extra=extra)
+        return None
+    except OSError as exc:
+        first = f"--export-map {path}: cannot write the map: {exc.strerror or exc}"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for folder in (path.parent, cache_dir() / "maps"):
+        target = folder / f"{path.stem}-{stamp}-{os.getpid()}.json"
+        try:
+            pipeline.export_map(target, extra=extra)
+        except OSError:
+            continue
+        console.print(f"{first}; written to {target} instead", style="yellow", highlight=False)
+        return f"{first}; the map was written to {target} instead"
+    return f"{first}; nor beside it or in {cache_dir() / 'maps'}: the map is lost"
+
+
+class _Interrupts:
+    """SIGINT / SIGTERM outside the runner's own handling: while starting, a KeyboardInterrupt
+    (stops loading; execute still prints the summary line); once the run has ended, the first
+    is only noted, so the map, the summary and the .rrd footer are always written."""
+
+    def __init__(self) -> None:
+        self.finishing = False
+        self.noted = False
+        self._old: dict = {}
+
+    def install(self) -> "_Interrupts":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = {sig: signal.signal(sig, self._on) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def _on(self, signum, frame) -> None:
+        if self.finishing and not self.noted:
+            self.noted = True
+            return
+        raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        import signal
+
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        self._old = {}
+
+
 def execute(opts: RunOptions, *, console: Console | None = None, store: Any = None, playback: Any = None,
             hold_at_end: bool = False, on_start: Callable[[Any], None] | None = None,
             runner_options: dict | None = None) -> RunOutcome:
@@ -96,11 +198,17 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     cfg = store.config if store is not None else load_config(opts)
     store = store if store is not None else ParamStore(cfg)
     names = opts.detectors or default_detectors(opts.recording)
-    source = open_source(opts.recording)
+    check_outputs(opts)
+    interrupts = _Interrupts().install()
+    source = None
     pipeline = None
     viewer = None
     logger = None
+    runner = None
+    map_problem = ""  # None once the map is written where asked
     try:
+        source = open_source(opts.recording)
+        check_frames(source, rng, opts)
         n_frames = len(source)
         # The .rrd footer costs memory per chunk until the file closes (see Viewer): left out
         # for live cameras and very long recordings, where memory must stay flat.
@@ -175,34 +283,62 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
 
                     runner.run(progress)
         finally:
+            interrupts.finishing = True
             # Also after Ctrl-C or a failure: the map of the frames processed so far is written.
             if opts.export_map is not None and pipeline is not None:
-                pipeline.export_map(opts.export_map, extra={
+                map_problem = export_map_safely(pipeline, opts, {
                     "recording": str(opts.recording), "detectors": names,
                     "skipped_frames": [vars(s) for s in runner.stats.skipped],
-                    "dropped_frames": runner.stats.dropped, "interrupted": runner.stats.interrupted})
+                    "dropped_frames": runner.stats.dropped, "interrupted": runner.stats.interrupted},
+                    runner.stats.frames, console)
             layers = getattr(pipeline, "layers", None)
             if opts.export_mesh is not None and layers is not None:
                 layers.export_mesh(opts.export_mesh)
             if opts.export_grid is not None and layers is not None:
                 layers.export_grid(opts.export_grid)
+        runner.stats.interrupted |= interrupts.noted
         summary = make_summary(runner)
         if not opts.quiet:
-            print_summary(console, summary, opts)
+            print_summary(console, summary, opts if map_problem is None else replace(opts, export_map=None))
+        if map_problem:
+            raise SemmapError(map_problem)
         if viewer.url and opts.wait and not runner.stats.interrupted:
             console.print(f"serving the web viewer at {viewer.url} — Ctrl-C to stop", highlight=False)
+            interrupts.finishing = False  # Ctrl-C ends the wait
             _wait_for_interrupt()
         return RunOutcome(runner.stats, runner, viewer, summary)
+    except KeyboardInterrupt:
+        # Before the run (loading) or a second Ctrl-C: still the summary line of what was done.
+        from semmap_app.runner import RunStats
+
+        interrupts.finishing = True
+        stats = runner.stats if runner is not None else RunStats()
+        stats.interrupted = True
+        stats.finished = stats.finished or time.perf_counter()
+        summary = make_summary(runner) if runner is not None else {
+            "frames": 0, "seconds": 0.0, "fps": 0.0, "objects": 0, "static": 0, "dynamic": 0, "deleted": 0,
+            "skipped": 0, "dropped": 0, "interrupted": True, "stage_ms": {}}
+        summary["interrupted"] = True
+        if not opts.quiet:
+            print_summary(console, summary, opts if map_problem is None else replace(opts, export_map=None))
+        return RunOutcome(stats, runner, viewer, summary)
     finally:
-        if viewer is not None:
+        interrupts.finishing = True
+        try:
+            if viewer is not None:
+                try:
+                    if logger is not None:
+                        logger.flush()  # the buffered time series
+                finally:
+                    viewer.close()  # writes the .rrd footer: the file is valid after Ctrl-C too
+        finally:
             try:
-                if logger is not None:
-                    logger.flush()  # the buffered time series
+                if pipeline is not None:
+                    pipeline.close()
+                if source is not None:
+                    source.close()
             finally:
-                viewer.close()  # writes the .rrd footer: the file is valid after Ctrl-C too
-        if pipeline is not None:
-            pipeline.close()
-        source.close()
+                interrupts.restore()
 
 
 def _wait_for_interrupt() -> None:

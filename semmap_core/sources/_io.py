@@ -187,6 +187,13 @@ class IndexedSource:
     def read(self, i: int):  # pragma: no cover - implemented by readers
         raise NotImplementedError
 
+    def frame_span(self) -> tuple[int, int] | None:
+        """Readers with numbered files (7-Scenes, manifest) keep the numbers in ``_numbers``."""
+        numbers = getattr(self, "_numbers", None)
+        if numbers is None:
+            return super().frame_span()  # type: ignore[misc]
+        return (numbers[0], numbers[-1]) if numbers else None
+
     def __iter__(self):
         for i in range(len(self)):
             try:

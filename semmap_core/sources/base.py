@@ -44,13 +44,22 @@ class Source(ABC):
         self.skipped.append(rec)
         log.warning("skipped frame %d (%s): %s", frame, path, reason)
 
+    def frame_span(self) -> tuple[int, int] | None:
+        """First and last frame number (``Frame.index``, what ``--frames`` selects); None when
+        unknown (a live camera). Readers whose files are numbered override it."""
+        n = len(self)
+        return (0, n - 1) if n else None
+
     def info(self) -> dict:
         """What ``semmap info`` shows; readers add their own keys (streams, depth scale, ...)."""
         n = len(self)
+        span = self.frame_span()
         return {
             "uri": self.uri,
             "reader": type(self).__name__,
             "frames": n,
+            "first_frame": span[0] if span else None,
+            "last_frame": span[1] if span else None,
             "width": self.intrinsics.width,
             "height": self.intrinsics.height,
             "frame_rate": self.frame_rate,

@@ -7,6 +7,7 @@ the Kinect ran at 30 Hz, so frame i is at i / 30 s.
 """
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
@@ -17,6 +18,8 @@ from ..frame import Frame, Intrinsics
 from ._io import (IndexedSource, check_sizes, depth_to_metres, read_color_file, read_depth_file,
                   read_pose_matrix)
 from .base import Source, register
+
+log = logging.getLogger("semmap.sources")
 
 _COLOR = re.compile(r"^frame-(\d+)\.color\.(jpg|png)$")
 # The published 7-Scenes intrinsics, used when camera-intrinsics.txt is absent.
@@ -68,6 +71,9 @@ class SevenScenesSource(IndexedSource, Source):
                       None)
         self.intrinsics_file = str(k_file) if k_file else None
         self._K = _read_intrinsics_file(k_file) if k_file else DEFAULT_K
+        if k_file is None:  # a wrong guess bends every box and map position: say so
+            log.warning("%s: no camera-intrinsics.txt beside the frames or one level up: assumed the published "
+                        "7-Scenes intrinsics fx=%g fy=%g cx=%g cy=%g", d, *DEFAULT_K)
         # Poses are present when the first frame has a pose file; a later frame missing one is skipped.
         self.has_poses = self._pose_path(0).is_file()
         self.pose_source = "file" if self.has_poses else "none"
@@ -102,7 +108,8 @@ class SevenScenesSource(IndexedSource, Source):
 
     def info(self) -> dict:
         out = super().info()
-        out.update(format="7-Scenes", folder=str(self.folder), intrinsics_file=self.intrinsics_file,
+        assumed = "none: assumed the published 7-Scenes intrinsics " + "/".join(f"{v:g}" for v in DEFAULT_K)
+        out.update(format="7-Scenes", folder=str(self.folder), intrinsics_file=self.intrinsics_file or assumed,
                    depth_units_per_metre=DEPTH_UNITS_PER_M,
                    streams=["color (JPEG)", "depth (16-bit PNG, mm)"] + (["pose (4x4 text)"] if self.has_poses else []),
                    timestamps="none in the files: 30 Hz assumed")
