@@ -31,6 +31,31 @@ log = logging.getLogger("semmap.panel")
 _MAX_SLIDER_STEPS = 5000
 
 
+class _RefusedConnections(logging.Filter):
+    """websockets logs a full traceback at ERROR for every connection that is not a WebSocket
+    handshake (port scanners, half-open sockets, plain HTTP probes); the panel survives them, so
+    each becomes one debug line of ``semmap.panel`` instead."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if exc is None or record.levelno < logging.WARNING or not _is_network_noise(exc):
+            return True
+        cause = exc.__cause__ or exc.__context__
+        log.debug("tuning panel: refused a connection: %s%s", exc, f" ({cause})" if cause else "")
+        return False
+
+
+def _is_network_noise(exc: BaseException) -> bool:
+    try:
+        from websockets.exceptions import InvalidHandshake, InvalidMessage
+    except ImportError:  # pragma: no cover - viser always brings websockets
+        InvalidHandshake = InvalidMessage = ()  # type: ignore[assignment]
+    return isinstance(exc, (InvalidHandshake, InvalidMessage, EOFError, ConnectionError, TimeoutError))
+
+
+_REFUSED = _RefusedConnections()
+
+
 def field_spec(info) -> dict[str, Any]:
     """Bounds, step, unit, hint and kind of one pydantic field."""
     lo = hi = None
@@ -78,6 +103,9 @@ class TuningPanel:
                  server: viser.ViserServer | None = None):
         self.store = store
         self.control = control
+        ws_log = logging.getLogger("websockets.server")
+        if _REFUSED not in ws_log.filters:
+            ws_log.addFilter(_REFUSED)
         self.server = server or viser.ViserServer(host=host, port=port, label="semmap tuning", verbose=False)
         self.handles: dict[str, Any] = {}
         self._reverting = False

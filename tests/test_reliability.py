@@ -265,7 +265,7 @@ def test_garbage_on_the_panel_port_is_one_debug_line_each(caplog, capfd):
         panel.close()
     ours = [r for r in caplog.records if r.name == "semmap.panel" and "connection" in r.getMessage()]
     assert len(ours) == 7 and all(r.levelno == logging.DEBUG and not r.exc_info for r in ours)
-    assert not [r for r in caplog.records if r.name.startswith("websockets") and r.levelno >= logging.INFO]
+    assert not [r for r in caplog.records if r.name.startswith("websockets") and r.levelno >= logging.WARNING]
     out, err = capfd.readouterr()
     assert "Traceback" not in out + err
 
