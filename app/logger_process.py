@@ -79,14 +79,18 @@ def enabled(explicit: bool | None = None) -> bool:
     return os.environ.get(ENV_SWITCH, "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-def slim(result: FrameResult) -> FrameResult:
+def slim(result: FrameResult, images: bool = True) -> FrameResult:
     """A shallow copy of ``result`` without what ``RerunLogger`` never reads: the simulator's
     ground truth (~2.5 MB a 640x480 frame), the colour and depth arrays when the frame has
     their files' bytes, the detectors' per-class score vectors, and a segment's chosen-cluster
-    points when its clusters (which include them) are there. The
+    points when its clusters (which include them) are there; ``images=False``: no colour and
+    depth at all (a frame the image stride leaves out: the logger then logs none). The
     result itself is not changed: other sinks read it after."""
     frame = copy.copy(result.frame)  # copy.copy skips __post_init__: no re-validation
     frame.truth = None
+    if not images:
+        frame.rgb_jpeg = frame.depth_png = None
+        frame.rgb = frame.depth = _NO_IMAGE
     # The logger logs a recording's own JPEG / PNG bytes instead of the arrays when the frame
     # has them: 7-Scenes sends ~0.15 MB a frame instead of 2.1 MB.
     if frame.rgb_jpeg is not None:
@@ -143,11 +147,17 @@ class LoggerProcess:
     url: str | None = None
 
     def __init__(self, save: str | Path, *, images: bool = True, write_footer: bool = True,
-                 depth_encoding: str = "raw", series_every: int | None = None,
+                 depth_encoding: str = "png", series_every: int | None = None, image_every: int = 1,
                  strict: bool | None = None, close_timeout: float = 120.0):
         import rerun as rr
 
+        from semmap_app.rerun_logger import ImageStride
+
         self.path = str(save)
+        # The stride is applied here, not in the child: a frame left out sends no images (the
+        # simulator's 2.1 MB of arrays a 640x480 frame), and the child logs what it gets.
+        self._images = images
+        self._stride = ImageStride(image_every)
         self.close_timeout = close_timeout
         self.child_cpu_s: float | None = None
         self.child_frames = 0
@@ -241,7 +251,7 @@ class LoggerProcess:
         self._check()
 
     def log(self, result: FrameResult) -> None:
-        msg = ("result", slim(result))
+        msg = ("result", slim(result, images=self._images and self._stride.take(result.frame.index)))
         with self._lock:
             self._check()
             self._send(msg)

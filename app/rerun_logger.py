@@ -12,8 +12,10 @@ Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these pat
 - ``world/camera/image/rgb``             colour, JPEG (the recording's own file when it is one:
                                          ``Frame.rgb_jpeg``; keeps .rrd files and memory small)
 - ``world/camera/image/depth``           depth: the recording's own 16-bit PNG when it has one
-                                         (``Frame.depth_png``), else uint16 mm: DepthImage
-                                         (``depth_encoding="raw"``) or EncodedDepthImage PNG (``"png"``)
+                                         (``Frame.depth_png``), else uint16 mm: EncodedDepthImage PNG
+                                         (``depth_encoding="png"``, default) or DepthImage (``"raw"``)
+                                         colour and depth every ``image_every`` frames (ImageStride);
+                                         everything else below every frame
 - ``world/camera/image/detections/<d>``  Boxes2D, raw boxes of detector <d>
 - ``world/camera/image/fused``           Boxes2D after fusion
 - ``world/camera/image/tracked``         Boxes2D labelled with SORT track ids
@@ -39,10 +41,11 @@ runner's sink thread beside detection and mapping, but on 2 cores every millisec
 takes is taken from them, so each frame's logging is kept to a few ms: a recording's own JPEG
 and PNG files logged as they are (7-Scenes: 3.3 ms a frame for the whole logger with Rerun's
 threads, against 6.6-8.7 ms when it encoded them), otherwise colour JPEG-encoded once (~1 ms)
-and depth as raw uint16 mm (0.5 ms to convert; Rerun's file writer LZ4-compresses it in its own
-thread, ~3 ms, against ~7 ms for a zlib PNG), the ~20 time series sent as columns in batches
-instead of ~20 ``log`` calls a frame, and the camera pinhole and annotation context only when
-they change.
+and depth as a 16-bit PNG (zlib RLE, level 1: ~7 ms on Kinect depth, ~8 ms on the simulator's
+noisy depth, which no encoder shrinks much: 380 KB a frame against 590 KB LZ4-compressed raw),
+so images are logged every ``image_every`` frames only (``semmap run --image-every``), the
+~20 time series sent as columns in batches instead of ~20 ``log`` calls a frame, and the
+camera pinhole and annotation context only when they change.
 """
 from __future__ import annotations
 
@@ -93,6 +96,24 @@ MAX_CLUSTER_POINTS = 30000  # per frame, over all clusters (subsampled beyond)
 # them ~1/6 s late, like the batcher's default 200 ms.
 SERIES_EVERY_FILE = 150
 SERIES_EVERY_LIVE = 5
+
+
+class ImageStride:
+    """Which frames get their colour and depth logged: the first one, then the first whose index
+    is ``every`` or more past the last one logged; an index going backwards (a seek, a replay)
+    logs at once. By index, not by count, so dropped frames and frame ranges keep the spacing."""
+
+    def __init__(self, every: int = 1):
+        if int(every) < 1:
+            raise ValueError(f"image_every must be >= 1, not {every!r}")
+        self.every = int(every)
+        self._last: int | None = None
+
+    def take(self, index: int) -> bool:
+        if self._last is not None and 0 <= index - self._last < self.every:
+            return False
+        self._last = int(index)
+        return True
 
 
 def _palette(n: int) -> np.ndarray:
@@ -201,12 +222,15 @@ class _SeriesBuffer:
 class RerunLogger:
     """Logs FrameResults to the injected recording stream.
 
-    ``images``: log colour and depth (off for light-weight recordings). ``jpeg_quality`` of the
-    colour image. Depth is uint16 millimetres (lossless at the sensors' resolution):
-    ``depth_encoding="raw"`` logs it as a ``DepthImage`` (cheapest: Rerun's file writer
-    LZ4-compresses it off the Python thread, 177 KB/frame on Kinect depth), ``"png"`` as a PNG
-    ``EncodedDepthImage`` (7 ms more CPU a frame, 108 KB; smaller in a live viewer's memory,
-    which holds images as logged).
+    ``images``: log colour and depth (off for light-weight recordings); ``image_every``: only
+    on every N-th frame (``ImageStride``; boxes, segments and the map are logged every frame).
+    A frame whose colour / depth array is empty (0x0) and has no file bytes logs none (the
+    logger process strips the images of the frames its own stride leaves out).
+    ``jpeg_quality`` of the colour image. Depth is uint16 millimetres (lossless at the sensors'
+    resolution): ``depth_encoding="png"`` logs it as a PNG ``EncodedDepthImage`` (~7 ms of
+    OpenCV a frame, GIL released; 108 KB on Kinect depth, 380 KB on the simulator's noisy
+    depth), ``"raw"`` as a ``DepthImage`` (0.5 ms here, Rerun's file writer LZ4-compresses it
+    off the Python thread: 177 KB on Kinect depth, 590 KB on the simulator's).
 
     ``series_every``: timings and counts are buffered and sent with ``send_columns`` every this
     many frames (1: every frame). Call ``flush()`` at the end of the run (before the recording
@@ -214,11 +238,13 @@ class RerunLogger:
     """
 
     def __init__(self, rec: rr.RecordingStream, *, images: bool = True, jpeg_quality: int = 80,
-                 depth: bool = True, depth_encoding: str = "raw", series_every: int = SERIES_EVERY_FILE):
+                 depth: bool = True, depth_encoding: str = "png", series_every: int = SERIES_EVERY_FILE,
+                 image_every: int = 1):
         if depth_encoding not in ("raw", "png"):
             raise ValueError(f"depth_encoding must be 'raw' or 'png', not {depth_encoding!r}")
         self.rec = rec
         self.images = images
+        self._stride = ImageStride(image_every)
         self.depth = depth
         self.depth_encoding = depth_encoding
         self.jpeg_quality = int(jpeg_quality)
@@ -263,7 +289,7 @@ class RerunLogger:
         self.set_time(f.index, f.timestamp)
         self._series.at(f.index, f.timestamp)
         self._log_camera(result)
-        if self.images:
+        if self.images and self._stride.take(f.index):
             self._log_images(result)
         self._log_detections(result)
         self._log_segments(result)
@@ -320,7 +346,7 @@ class RerunLogger:
     def _log_images(self, result: FrameResult) -> None:
         f = result.frame
         jpeg = f.rgb_jpeg  # the recording's own JPEG: exactly the frame's colour, no encoding
-        if jpeg is None:
+        if jpeg is None and f.rgb.size:
             # cvtColor, not rgb[:, :, ::-1] + a contiguous copy: 0.1 ms against 1-2 ms at 640x480.
             ok, buf = cv2.imencode(".jpg", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR),
                                    [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
@@ -330,6 +356,8 @@ class RerunLogger:
         if not self.depth:
             return
         png, units = f.depth_png, f.depth_png_units  # the recording's own 16-bit PNG, lossless
+        if png is None and not f.depth.size:
+            return
         if png is None:
             mm = depth_mm(f.depth)
             if self.depth_encoding == "raw":

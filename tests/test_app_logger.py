@@ -129,7 +129,7 @@ def test_every_stage_is_logged_with_its_archetype(logged):
     path, rows = logged
     verify(path)
     for entity, comp in [(L.CAMERA, "Transform3D:translation"), (L.IMAGE, "Pinhole:image_from_camera"),
-                         (L.RGB, "EncodedImage:blob"), (L.DEPTH, "DepthImage:buffer"),
+                         (L.RGB, "EncodedImage:blob"), (L.DEPTH, "EncodedDepthImage:blob"),
                          (f"{L.DETECTIONS}/yolox", "Boxes2D:half_sizes"), (f"{L.DETECTIONS}/motion", "Boxes2D:half_sizes"),
                          (L.FUSED, "Boxes2D:half_sizes"), (L.TRACKED, "Boxes2D:labels"),
                          (L.CHOSEN, "Points3D:positions"), (L.REJECTED, "Points3D:positions"),
@@ -223,6 +223,44 @@ def test_depth_mm_rounds_and_clamps():
     assert L.depth_mm(d).tolist() == [[0, 0, 0, 1, 1000, 65535, 65535, 0]]
     with pytest.raises(ValueError):
         L.RerunLogger(rr.RecordingStream("x"), depth_encoding="tiff")
+
+
+def test_image_stride_keeps_the_spacing_by_frame_index():
+    s = L.ImageStride(3)
+    taken = [i for i in (0, 1, 2, 3, 4, 5, 6, 10, 11, 12, 13, 2, 3, 4, 5) if s.take(i)]
+    # a jump (dropped frames) logs at once; so does a seek backwards (a replay from frame 2)
+    assert taken == [0, 3, 6, 10, 13, 2, 5]
+    assert all(L.ImageStride(1).take(i) for i in range(5))
+    with pytest.raises(ValueError):
+        L.ImageStride(0)
+
+
+def test_images_every_n_frames_and_everything_else_every_frame(tmp_path):
+    rr.set_strict_mode(True)
+    path = tmp_path / "stride.rrd"
+    rec = rr.RecordingStream("semmap", recording_id="stride")
+    rec.save(path)
+    logger = L.RerunLogger(rec, image_every=2)
+    for i in range(5):
+        logger.log(_result(i))
+    res = _result(5)  # no arrays and no file bytes (a frame the logger process stripped): no image
+    res.frame.rgb = res.frame.depth = np.zeros((0, 0), np.uint8)
+    logger.log(res)
+    logger.flush()
+    rec.flush()
+    rec.disconnect()
+    verify(path)
+    rows = read_rrd(path)
+
+    def frames(entity, comp):
+        return sorted(f for f, c in rows.get(entity, []) if f is not None and comp in c)
+
+    assert frames(L.RGB, "EncodedImage:blob") == [0, 2, 4]
+    assert frames(L.DEPTH, "EncodedDepthImage:blob") == [0, 2, 4]
+    for entity, comp in ((L.CAMERA, "Transform3D:translation"), (L.TRACKED, "Boxes2D:half_sizes"),
+                         (L.CHOSEN, "Points3D:positions"), (L.SEGMENT_BOXES, "Boxes3D:half_sizes"),
+                         (L.OBJECTS, "Boxes3D:centers")):
+        assert frames(entity, comp) == list(range(6)), entity
 
 
 def _views(container):

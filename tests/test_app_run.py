@@ -49,12 +49,15 @@ def frames_of(rows: dict, entity: str) -> list[int]:
 
 
 def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: dict,
-                 depth: str = "DepthImage:buffer") -> None:
-    """Every stage on its entity with its archetype, once per frame; the map at the last frame
-    equals the exported map. ``depth``: the depth image's component (a recording's own PNGs
-    are logged as they are, an ``EncodedDepthImage``)."""
-    per_frame = {L.CAMERA: "Transform3D:translation", L.RGB: "EncodedImage:blob", L.DEPTH: depth,
-                 L.FUSED: "Boxes2D:half_sizes", L.TRACKED: "Boxes2D:half_sizes", L.CHOSEN: "Points3D:positions",
+                 depth: str = "EncodedDepthImage:blob", images: list[int] | None = None) -> None:
+    """Every stage on its entity with its archetype, once per frame, colour and depth at the
+    ``images`` frames (default: every frame); the map at the last frame equals the exported
+    map. ``depth``: the depth image's component (PNG, or raw with ``depth_encoding="raw"``)."""
+    images = frames if images is None else images
+    for entity, comp in ((L.RGB, "EncodedImage:blob"), (L.DEPTH, depth)):
+        got = sorted(f for f, c in rows.get(entity, []) if f is not None and comp in c)
+        assert got == images, (entity, got)
+    per_frame = {L.CAMERA: "Transform3D:translation", L.FUSED: "Boxes2D:half_sizes", L.TRACKED: "Boxes2D:half_sizes", L.CHOSEN: "Points3D:positions",
                  L.REJECTED: "Points3D:positions", L.SEGMENT_BOXES: "Boxes3D:half_sizes",
                  L.OBJECTS: "Boxes3D:centers", L.TRAJECTORIES: "LineStrips3D:strips",
                  "timings/total": "Scalars:scalars", "timings/segmentation": "Scalars:scalars",
@@ -90,13 +93,13 @@ def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: 
 def test_run_7scenes_yolox_rrd_has_every_stage(shared, tmp_path):
     rrd, out = tmp_path / "kitchen.rrd", tmp_path / "map.json"
     log = semmap("run", shared / "data" / "7scenes-redkitchen", "--model", shared / MODEL, "--frames", "0:6",
-                 "--save", rrd, "--export-map", out)
+                 "--save", rrd, "--export-map", out, "--image-every", "1")
     assert "6 frames" in log and "per-stage time" in log
     verify(rrd)
     rows = read_rrd(rrd)
     m = json.loads(out.read_text())
     assert m["frames"] == 6 and m["objects"]
-    check_stages(rows, list(range(6)), ["yolox", "motion"], m, depth="EncodedDepthImage:blob")
+    check_stages(rows, list(range(6)), ["yolox", "motion"], m)
     # The recording's own JPEG and PNG files are what the viewer gets, byte for byte.
     frames_dir = shared / "data" / "7scenes-redkitchen" / "frames"
     jpeg = np.asarray(at_frame(rows, L.RGB, "EncodedImage:blob", 4)[0], dtype=np.uint8).tobytes()
@@ -132,7 +135,31 @@ def test_demo_save_needs_no_network_and_no_model(tmp_path, monkeypatch):
     verify(rrd)
     rows = read_rrd(rrd)
     m = json.loads(out.read_text())
-    check_stages(rows, list(range(4)), ["sim", "sim-motion"], m)
+    check_stages(rows, list(range(4)), ["sim", "sim-motion"], m, images=[0])  # --image-every 4 by default
+
+
+# The bar: `semmap demo --save` (900 frames) writes at most 150 MB. The demo's first 60 frames
+# weigh less a frame than the whole run (fewer objects and segments in view: measured 105 KB
+# against 125 KB, x1.19), so a 60-frame run must stay under the bar's share divided by 1.2.
+DEMO_BAR_BYTES_PER_FRAME = 150e6 / 900 / 1.2
+
+
+def test_demo_recording_size_is_under_the_bar_and_shows_every_stage(tmp_path):
+    rrd, out = tmp_path / "demo.rrd", tmp_path / "demo.json"
+    n = 60
+    log = semmap("demo", "--save", rrd, "--frames", f"0:{n}", "--export-map", out)
+    verify(rrd)
+    size = rrd.stat().st_size
+    assert size / n < DEMO_BAR_BYTES_PER_FRAME, f"{size / n / 1e3:.0f} KB per frame"
+    # `semmap run` / `demo` say what the file weighs once it is closed.
+    assert f"recording written to {rrd}: {size / 1e6:.1f} MB, {size / 1e3 / n:.0f} KB per frame ({n} frames)" in log
+    rows = read_rrd(rrd)
+    # Colour and depth (the simulator's noisy depth as 16-bit PNG, lossless to the mm) every 4th
+    # frame, boxes, segments and the map every frame.
+    check_stages(rows, list(range(n)), ["sim", "sim-motion"], json.loads(out.read_text()), images=list(range(0, n, 4)))
+    assert at_frame(rows, L.DEPTH, "EncodedDepthImage:media_type", 8) == ["image/png"]
+    assert len(at_frame(rows, L.CHOSEN, "Points3D:positions", n - 1)) > 100
+    assert len(at_frame(rows, L.OBJECTS, "Boxes3D:centers", n - 1)) >= 3
 
 
 # ---- a RealSense recording written here --------------------------------------------------
@@ -187,7 +214,7 @@ def test_run_on_a_realsense_recording(shared, tmp_path):
     _write_realsense_db3(db3, shared / "data" / "7scenes-redkitchen", 6)
     assert db3.is_file()
     rrd, out = tmp_path / "rs.rrd", tmp_path / "rs.json"
-    semmap("run", db3, "--model", shared / MODEL, "--save", rrd, "--export-map", out)
+    semmap("run", db3, "--model", shared / MODEL, "--save", rrd, "--export-map", out, "--image-every", "1")
     verify(rrd)
     rows = read_rrd(rrd)
     frames = frames_of(rows, L.RGB)
@@ -213,7 +240,7 @@ def test_run_ist_lab_dynamic_persons_have_trajectories(shared, tmp_path):
     verify(rrd)
     rows = read_rrd(rrd)
     m = json.loads(out.read_text())
-    check_stages(rows, list(range(30, 38)), ["yolox", "motion"], m)
+    check_stages(rows, list(range(30, 38)), ["yolox", "motion"], m, images=[30, 34])
     persons = [o for o in m["objects"] + m["deleted"] if o["class_name"] == "person" and o["dynamic"]]
     assert persons and max(len(o["trajectory"]) for o in persons) >= 3
     # The viewer draws their trajectories (red), one strip per dynamic object with >= 2 points.
@@ -237,7 +264,7 @@ def test_run_with_bad_frames_skips_reports_and_writes_the_map(shared, tmp_path):
     jpg.write_bytes(jpg.read_bytes()[:4000])  # truncated
     (root / "frames" / "frame-000004.depth.png").write_bytes(b"not a png")
     rrd, out = tmp_path / "bad.rrd", tmp_path / "bad.json"
-    log = semmap("run", root, "--detectors", "motion", "--save", rrd, "--export-map", out)
+    log = semmap("run", root, "--detectors", "motion", "--save", rrd, "--export-map", out, "--image-every", "1")
     assert "2 frames skipped" in log
     verify(rrd)
     rows = read_rrd(rrd)

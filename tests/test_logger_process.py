@@ -40,19 +40,22 @@ def test_child_process_rrd_holds_what_the_in_process_logger_writes(tmp_path):
     rrds = {}
     for child in (True, False):
         rrd = tmp_path / f"{'child' if child else 'inproc'}.rrd"
-        out = execute(RunOptions(SIM.format(n=16), save=rrd, quiet=True, logger_process=child))
+        out = execute(RunOptions(SIM.format(n=24), save=rrd, quiet=True, logger_process=child))
         assert isinstance(out.viewer, LP.LoggerProcess) == child
         if child:
-            assert out.viewer.child_frames == 16 and out.viewer.child_cpu_s > 0
+            assert out.viewer.child_frames == 24 and out.viewer.child_cpu_s > 0
         verify(rrd)
         rrds[child] = read_rrd(rrd)
     child, inproc = rrds[True], rrds[False]
     assert set(child) == set(inproc)
     assert _shape(child) == _shape(inproc)
     frames = sorted({f for f, _ in child[L.OBJECTS] if f is not None})
-    assert frames == list(range(16))
-    assert len(at_frame(child, L.OBJECTS, "Boxes3D:labels", 15)) >= 3  # a map to compare
-    for f in (0, 15):  # same map, same detections (the simulated run is deterministic)
+    assert frames == list(range(24))
+    # The parent applies the image stride (default 4) and sends no images for the frames it leaves
+    # out; the child logs what it gets: the same frames as the in-process logger's own stride.
+    assert sorted({f for f, _ in child[L.DEPTH]}) == list(range(0, 24, 4))
+    assert len(at_frame(child, L.OBJECTS, "Boxes3D:labels", 23)) >= 3  # a map to compare
+    for f in (0, 23):  # same map, same detections (the simulated run is deterministic)
         for entity, comp in ((L.OBJECTS, "Boxes3D:labels"), (L.FUSED, "Boxes2D:labels"),
                              (L.CHOSEN, "Points3D:positions"), (L.CAMERA, "Transform3D:translation")):
             a, b = at_frame(child, entity, comp, f), at_frame(inproc, entity, comp, f)
@@ -170,7 +173,8 @@ def test_a_failing_child_is_reported_with_the_file(tmp_path, monkeypatch):
     for bad in (tmp_path / "missing" / "x.rrd", Path("/dev/full")):
         with pytest.raises(SemmapError, match=str(bad)) as err:
             execute(RunOptions(SIM.format(n=3), save=bad, quiet=True, logger_process=True))
-        assert "No such file" in str(err.value) or "No space left" in str(err.value)
+        # a missing folder is refused before the logger process opens it (commands.run.check_outputs)
+        assert "does not exist" in str(err.value) or "No space left" in str(err.value)
     assert not _children(os.getpid())
 
 
@@ -179,3 +183,18 @@ def test_switch(monkeypatch):
     assert LP.enabled(None) and LP.enabled(True) and not LP.enabled(False)
     monkeypatch.setenv(LP.ENV_SWITCH, "0")
     assert not LP.enabled(None) and LP.enabled(True)
+
+
+def test_slim_without_images_sends_no_colour_or_depth():
+    from semmap_core.sources import open_source
+
+    frame = next(iter(open_source(SIM.format(n=1))))
+    frame.rgb_jpeg, frame.depth_png = b"jpeg bytes", b"png bytes"
+    from semmap_core.results import FrameResult
+
+    result = FrameResult(frame, {}, [], [], [], [], [], {"total": 1.0})
+    kept, stripped = LP.slim(result), LP.slim(result, images=False)
+    assert kept.frame.rgb_jpeg == b"jpeg bytes" and kept.frame.truth is None
+    assert stripped.frame.rgb.size == stripped.frame.depth.size == 0
+    assert stripped.frame.rgb_jpeg is None and stripped.frame.depth_png is None
+    assert result.frame.rgb.shape == (72, 96, 3) and result.frame.rgb_jpeg == b"jpeg bytes"  # not changed

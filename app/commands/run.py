@@ -21,6 +21,10 @@ from semmap_core.errors import SemmapError
 log = logging.getLogger("semmap.run")
 DEMO_RECORDING = "sim://office"
 FOOTER_MAX_FRAMES = 30_000  # about 17 min at 30 Hz: ~300 MB of .rrd-footer bookkeeping at most
+# Colour and depth every N frames by default: the simulator's noisy depth is ~370 KB a frame even
+# as PNG; N = 4 makes the 900-frame demo ~120 MB (N = 3: 145 MB, every frame: 370 MB) with the
+# images still updating 7.5 times a second.
+IMAGE_EVERY = 4
 
 
 def default_detectors(uri: str) -> str:
@@ -51,6 +55,7 @@ class RunOptions:
     # File-only runs (--save, no live viewer) log in a child process (semmap_app.logger_process);
     # None: the SEMMAP_LOGGER_PROCESS switch decides (default on), False: in-process.
     logger_process: bool | None = None
+    image_every: int = IMAGE_EVERY  # colour and depth logged every N frames (1: every frame)
 
 
 @dataclass
@@ -146,13 +151,15 @@ def export_map_safely(pipeline: Any, opts: "RunOptions", extra: dict, frames: in
 
 
 class _Interrupts:
-    """SIGINT / SIGTERM outside the runner's own handling: while starting, a KeyboardInterrupt
-    (stops loading; execute still prints the summary line); once the run has ended, the first
-    is only noted, so the map, the summary and the .rrd footer are always written."""
+    """SIGINT / SIGTERM while execute() runs outside the runner's own handling: the first is
+    noted, not raised, because a KeyboardInterrupt inside an import (open3d, onnxruntime) turns
+    into an ImportError traceback and one during the map export or the .rrd footer loses them;
+    execute() stops at its next step (``check``) and still prints the summary line. A second
+    one (or any, with ``immediate``) interrupts at once."""
 
     def __init__(self) -> None:
-        self.finishing = False
         self.noted = False
+        self.immediate = False
         self._old: dict = {}
 
     def install(self) -> "_Interrupts":
@@ -164,10 +171,13 @@ class _Interrupts:
         return self
 
     def _on(self, signum, frame) -> None:
-        if self.finishing and not self.noted:
-            self.noted = True
-            return
-        raise KeyboardInterrupt
+        if self.noted or self.immediate:
+            raise KeyboardInterrupt
+        self.noted = True
+
+    def check(self) -> None:
+        if self.noted:
+            raise KeyboardInterrupt
 
     def restore(self) -> None:
         import signal
@@ -183,23 +193,8 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     """Run the pipeline on ``opts.recording`` with the chosen sinks. ``store`` / ``playback``
     (a ParamStore and PlaybackControl) let the tuning panel drive the run; ``on_start(runner)``
     is called once the runner exists (before the first frame)."""
-    from semmap_core import kernels
-    from semmap_core.detectors import build_detectors
-    from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
-
-    from semmap_app import logger_process
-    from semmap_app.param_store import ParamStore
-    from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer
-    from semmap_app.runner import FrameRange, Runner
-
     console = console or Console()
-    rng = FrameRange.parse(opts.frames)
-    cfg = store.config if store is not None else load_config(opts)
-    store = store if store is not None else ParamStore(cfg)
-    names = opts.detectors or default_detectors(opts.recording)
-    check_outputs(opts)
-    interrupts = _Interrupts().install()
+    interrupts = _Interrupts().install()  # first: a Ctrl-C while importing still gets its summary
     source = None
     pipeline = None
     viewer = None
@@ -207,8 +202,24 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     runner = None
     map_problem = ""  # None once the map is written where asked
     try:
+        from semmap_core import kernels
+        from semmap_core.detectors import build_detectors
+        from semmap_core.pipeline import Pipeline
+        from semmap_core.sources import open_source
+
+        from semmap_app import logger_process
+        from semmap_app.param_store import ParamStore
+        from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer
+        from semmap_app.runner import FrameRange, Runner
+
+        rng = FrameRange.parse(opts.frames)
+        cfg = store.config if store is not None else load_config(opts)
+        store = store if store is not None else ParamStore(cfg)
+        names = opts.detectors or default_detectors(opts.recording)
+        check_outputs(opts)
         source = open_source(opts.recording)
         check_frames(source, rng, opts)
+        interrupts.check()
         n_frames = len(source)
         # The .rrd footer costs memory per chunk until the file closes (see Viewer): left out
         # for live cameras and very long recordings, where memory must stay flat.
@@ -218,11 +229,14 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         # started before the models load so its imports overlap them. Live sinks and the tuning
         # panel's runs log in-process.
         if opts.save and not live and playback is None and logger_process.enabled(opts.logger_process):
-            viewer = logger = logger_process.LoggerProcess(opts.save, images=opts.images, write_footer=footer)
+            viewer = logger = logger_process.LoggerProcess(opts.save, images=opts.images, write_footer=footer,
+                                                           image_every=opts.image_every)
         if not opts.quiet:
             with console.status("loading the compiled kernels (the first run after installing compiles them, ~1 min)"):
                 kernels.warm_up()
+        interrupts.check()
         pipeline = Pipeline(cfg, build_detectors(names, cfg))
+        interrupts.check()
         if logger is not None:
             viewer.open()  # fails here, before the run, on a path it cannot write
         else:
@@ -232,13 +246,13 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         if opts.save and not footer and not opts.quiet:
             console.print(f"{opts.save}: written without a footer (live or > {FOOTER_MAX_FRAMES} frames) to keep "
                           f"memory flat; `rerun rrd optimize` adds one", style="dim", highlight=False)
-        # A live viewer holds images as logged: depth as PNG there (6x smaller in its memory) and
-        # the time series in small batches (~1/6 s late); a file only gets the cheapest encoding
-        # (raw uint16 depth, compressed by Rerun's writer thread) and 5 s batches of series.
-        # Under the tuning panel's playback (pause, step one frame) every frame's series at once.
+        # Depth as PNG for every sink (the logger's default: in a file 35-40 % smaller than Rerun's
+        # LZ4 of raw depth, in a live viewer's memory 6x smaller). Time series in small batches
+        # to a live viewer (~1/6 s late), in 5 s batches to a file; under the tuning panel's
+        # playback (pause, step one frame) every frame's series at once.
         every = 1 if playback is not None and live else SERIES_EVERY_LIVE if live else SERIES_EVERY_FILE
         if logger is None:
-            logger = (RerunLogger(viewer.rec, images=opts.images, depth_encoding="png" if live else "raw",
+            logger = (RerunLogger(viewer.rec, images=opts.images, image_every=opts.image_every,
                                   series_every=every) if viewer.enabled else None)
         if viewer.url:
             console.print(f"[bold]web viewer:[/] {viewer.url}", highlight=False, soft_wrap=True)
@@ -258,6 +272,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
                         hold_at_end=hold_at_end, **(runner_options or {}))
         if on_start:
             on_start(runner)
+        interrupts.check()
         n = len(source)
         total = None
         if n:
@@ -283,7 +298,6 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
 
                     runner.run(progress)
         finally:
-            interrupts.finishing = True
             # Also after Ctrl-C or a failure: the map of the frames processed so far is written.
             if opts.export_map is not None and pipeline is not None:
                 map_problem = export_map_safely(pipeline, opts, {
@@ -304,14 +318,13 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
             raise SemmapError(map_problem)
         if viewer.url and opts.wait and not runner.stats.interrupted:
             console.print(f"serving the web viewer at {viewer.url} — Ctrl-C to stop", highlight=False)
-            interrupts.finishing = False  # Ctrl-C ends the wait
+            interrupts.immediate = True  # Ctrl-C ends the wait
             _wait_for_interrupt()
         return RunOutcome(runner.stats, runner, viewer, summary)
     except KeyboardInterrupt:
         # Before the run (loading) or a second Ctrl-C: still the summary line of what was done.
         from semmap_app.runner import RunStats
 
-        interrupts.finishing = True
         stats = runner.stats if runner is not None else RunStats()
         stats.interrupted = True
         stats.finished = stats.finished or time.perf_counter()
@@ -323,7 +336,8 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
             print_summary(console, summary, opts if map_problem is None else replace(opts, export_map=None))
         return RunOutcome(stats, runner, viewer, summary)
     finally:
-        interrupts.finishing = True
+        interrupts.immediate = False  # the footer and the closing are not cut short by a first Ctrl-C
+        interrupts.noted = False
         try:
             if viewer is not None:
                 try:
@@ -382,18 +396,30 @@ def print_summary(console: Console, summary: dict, opts: RunOptions) -> None:
     for stage, v in summary["stage_ms"].items():
         table.add_row(stage, f"{v['mean']:.1f}", f"{v['median']:.1f}", f"{v['p95']:.1f}")
     console.print(table)
-    for label, path in (("recording", opts.save), ("map", opts.export_map)):
-        if path:
-            console.print(f"{label} written to {path}", highlight=False)
+    if opts.export_map:
+        console.print(f"map written to {opts.export_map}", highlight=False)
+
+
+def recording_size(path: Path, frames: int) -> str:
+    """``12.3 MB, 45 KB per frame (270 frames)``: what a saved .rrd weighs."""
+    size = Path(path).stat().st_size
+    return f"{size / 1e6:.1f} MB, {size / 1e3 / max(1, frames):.0f} KB per frame ({frames} frames)"
+
+
+def _print_recording(console: Console, opts: RunOptions, outcome: RunOutcome) -> None:
+    """After ``execute`` has returned, i.e. once the file is closed and its footer written."""
+    if opts.save and not opts.quiet and Path(opts.save).is_file():
+        console.print(f"recording written to {opts.save}: {recording_size(opts.save, outcome.stats.frames)}",
+                      highlight=False)
 
 
 def _sink_default(opts: RunOptions, console: Console, *, demo: bool) -> None:
     """No sink chosen: the native viewer where there is a display; for the demo on a headless
     machine the web viewer; tests (SEMMAP_NO_VIEWER) never open one."""
-    from semmap_app.rerun_logger import has_display
-
     if opts.save or opts.serve or opts.spawn or opts.connect or os.environ.get("SEMMAP_NO_VIEWER"):
         return
+    from semmap_app.rerun_logger import has_display  # imports rerun: ~0.5 s, only when needed
+
     if has_display():
         opts.spawn = True
     elif demo:
@@ -429,6 +455,8 @@ def run(
     export_grid: Optional[Path] = typer.Option(None, "--export-grid", help="Build the semantic grid map and write it as PNG + JSON legend"),
     realtime: bool = typer.Option(False, "--realtime", help="Play at recording speed; drop frames (keeping the newest) when behind"),
     images: bool = typer.Option(True, "--images/--no-images", help="Log colour and depth images to Rerun"),
+    image_every: int = typer.Option(IMAGE_EVERY, "--image-every", min=1,
+                                    help="Log colour and depth every N frames (boxes, segments and the map every frame)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
     tune: bool = typer.Option(False, "--tune", help="Serve the viser tuning panel on 127.0.0.1 (URL printed); "
                               "the run then waits at the end for replays until Ctrl-C", rich_help_panel=_TUNING),
@@ -440,10 +468,12 @@ def run(
     """Run detectors, fusion, tracking, segmentation and the object map on a recording, streaming every stage to Rerun."""
     console = Console()
     opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
-                      export_mesh, export_grid, realtime, images, web_port, quiet=quiet)
+                      export_mesh, export_grid, realtime, images, web_port, quiet=quiet, image_every=image_every)
     _sink_default(opts, console, demo=False)
     if not tune:
-        _finish(execute(opts, console=console))
+        outcome = execute(opts, console=console)
+        _print_recording(console, opts, outcome)
+        _finish(outcome)
         return
     from semmap_app.param_store import ParamStore
     from semmap_app.playback import PlaybackControl
@@ -453,8 +483,10 @@ def run(
     panel = TuningPanel(store, control, port=port, save_path=tuned_config)
     console.print(f"[bold]tuning panel:[/] {panel.url}", highlight=False)
     try:
-        _finish(execute(opts, console=console, store=store, playback=control, hold_at_end=True,
-                        on_start=panel.attach))
+        outcome = execute(opts, console=console, store=store, playback=control, hold_at_end=True,
+                          on_start=panel.attach)
+        _print_recording(console, opts, outcome)
+        _finish(outcome)
     finally:
         panel.close()
 
@@ -468,9 +500,14 @@ def demo(
     connect: Optional[str] = typer.Option(None, "--connect", help="Stream to a running viewer"),
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Write the final map as JSON"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
+    image_every: int = typer.Option(IMAGE_EVERY, "--image-every", min=1,
+                                    help="Log colour and depth every N frames (boxes, segments and the map every frame)"),
 ) -> None:
     """The main job on the built-in simulated office (no download, no model): simulated detectors, full map, Rerun viewer."""
     console = Console()
-    opts = RunOptions(DEMO_RECORDING, None, None, None, frames, save, serve, spawn, connect, export_map, quiet=quiet)
+    opts = RunOptions(DEMO_RECORDING, None, None, None, frames, save, serve, spawn, connect, export_map, quiet=quiet,
+                      image_every=image_every)
     _sink_default(opts, console, demo=True)
-    _finish(execute(opts, console=console))
+    outcome = execute(opts, console=console)
+    _print_recording(console, opts, outcome)
+    _finish(outcome)
