@@ -2,11 +2,34 @@
 this file only assembles them and turns semmap's errors into messages without tracebacks."""
 from __future__ import annotations
 
-import importlib
-import logging
+import signal
 import sys
 
-import typer
+# Before the imports below (~0.5 s): a Ctrl-C while they load is noted, not raised inside an
+# import, so that `semmap run` can still end with its summary line (only for the console script:
+# a program importing this module keeps its own handler).
+_pending_interrupt = False
+
+
+def _note_interrupt(signum, frame) -> None:
+    global _pending_interrupt
+    _pending_interrupt = True
+
+
+def take_pending_interrupt() -> bool:
+    """True once if a Ctrl-C came while the command was starting (read by ``semmap run``)."""
+    global _pending_interrupt
+    pending, _pending_interrupt = _pending_interrupt, False
+    return pending
+
+
+if sys.argv and sys.argv[0].rsplit("/", 1)[-1] == "semmap":
+    signal.signal(signal.SIGINT, _note_interrupt)
+
+import importlib  # noqa: E402
+import logging  # noqa: E402
+
+import typer  # noqa: E402
 from rich.console import Console
 
 from semmap_core.errors import SemmapError
@@ -39,6 +62,12 @@ for _name in COMMAND_MODULES:
 
 def main() -> None:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if signal.getsignal(signal.SIGINT) is _note_interrupt and not {"run", "demo"} & set(sys.argv[1:3]):
+        # only `run` / `demo` take over the noted Ctrl-C (execute installs its own handler)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        if take_pending_interrupt():
+            err_console.print("interrupted")
+            sys.exit(130)
     try:
         cli()
     except SemmapError as exc:

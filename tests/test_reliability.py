@@ -293,16 +293,22 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-@pytest.mark.parametrize("when", ["while starting", "while mapping"])
+@pytest.mark.parametrize("when", ["while importing", "while starting", "while mapping"])
 def test_sigint_with_output_to_a_file_ends_with_the_summary(tmp_path, when):
     out, rrd = tmp_path / "out.txt", tmp_path / "run.rrd"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    script = Path(sys.executable).parent / "semmap"  # the console script itself (not a shell shim)
+    if when == "while importing" and not script.is_file():
+        pytest.skip("no semmap console script beside the interpreter")
+    cmd = [str(script)] if when == "while importing" else [sys.executable, "-c",
+                                                            "from semmap_app.cli import main; main()"]
     with open(out, "w") as fh:
-        p = subprocess.Popen([sys.executable, "-c", "from semmap_app.cli import main; main()", "run",
-                              "sim://office?size=80x60&frames=3000", "--save", str(rrd)],
+        p = subprocess.Popen([*cmd, "run", "sim://office?size=80x60&frames=3000", "--save", str(rrd)],
                              stdout=fh, stderr=subprocess.STDOUT, env=env)
         try:
-            deadline = time.time() + 120
+            if when == "while importing":
+                time.sleep(0.15)
+            deadline = time.time() + 120 if when != "while importing" else 0
             # starting: the logger process exists (execute() has begun); mapping: frames in the .rrd
             while time.time() < deadline and p.poll() is None:
                 if when == "while starting" and _children(p.pid):

@@ -166,8 +166,11 @@ class _Interrupts:
         import signal
         import threading
 
+        from semmap_app.cli import take_pending_interrupt
+
         if threading.current_thread() is threading.main_thread():
             self._old = {sig: signal.signal(sig, self._on) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self.noted = take_pending_interrupt()  # a Ctrl-C while the command was still importing
         return self
 
     def _on(self, signum, frame) -> None:
