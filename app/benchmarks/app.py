@@ -1,5 +1,7 @@
-"""The app's figures: frames/s of ``semmap run`` on 7-Scenes with YOLOX-Nano + motion + the full
-map, with and without the .rrd sink; peak memory of a long simulated run with and without it.
+"""The app's figures: the .rrd's bytes per frame on the simulator, 7-Scenes and a RealSense bag
+(default image stride and every frame); frames/s of ``semmap run`` on 7-Scenes with YOLOX-Nano +
+motion + the full map, with and without the .rrd sink; peak memory of a long simulated run with
+and without it.
 
 fps is measured in this process through the same code path as the command (``execute``), over
 the whole run (wall clock from the first frame to the last result logged). On a shared machine
@@ -189,5 +191,44 @@ def _memory_figures(quick: bool) -> list[Figure]:
     return figs
 
 
+def _size_figures(quick: bool) -> list[Figure]:
+    """Bytes per frame of the .rrd of ``semmap run --save`` on each kind of source, with the
+    default image stride and with colour and depth every frame, and what the logging cost
+    (logger process CPU per frame: the depth PNG encoding is there). The robot logs (issue 36)
+    are not measured: /work/shared/data/robot-logs holds no recording."""
+    from semmap_app.commands.run import DEMO_RECORDING, IMAGE_EVERY, RunOptions, execute
+
+    model = _model()
+    real_detectors = "yolox,motion" if model is not None else "motion"
+    kitchen = _SHARED / "data" / "7scenes-redkitchen"
+    bag = _SHARED / "data" / "realsense" / "redkitchen-30f-pose.bag"
+    # (label, recording, frames, detectors, note): the simulator's depth carries per-pixel sensor
+    # noise (PNG ~370 KB), 7-Scenes' own JPEG and PNG files are logged as they are, the RealSense
+    # bag's depth is reprojected to the colour camera and PNG-encoded here.
+    sources = (("sim", DEMO_RECORDING, 30 if quick else 300, None, "sim,sim-motion, 640x480"),
+               ("7-Scenes", str(kitchen), 6 if quick else 100, real_detectors, f"{real_detectors}, 640x480"),
+               ("RealSense", str(bag), 10 if quick else 30, real_detectors, f"{real_detectors}, .bag"))
+    figs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, uri, n, detectors, note in sources:
+            if not Path(uri).exists() and not uri.startswith("sim://"):
+                figs.append(Figure(AREA, f"rrd size ({label})", float("nan"), "KB/frame", f"skipped: {uri} not found"))
+                continue
+            for every in (IMAGE_EVERY, 1):
+                rrd = Path(tmp) / f"{label}-{every}.rrd"
+                out = execute(RunOptions(uri, detectors=detectors, model=model if detectors else None,
+                                         frames=f"0:{n}", save=rrd, quiet=True, image_every=every))
+                frames = max(1, out.stats.frames)
+                size = rrd.stat().st_size
+                child = _logger_process_ms(out)
+                figs.append(Figure(
+                    AREA, f"rrd size ({label}, --image-every {every})", size / 1e3 / frames, "KB/frame",
+                    f"{out.stats.frames} frames, {note}: {size / 1e6:.1f} MB; {out.stats.fps:.1f} frames/s"
+                    + (f", logger process CPU {child:.1f} ms/frame" if child is not None else "")
+                    + (f"; the 900-frame demo at this rate: {size / frames * 900 / 1e6:.0f} MB (bar 150 MB)"
+                       if label == "sim" else "")))
+    return figs
+
+
 def run(quick: bool) -> list[Figure]:
-    return _fps_figures(quick) + _memory_figures(quick)
+    return _size_figures(quick) + _fps_figures(quick) + _memory_figures(quick)
