@@ -91,11 +91,11 @@ class SevenScenesSource(IndexedSource, Source):
     def read(self, i: int) -> Frame:
         n = self._numbers[i]
         rgb, jpeg = read_color_file(self._colors[i], n)
+        h, w = rgb.shape[:2]
+        self._check_size(w, h, self._colors[i], n)  # first, so a wrong-size colour file is the one named
         depth_path = Path(self._base(i) + ".depth.png")
         raw, png = read_depth_file(depth_path, n)
         check_sizes(rgb, raw, depth_path, n)
-        h, w = raw.shape
-        self._check_size(w, h, depth_path, n)
         depth = depth_to_metres(raw, DEPTH_UNITS_PER_M)
         no_reading = raw == _NO_READING
         if no_reading.any():

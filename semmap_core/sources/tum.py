@@ -100,6 +100,9 @@ class TumSource(IndexedSource, Source):
         self.depth_scale = float(depth_scale)
         rgb = read_list(self.root / "rgb.txt", 2)
         dep = read_list(self.root / "depth.txt", 2)
+        for name, rows in (("rgb.txt", rgb), ("depth.txt", dep)):
+            if not rows:
+                raise RecordingError(self.root / name, "lists no images (lines 'timestamp filename')")
         ta = np.array([t for t, _ in rgb])
         tb = np.array([t for t, _ in dep])
         pairs = associate(ta, tb)
@@ -165,10 +168,10 @@ class TumSource(IndexedSource, Source):
     def read(self, i: int) -> Frame:
         tc, cpath, _, dpath = self._items[i]
         rgb, jpeg = read_color_file(cpath, i)
+        h, w = rgb.shape[:2]
+        self._check_size(w, h, cpath, i)  # first, so a wrong-size colour file is the one named
         raw, png = read_depth_file(dpath, i)
         check_sizes(rgb, raw, dpath, i)
-        h, w = raw.shape
-        self._check_size(w, h, dpath, i)
         pose = None
         if self.has_poses:
             pose = self.pose_at(tc)
