@@ -121,22 +121,19 @@ class MotionConfig(Section):
 
 
 def _default_sim_class_rates() -> dict[str, float]:
-    return {"chair": 0.45, "cup": 0.45, "dining table": 0.55, "tv": 0.85, "default": 0.6}
+    return {"chair": 0.85, "cup": 0.8, "dining table": 0.95, "tv": 0.97, "default": 0.8}
 
 
 def _default_sim_hold() -> dict[str, float]:
-    return {"chair": 4.0, "cup": 4.0, "dining table": 4.0, "tv": 4.0, "default": 4.0}
+    return {"chair": 2.7, "cup": 4.6, "dining table": 2.3, "tv": 1.9, "default": 3.0}
 
 
 def _default_sim_false_places() -> dict[str, float]:
-    return {"chair": 2.0, "cup": 3.0, "dining table": 1.0, "tv": 1.0, "bench": 1.0, "bottle": 2.0, "book": 2.0}
+    return {"chair": 1.0, "cup": 1.5, "tv": 3.0}
 
 
 def _default_sim_confusions() -> dict[str, float]:
-    return {"chair->bench": 0.03, "chair->couch": 0.02, "dining table->bench": 0.03, "tv->laptop": 0.03,
-            "cup->vase": 0.03, "cup->bottle": 0.03, "couch->chair": 0.05, "bottle->vase": 0.05,
-            "book->laptop": 0.02, "potted plant->vase": 0.05, "refrigerator->oven": 0.03,
-            "microwave->oven": 0.05, "clock->tv": 0.03, "bench->chair": 0.05, "laptop->tv": 0.05}
+    return {"chair->bed": 0.005, "cup->book": 0.003}
 
 
 def _check_sim_classes(v: dict[str, float], pairs: bool = False) -> dict[str, float]:
@@ -172,19 +169,23 @@ class SimDetectorConfig(Section):
         default_factory=_default_sim_class_rates,
         description="calibrated: detection probability (0-1) of a fully visible, large object, per class name; "
                     "'default' for the other classes")
-    object_spread: float = param(0.8, "calibrated: spread of the detection probability between objects of one "
+    object_spread: float = param(0.6, "calibrated: spread of the detection probability between objects of one "
                                       "class: standard deviation of a per-object offset on its log-odds "
                                       "(0 = all alike)", ge=0, le=5, step=0.05)
-    size_half: float = param(40.0, "calibrated: object size (square root of its full projected area) at which "
+    size_half: float = param(15.0, "calibrated: object size (square root of its full projected area) at which "
                                    "the detection probability is half its large-object value", ge=1, le=1000,
                              unit="px", step=1)
     size_slope: float = param(2.0, "calibrated: steepness of the size factor (size/size_half)^k / (1 + ...)",
                               ge=0.1, le=20, step=0.1)
-    visible_min: float = param(0.15, "calibrated: visible fraction (visible pixels / full silhouette: occlusion "
-                                     "and truncation by the image border) at or below which an object is "
-                                     "never detected", ge=0, le=1, step=0.01)
-    visible_full: float = param(0.6, "calibrated: visible fraction from which visibility no longer lowers the "
+    visible_min: float = param(0.1, "calibrated: unoccluded fraction (visible pixels / the part of the object's "
+                                     "silhouette inside the image) at or below which an object is never "
+                                     "detected", ge=0, le=1, step=0.01)
+    visible_full: float = param(0.7, "calibrated: unoccluded fraction from which occlusion no longer lowers the "
                                      "detection probability (linear in between)", ge=0, le=1, step=0.01)
+    truncation_power: float = param(0.3, "calibrated: truncation by the image border multiplies the detection "
+                                         "probability by (fraction of the silhouette inside the image)^this "
+                                         "(0 = no effect; detectors find a table from a corner of it)", ge=0, le=5,
+                                    step=0.05)
     hold_frames: dict[str, float] = Field(
         default_factory=_default_sim_hold,
         description="calibrated: per class ('default' for the others), mean frames (>= 1) an object's hit/miss "
@@ -197,9 +198,9 @@ class SimDetectorConfig(Section):
         default_factory=_default_sim_false_places,
         description="calibrated: mean number of clutter places per class (Poisson per seed) where false boxes "
                     "of that class appear: fixed world points on the scene's furniture and walls")
-    false_on: float = param(0.3, "calibrated: probability that a clutter place in view gives a false box in a "
+    false_on: float = param(0.03, "calibrated: probability that a clutter place in view gives a false box in a "
                                  "frame", ge=0, le=1, step=0.01)
-    false_hold: float = param(6.0, "calibrated: mean frames (>= 1) a clutter place keeps its on/off draw: false "
+    false_hold: float = param(3.5, "calibrated: mean frames (>= 1) a clutter place keeps its on/off draw: false "
                                    "boxes last hold/(1-false_on) frames on average", ge=1, le=1000, unit="frames",
                               step=0.5)
     confusions: dict[str, float] = Field(
@@ -207,8 +208,9 @@ class SimDetectorConfig(Section):
         description="calibrated: probability (0-1) that a detection of the first class is reported as the "
                     "second, as 'true->reported' pairs")
     seed: int = param(0, "Seed of the simulated detectors' randomness", ge=0, le=2**31 - 1, step=1, rebuild=True)
-    min_area: float = param(0.0015, "Smallest visible area (fraction of the image) of an object that can be "
-                                    "detected (0.0015 = 460 px at 640x480)", ge=0, le=1, step=0.0005)
+    min_area: float = param(0.0005, "Smallest visible area (fraction of the image) of an object that can be "
+                                    "detected (0.0005 = 154 px at 640x480; the old model used 0.0015)", ge=0, le=1,
+                            step=0.0005)
     max_range: float = param(8.0, "Objects whose centre is farther than this are not detected", ge=0.1, le=100,
                              unit="m", step=0.1)
     score_low: float = param(0.5, "Scores of true detections are drawn in [score_low, 1], skewed high", ge=0,
@@ -237,18 +239,19 @@ class SimMotionConfig(Section):
     min_speed: float = param(0.15, "Objects moving slower than this are not seen as moving", ge=0, le=10,
                              unit="m/s", step=0.05)
     jitter: float = param(0.08, "Box corner noise as a fraction of the box size", ge=0, le=1, step=0.01)
-    turn_threshold: float = param(0.6, "Camera turn rate above which false motion boxes appear", ge=0, le=20,
-                                  unit="rad/s", step=0.05)
+    turn_threshold: float = param(1.0, "Camera turn rate above which false motion boxes appear (the real motion "
+                                       "detector gives almost none up to the 0.85 rad/s of the shared kitchen "
+                                       "recording; the old model used 0.6)", ge=0, le=20, unit="rad/s", step=0.05)
     false_alarms: float = param(1.0, "Mean false motion boxes per frame per rad/s of turn above the threshold "
                                      "(Poisson)", ge=0, le=50, step=0.1)
     min_area: float = param(0.003, "Smallest visible area (fraction of the image) of a moving object that "
                                    "gives a motion box", ge=0, le=1, step=0.0005)
     seed: int = param(0, "Seed of the simulated motion detector's randomness", ge=0, le=2**31 - 1, step=1,
                       rebuild=True)
-    parallax_px: float = param(1.5, "parallax: residual image motion (after the best homography, taken for the "
+    parallax_px: float = param(2.5, "parallax: residual image motion (after the best homography, taken for the "
                                     "plane at the median depth) above which a pixel looks moving", ge=0.1, le=50,
                                unit="px/frame", step=0.1)
-    parallax_rate: float = param(2.0, "parallax: false alarms per frame per image fraction of a region moving by "
+    parallax_rate: float = param(0.4, "parallax: false alarms per frame per image fraction of a region moving by "
                                       "parallax (each region fires with probability 1 - exp(-rate x fraction))",
                                  ge=0, le=100, step=0.1)
     parallax_min_area: float = param(0.01, "parallax: smallest region (fraction of the image) that can give a "

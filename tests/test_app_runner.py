@@ -228,9 +228,12 @@ def test_detector_config_change_applies_from_the_logged_frame():
     from semmap_core.pipeline import Pipeline
     from semmap_core.sources import open_source
 
-    cfg = PipelineConfig().with_value("detectors.sim.miss_rate", 0.0)
+    from semmap_core.detectors.simulated import with_old_models
+
+    # The old detector: miss_rate 0 / 1 switches every box on / off.
+    cfg = with_old_models(PipelineConfig()).with_value("detectors.sim.miss_rate", 0.0)
     store = ParamStore(cfg)
-    src = open_source("sim://office?frames=10&size=80x60&persons=0")
+    src = open_source("sim://office?frames=10&size=80x60&persons=0&layout=fixed")
 
     class Switching:  # flips the config while the reader yields frame 4 (the reader runs ahead)
         uri, is_live, skipped = src.uri, False, src.skipped

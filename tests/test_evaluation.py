@@ -28,7 +28,7 @@ def true_map(truth, shift=(0.0, 0.0, 0.0)):
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulator("office", seed=3, frames=900, width=160, height=120, noise=False)
+    return Simulator("office", seed=3, frames=900, width=160, height=120, noise=False, layout="fixed")
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_removed_and_moved_objects_left_in_the_map_are_ghosts(sim, late):
 
 
 def test_parts_merge_fraction():
-    sim = Simulator("office", seed=3, frames=900, width=160, height=120, noise=False, parts=True)
+    sim = Simulator("office", seed=3, frames=900, width=160, height=120, noise=False, parts=True, layout="fixed")
     tr = sim.render(100).truth
     objs = true_map(tr)
     base = score_map(as_map(objs), tr)
@@ -185,8 +185,8 @@ def test_eval_command_scores_a_map_file_and_runs_the_mapper(tmp_path):
 
     from semmap_app.cli import cli
 
-    uri = "sim://office?seed=3&frames=24&size=160x120"
-    sim = Simulator("office", seed=3, frames=24, width=160, height=120)
+    uri = "sim://office?seed=3&frames=24&size=160x120&layout=fixed"
+    sim = Simulator("office", seed=3, frames=24, width=160, height=120, layout="fixed")
     tr = sim.render(23).truth
     from semmap_core.map_io import write_map
 

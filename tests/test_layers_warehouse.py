@@ -12,8 +12,11 @@ pytest.importorskip("open3d")
 
 def test_short_warehouse_quality():
     from semmap_app.benchmarks.layers import quality
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors.simulated import with_old_models
 
-    q = quality(seed=4, frames=50, every=2)
+    # The old simulated CNN detector: what these bars measured.
+    q = quality(seed=4, frames=50, every=2, cfg=with_old_models(PipelineConfig()))
     assert q["objects_in_view"] >= 30
     assert q["detection_rate"] >= 0.85, q
     assert q["grid_cells"] >= 40

@@ -18,16 +18,19 @@ import pytest
 
 from semmap_core.config import PipelineConfig
 from semmap_core.detectors import build_detectors
+from semmap_core.detectors.simulated import with_old_models
 from semmap_core.evaluation import Evaluator
 from semmap_core.pipeline import Pipeline
 from semmap_core.sources import open_source
 
-URI = "sim://office?seed=7&frames=300&size=160x120"
+# Pinned to the original office and the old simulated detectors: what these bars measured
+# (the calibrated detector's bars are issue 30's, on the varied layout).
+URI = "sim://office?seed=7&frames=300&size=160x120&layout=fixed"
 
 
 @pytest.fixture(scope="module")
 def run():
-    cfg = PipelineConfig()
+    cfg = with_old_models(PipelineConfig())
     src = open_source(URI)
     pipe = Pipeline(cfg, build_detectors("sim,sim-motion", cfg))
     ev = Evaluator()

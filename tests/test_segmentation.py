@@ -539,8 +539,11 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
     from semmap_core.geometry import iou_xyxy
     from semmap_core.sources import open_source
 
-    src = open_source("sim://office?seed=2&frames=300&size=320x240")
-    det = build_detectors("sim", PipelineConfig())[0]
+    from semmap_core.detectors.simulated import with_old_models
+
+    # The old detector on the original office: the boxes these figures were measured on.
+    src = open_source("sim://office?seed=2&frames=300&size=320x240&layout=fixed")
+    det = build_detectors("sim", with_old_models(PipelineConfig()))[0]
     # (trim_above_top off: it moves table segments by which 2 cm band holds the most points, and
     # that band is what the grid changes most; this test is about the clusters)
     full = Segmenter(SegmentationConfig(max_box_pixels=0, trim_above_top=False))

@@ -14,7 +14,10 @@ from semmap_core.config import PipelineConfig  # noqa: E402
 
 
 def _cfg(rule: str) -> PipelineConfig:
-    cfg = PipelineConfig().with_value("detectors.sim.confusion", 0.2).with_value("detectors.sim.seed", 1)
+    from semmap_core.detectors.simulated import with_old_models
+
+    # The old simulated detectors on the original office: what this test measured.
+    cfg = with_old_models(PipelineConfig()).with_value("detectors.sim.confusion", 0.2).with_value("detectors.sim.seed", 1)
     return cfg.with_value("association.class_rule", rule).with_value("semantics.merge_enabled", False)
 
 
@@ -28,7 +31,7 @@ def test_semantic_rule_removes_confusion_duplicates():
     rules = ("equal", "semantic")
     pipes = {r: Pipeline(_cfg(r), build_detectors("sim,sim-motion", _cfg(r))) for r in rules}
     evs = {r: Evaluator() for r in rules}
-    src = open_source("sim://office?parts=1&seed=1&frames=200&size=320x240")
+    src = open_source("sim://office?parts=1&seed=1&frames=200&size=320x240&layout=fixed")
     try:
         for frame in src:
             for r in rules:

@@ -16,17 +16,19 @@ SMALL = dict(width=160, height=120)
 
 @pytest.fixture(scope="module")
 def office():
-    return Simulator("office", seed=3, frames=900)
+    # The original office: its content and events are what these tests check (the varied
+    # layout's are in test_sim_realism.py).
+    return Simulator("office", seed=3, frames=900, layout="fixed")
 
 
 def test_same_seed_same_frames_different_seed_differs(office):
-    again = Simulator("office", seed=3, frames=900)
+    again = Simulator("office", seed=3, frames=900, layout="fixed")
     for i in (0, 417):
         a, b = office.render(i), again.render(i)
         assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
         assert np.array_equal(a.truth.instance, b.truth.instance)
         assert np.array_equal(a.world_from_camera, b.world_from_camera)
-    other = Simulator("office", seed=4, frames=900).render(417)
+    other = Simulator("office", seed=4, frames=900, layout="fixed").render(417)
     assert not np.array_equal(other.depth, office.render(417).depth)
     assert not np.allclose(other.truth.centers[:5], office.render(417).truth.centers[:5])
 
@@ -100,7 +102,7 @@ def test_office_content_and_events(office):
 
 
 def test_objects_leave_and_reenter_view_and_persons_enter_and_leave():
-    sim = Simulator("office", seed=3, frames=900, noise=False, **SMALL)
+    sim = Simulator("office", seed=3, frames=900, noise=False, layout="fixed", **SMALL)
     vis, alive = [], []
     for i in range(0, 900, 9):
         tr = sim.render(i).truth
@@ -151,7 +153,7 @@ def test_depth_noise_grows_with_range():
 
 
 def test_parts_mode_links_parts_and_leaves_a_gap():
-    sim = Simulator("office", seed=3, frames=900, parts=True)
+    sim = Simulator("office", seed=3, frames=900, parts=True, layout="fixed")
     tr = sim.render(200).truth
     made = [o for o in tr.objects if o.has_parts]
     assert len(made) >= 6
@@ -163,7 +165,7 @@ def test_parts_mode_links_parts_and_leaves_a_gap():
         a, b = ps
         gap = np.max(np.maximum(a.box_min - b.box_max, b.box_min - a.box_max))
         assert gap > 0.1  # wider than the default cluster tolerance
-    normal = Simulator("office", seed=3, frames=900).render(200).truth
+    normal = Simulator("office", seed=3, frames=900, layout="fixed").render(200).truth
     assert not normal.has_parts.any() and normal.parts == []
 
 

@@ -1,4 +1,6 @@
-"""Simulated detectors: measured rates over 500 frames match their settings; determinism."""
+"""Simulated detectors, old models (independent misses, false alarms on turns only) on the original
+office: measured rates over 500 frames match their settings; determinism. The calibrated models
+are tested in test_sim_realism.py."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,7 +9,7 @@ import pytest
 from semmap_core.classes import MOVING_OBJECT, NUM_CLASSES
 from semmap_core.config import PipelineConfig
 from semmap_core.detectors import build_detector, build_detectors
-from semmap_core.detectors.simulated import CONFUSABLE, eligible
+from semmap_core.detectors.simulated import CONFUSABLE, eligible, with_old_models
 from semmap_core.errors import SemmapError
 from semmap_core.frame import Frame
 from semmap_core.geometry import iou_xyxy
@@ -18,7 +20,7 @@ from semmap_core.sim import Simulator
 def frames500():
     # The detectors read only the truth; a small noise-free rendering gives the same truth
     # (areas are fractions of the image) at a sixteenth of the cost.
-    sim = Simulator("office", seed=7, frames=500, width=96, height=72, noise=False)
+    sim = Simulator("office", seed=7, frames=500, width=96, height=72, noise=False, layout="fixed")
     return [sim.render(i) for i in range(500)]
 
 
@@ -50,7 +52,7 @@ def _measure(det, frames, cfg):
 
 
 def test_measured_miss_and_false_positive_rates_match_the_settings(frames500):
-    cfg = PipelineConfig()
+    cfg = with_old_models(PipelineConfig())
     det = build_detector("sim", cfg)
     miss, fp, conf, n = _measure(det, frames500, cfg.detectors.sim)
     assert n > 2000
@@ -58,13 +60,13 @@ def test_measured_miss_and_false_positive_rates_match_the_settings(frames500):
     assert fp == pytest.approx(0.3, rel=0.10)
     assert conf == pytest.approx(0.05, rel=0.5)  # few thousand draws: a loose check only
     # other settings are honoured too
-    cfg2 = PipelineConfig().with_value("detectors.sim.miss_rate", 0.5).with_value("detectors.sim.false_positives", 1.0)
+    cfg2 = cfg.with_value("detectors.sim.miss_rate", 0.5).with_value("detectors.sim.false_positives", 1.0)
     miss2, fp2, _, _ = _measure(build_detector("sim", cfg2), frames500[::2], cfg2.detectors.sim)
     assert miss2 == pytest.approx(0.5, rel=0.10) and fp2 == pytest.approx(1.0, rel=0.10)
 
 
 def test_sim_detections_are_deterministic_and_carry_class_scores(frames500):
-    cfg = PipelineConfig()
+    cfg = with_old_models(PipelineConfig())
     a, b = build_detector("sim", cfg), build_detector("sim", cfg)
     other = build_detector("sim", cfg.with_value("detectors.sim.seed", 5))
     differs = False
@@ -83,7 +85,7 @@ def test_sim_detections_are_deterministic_and_carry_class_scores(frames500):
 
 
 def test_motion_detector_boxes_moving_objects_and_false_alarms_on_fast_turns(frames500):
-    cfg = PipelineConfig().with_value("detectors.sim_motion.miss_rate", 0.0)
+    cfg = with_old_models(PipelineConfig()).with_value("detectors.sim_motion.miss_rate", 0.0)
     det = build_detector("sim-motion", cfg)
     on_person = off = calm_off = turning_frames = calm_frames = 0
     for f in frames500:

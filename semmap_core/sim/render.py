@@ -78,8 +78,14 @@ class Renderer:
             part.append(np.zeros(len(bg), int))
             alb.append(self.scene.background_albedo)
             kind.append(self.scene.background_kind)
+        turned = []  # (first box row, object) of objects turned by a yaw: their vertices turned below
         for o in objects:
-            wb = o.world_boxes(t)
+            if o.yaw:
+                turned.append((sum(len(b) for b in boxes), o))
+                wb = o.boxes.copy()
+                wb[:, :3] += o.position_at(t)
+            else:
+                wb = o.world_boxes(t)
             boxes.append(wb)
             obj.append(np.full(len(wb), o.id))
             part.append(np.array([part_id(o.id, int(k)) for k in o.box_part]))
@@ -89,6 +95,8 @@ class Renderer:
             return None
         boxes = np.concatenate(boxes)
         v, f = box_triangles(boxes)
+        for row, o in turned:
+            v[8 * row:8 * (row + len(o.boxes))] = o.turn_vertices(v[8 * row:8 * (row + len(o.boxes))], t)
         rep = lambda a: np.repeat(np.concatenate(a), 12, axis=0)  # noqa: E731 - 12 triangles per box
         return v.astype(np.float32), f.astype(np.uint32), rep(obj).astype(np.int32), rep(part).astype(np.int32), \
             rep(alb).astype(np.float32), rep(kind).astype(np.int8)

@@ -75,13 +75,14 @@ class SimObject:
     removed_at: float | None = None
     moved_at: float | None = None
     moved_to: np.ndarray | None = None
+    yaw: float = 0.0
 
     def __post_init__(self) -> None:
         self.boxes = np.asarray(self.boxes, dtype=float).reshape(-1, 6)
         if self.box_part is None:
             self.box_part = np.zeros(len(self.boxes), dtype=int)
-        lo = (self.boxes[:, :3] - self.boxes[:, 3:] / 2).min(0)
-        hi = (self.boxes[:, :3] + self.boxes[:, 3:] / 2).max(0)
+        bounds = self._bounds()
+        lo, hi = bounds[:, :3].min(0), bounds[:, 3:].max(0)
         self.local_center = (lo + hi) / 2
         self.local_size = hi - lo
 
@@ -114,10 +115,38 @@ class SimObject:
             return np.asarray(self.moved_to, dtype=float)
         return self.position
 
+    def _bounds(self) -> np.ndarray:
+        """(K, 6) min and max corner of each box in the object's frame, after the yaw."""
+        b = self.boxes
+        if not self.yaw:
+            return np.hstack([b[:, :3] - b[:, 3:] / 2, b[:, :3] + b[:, 3:] / 2])
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        # Half extents of a turned box along x and y: |c| hx + |s| hy and |s| hx + |c| hy.
+        hx = (abs(c) * b[:, 3] + abs(s) * b[:, 4]) / 2
+        hy = (abs(s) * b[:, 3] + abs(c) * b[:, 4]) / 2
+        cx, cy = c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]
+        return np.stack([cx - hx, cy - hy, b[:, 2] - b[:, 5] / 2, cx + hx, cy + hy, b[:, 2] + b[:, 5] / 2], 1)
+
     def world_boxes(self, t: float) -> np.ndarray:
-        b = self.boxes.copy()
+        """Boxes at time t in the world (axis-aligned bounds of each box when turned by ``yaw``)."""
+        if self.yaw:
+            bd = self._bounds()
+            b = np.hstack([(bd[:, :3] + bd[:, 3:]) / 2, bd[:, 3:] - bd[:, :3]])
+        else:
+            b = self.boxes.copy()
         b[:, :3] += self.position_at(t)
         return b
+
+    def turn_vertices(self, v: np.ndarray, t: float) -> np.ndarray:
+        """Vertices of the unturned boxes placed at ``position_at(t)``, turned by ``yaw`` about it."""
+        if not self.yaw:
+            return v
+        p = self.position_at(t)
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        x, y = v[:, 0] - p[0], v[:, 1] - p[1]
+        out = v.copy()
+        out[:, 0], out[:, 1] = p[0] + c * x - s * y, p[1] + s * x + c * y
+        return out
 
 
 @dataclass

@@ -1,4 +1,8 @@
-"""Procedural scenes: ``office`` (default), ``warehouse`` and ``stress``. Deterministic per seed."""
+"""Procedural scenes: ``office`` (default), ``warehouse`` and ``stress``. Deterministic per seed.
+
+Every scene takes ``layout``: the office's default ``"varied"`` draws its object set per seed,
+``"fixed"`` is the original office; warehouse and stress have one layout (their seeds vary
+positions and sizes only) and accept ``"fixed"`` alone."""
 from __future__ import annotations
 
 import numpy as np
@@ -70,9 +74,15 @@ def _person_trips(rng, doors: list[np.ndarray], ring, duration: float, speed_ran
     return trips
 
 
+def _one_layout(scene: str, layout: str) -> None:
+    if layout != "fixed":
+        raise ValueError(f"scene {scene!r} has one layout ('fixed'), not {layout!r}")
+
+
 # ---- office ------------------------------------------------------------------------------------
-def _office_groups(b: _Builder):
-    """Wall groups in local coordinates (x along the wall, y into the room): place(lx, ly, z0, shape, turns)."""
+def _office_groups(b: _Builder, monitors: bool = False):
+    """Wall groups in local coordinates (x along the wall, y into the room): place(lx, ly, z0, shape, turns).
+    ``monitors``: desks carry a screen (the varied layout; the fixed one has none)."""
     parts = b.parts
 
     def lounge(place):
@@ -96,6 +106,8 @@ def _office_groups(b: _Builder):
         place(-0.25, 0.35, 0.74, S.laptop(0))
         place(0.35, 0.3, 0.74, S.cup(0))
         place(0.4, 0.5, 0.74, S.book(0))
+        if monitors:
+            place(0.05, 0.12, 0.74, S.monitor(0))
 
     def shelf(place):
         place(0, 0.18, 0, None, bg=[0.9, 0.32, 1.8])
@@ -117,7 +129,126 @@ def _office_groups(b: _Builder):
     return [lounge, media, kitchen, desk, shelf, rest, plant, storage]
 
 
-def office(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None) -> Scene:
+def office(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None,
+           layout: str = "varied") -> Scene:
+    """An office. ``layout="varied"`` (default): room size, wall furniture, tables, chairs, what
+    stands on the tables and every yaw drawn per seed (``_office_varied``); ``"fixed"``: the
+    original 10 m x 7 m office whose object set is the same for every seed (``_office_fixed``)."""
+    if layout == "fixed":
+        return _office_fixed(seed, duration, parts, persons)
+    if layout != "varied":
+        raise ValueError(f"unknown office layout {layout!r}; layouts are varied, fixed")
+    return _office_varied(seed, duration, parts, persons)
+
+
+def _office_ring(ra: float, rb: float):
+    """Person walks: in at a door, round the elliptic ring (semi-axes ra, rb), out at a door."""
+
+    def ring(d_in, d_out, rng):
+        a_in, a_out = np.arctan2(d_in[1] / rb, d_in[0] / ra), np.arctan2(d_out[1] / rb, d_out[0] / ra)
+        span = (a_out - a_in) % (2 * np.pi)
+        if rng.random() < 0.5:
+            span -= 2 * np.pi
+        if abs(span) < 1.0:  # same door: walk most of the way round
+            span = np.sign(span or 1) * 2 * np.pi * 0.8
+        angles = a_in + np.linspace(0, span, max(3, int(abs(span) / 0.17)))
+        arc = np.stack([ra * np.cos(angles), rb * np.sin(angles)], axis=1)
+        # Leave out the arc ends so the turns from the doors onto the ring are wide (smooth walking).
+        return np.vstack([d_in, arc[2:-2] if len(arc) > 5 else arc, d_out])
+
+    return ring
+
+
+def _office_varied(seed: int, duration: float, parts: bool, persons: int | None) -> Scene:
+    """A W x D office (W 9-12 m, D 6.5-8 m) drawn per seed: wall groups chosen with repeats (a slot
+    may stay empty), one to three tables in the middle at a slant, 0-6 chairs each at any yaw
+    (some pulled out and turned), 0-4 things on each table; one chair removed, one moved."""
+    rng = np.random.default_rng([seed, 1, 30])
+    W, D, H = rng.uniform(9.0, 12.0), rng.uniform(6.5, 8.0), rng.uniform(2.6, 3.0)
+    b = _Builder(rng, parts)
+    b.room(W, D, H)
+    nx = int((W - 3.6) // 3.0) + 1
+    xs = np.linspace(-(W / 2 - 1.8), W / 2 - 1.8, nx)
+    ys = (-(D / 2 - 1.9), D / 2 - 1.9)
+    slots = [(x, -D / 2, 0) for x in xs] + [(x, D / 2, 2) for x in xs]
+    slots += [(W / 2, y, 1) for y in ys] + [(-W / 2, y, 3) for y in ys]
+    order = rng.permutation(len(slots))
+    groups = _office_groups(b, monitors=True)
+    kinds = list(rng.permutation(len(groups))) + list(rng.integers(0, len(groups), len(slots)))
+    doors = []
+    for k, si in enumerate(order):
+        ox, oy, turns = slots[si]
+        jit = rng.uniform(-0.25, 0.25)
+        if k < 2:  # two doors
+            dx, dy = _rot(jit, 0.35, turns)
+            doors.append(np.array([ox + dx, oy + dy]))
+            continue
+        if rng.random() < 0.15:
+            continue
+        slant = rng.normal(0.0, 0.12)  # free-standing things are not square to the wall
+
+        def place(lx, ly, z0, shape, extra_turns=0, bg=None, ox=ox, oy=oy, turns=turns, jit=jit, slant=slant):
+            wx, wy = _rot(lx + jit, ly, turns)
+            if bg is not None:
+                sx, sy = (bg[0], bg[1]) if turns % 2 == 0 else (bg[1], bg[0])
+                b.add_bg([ox + wx, oy + wy, z0 + bg[2] / 2, sx, sy, bg[2]])
+            else:
+                yaw = (turns + extra_turns) * np.pi / 2 + (slant if z0 == 0 else rng.normal(0.0, 0.05))
+                b.add(shape, ox + wx, oy + wy, z0, yaw=yaw)
+
+        groups[int(kinds[k - 2])](place)
+
+    # Tables along the room's long axis inside the camera's loop, chairs around them.
+    a_cam, b_cam = W / 2 - 2.3, D / 2 - 1.8
+    n_tables = min(int(rng.integers(1, 4)), int(2 * (a_cam - 0.6) // 2.0) + 1)
+    centres = (np.arange(n_tables) - (n_tables - 1) / 2) * rng.uniform(2.0, 2.3) + rng.uniform(-0.2, 0.2)
+    chairs, free_seats = [], []
+    on_top = [lambda z: S.cup(z), lambda z: S.cup(z), lambda z: S.bottle(z), lambda z: S.laptop(z),
+              lambda z: S.book(z), lambda z: S.potted_plant(z, scale=0.45)]
+    for cx in centres:
+        tw, td, th = rng.uniform(1.1, 1.7), rng.uniform(0.65, 0.9), rng.uniform(0.72, 0.78)
+        cy, tyaw = rng.uniform(-0.15, 0.15), rng.uniform(-0.3, 0.3) + np.pi * (rng.random() < 0.5)
+        c, s_ = np.cos(tyaw), np.sin(tyaw)
+        to_world = lambda lx, ly, cx=cx, cy=cy, c=c, s_=s_: (cx + c * lx - s_ * ly, cy + s_ * lx + c * ly)  # noqa: E731
+        b.add(S.table(tw, td, th), cx, cy, yaw=tyaw)
+        per_side = 3 if tw > 1.5 else 2
+        seats = [((i + 0.5) / per_side - 0.5) * tw for i in range(per_side)]
+        seats = [(lx, side) for lx in seats for side in (-1, 1)]
+        taken = rng.permutation(len(seats))[:int(rng.integers(0, len(seats) + 1))]
+        for k, (lx, side) in enumerate(seats):
+            ly = side * (td / 2 + 0.22)
+            if k not in taken:
+                free_seats.append(to_world(lx, ly))
+                continue
+            yaw = tyaw + (0.0 if side < 0 else np.pi) + rng.normal(0.0, 0.25)
+            if rng.random() < 0.15:  # pulled out and turned any way
+                ly += side * 0.25
+                yaw = rng.uniform(-np.pi, np.pi)
+            x, y = to_world(lx + rng.uniform(-0.06, 0.06), ly)
+            chairs.append(b.add(S.chair(parts), x, y, 0, yaw=yaw))
+        # Things on the top, one per cell of a 3 x 2 grid so they do not overlap.
+        cells = rng.permutation(6)[:int(rng.integers(0, 5))]
+        for cell in cells:
+            lx = ((cell % 3 + 0.5) / 3 - 0.5) * (tw - 0.35) + rng.uniform(-0.05, 0.05)
+            ly = ((cell // 3 + 0.5) / 2 - 0.5) * (td - 0.3) + rng.uniform(-0.04, 0.04)
+            x, y = to_world(lx, ly)
+            b.add(on_top[int(rng.integers(len(on_top)))](0.0), x, y, th, yaw=rng.uniform(-np.pi, np.pi))
+    if len(chairs) >= 2:
+        gone, moved = rng.permutation(len(chairs))[:2]
+        chairs[gone].removed_at = 0.4 * duration
+        if free_seats:  # moved to a free seat (a pure translation: the truth keeps its yaw)
+            x, y = free_seats[int(rng.integers(len(free_seats)))]
+            chairs[moved].moved_at, chairs[moved].moved_to = 0.6 * duration, np.array([x, y, 0.0])
+
+    n_persons = int(rng.integers(1, 4)) if persons is None else persons
+    ring = _office_ring(W / 2 - 1.45, D / 2 - 1.25)
+    for _ in range(n_persons):
+        b.add(S.person(rng.uniform(1.6, 1.9)), *doors[0], 0.0, dynamic=True, trips=_person_trips(rng, doors, ring, duration))
+    cam = LoopCamera(a_cam, b_cam, rng.uniform(1.25, 1.55), period=30.0, rng=rng)
+    return b.scene("office", cam, duration, max_range=8.0, seed=seed)
+
+
+def _office_fixed(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None) -> Scene:
     """A 10 m x 7 m office: two tables with chairs in the middle, furniture along the walls,
     two doors persons use, a hand-held camera looping between them with yaw sweeps."""
     rng = np.random.default_rng([seed, 1])
@@ -189,10 +320,12 @@ def office(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: 
 
 
 # ---- warehouse ---------------------------------------------------------------------------------
-def warehouse(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None) -> Scene:
+def warehouse(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None,
+              layout: str = "fixed") -> Scene:
     """A 40 m x 20 m hall: five rows of racks with long aisles, pallet zones at both ends,
     cardboard box stacks along the long walls, dock gates, parked forklifts, walking persons.
     The camera is an AGV (0.8 m high, looking almost horizontally, ground visible)."""
+    _one_layout("warehouse", layout)
     rng = np.random.default_rng([seed, 2])
     W, D, H = 40.0, 20.0, 8.0
     b = _Builder(rng, parts)
@@ -265,8 +398,10 @@ def warehouse(seed: int = 0, duration: float = 30.0, parts: bool = False, person
 
 
 # ---- stress ------------------------------------------------------------------------------------
-def stress(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None) -> Scene:
+def stress(seed: int = 0, duration: float = 30.0, parts: bool = False, persons: int | None = None,
+           layout: str = "fixed") -> Scene:
     """5,000+ small objects on a 90 m x 90 m floor and a camera flying a lawnmower path over them."""
+    _one_layout("stress", layout)
     rng = np.random.default_rng([seed, 3])
     W = 90.0
     b = _Builder(rng, parts)

@@ -54,6 +54,12 @@ def tv(z0: float):
     return "tv", [_b(0, 0, z0, 1.0, 0.08, 0.6)], [0]
 
 
+def monitor(z0: float):
+    """A desk screen (class tv): panel on a foot."""
+    return "tv", [_b(0, 0, z0, 0.2, 0.18, 0.02), _b(0, 0, z0 + 0.02, 0.04, 0.04, 0.1),
+                  _b(0, 0, z0 + 0.12, 0.55, 0.03, 0.34)], [0, 0, 0]
+
+
 def laptop(z0: float):
     return "laptop", [_b(0, 0.02, z0, 0.34, 0.24, 0.02), _b(0, -0.1, z0 + 0.02, 0.34, 0.02, 0.22)], [0, 0]
 

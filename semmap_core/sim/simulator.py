@@ -19,15 +19,23 @@ def intrinsics_for(width: int, height: int) -> Intrinsics:
 
 
 class Simulator:
-    """Renders frame ``i`` of a named scene; the same (scene, seed, frames, options) give the same frames."""
+    """Renders frame ``i`` of a named scene; the same (scene, seed, frames, options) give the same frames.
+
+    ``layout``: the scene's layout (office: "varied" by default, "fixed" the original object set).
+    ``drift`` > 0: frames report an odometry-like pose (``drifted_poses``, strength ``drift``);
+    rendering and truth use the true pose (``pose``)."""
 
     def __init__(self, scene: str = "office", seed: int = 0, frames: int = 900, parts: bool = False,
-                 width: int = WIDTH, height: int = HEIGHT, persons: int | None = None, noise: bool = True):
+                 width: int = WIDTH, height: int = HEIGHT, persons: int | None = None, noise: bool = True,
+                 layout: str | None = None, drift: float = 0.0):
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r}; scenes are {', '.join(SCENES)}")
         self.name, self.seed, self.frames = scene, seed, frames
         self.duration = frames / FPS
-        self.scene: Scene = SCENES[scene](seed=seed, duration=self.duration, parts=parts, persons=persons)
+        self.drift = float(drift)
+        kw = {} if layout is None else {"layout": layout}
+        self.scene: Scene = SCENES[scene](seed=seed, duration=self.duration, parts=parts, persons=persons, **kw)
+        self._reported: np.ndarray | None = None
         self.intrinsics = intrinsics_for(width, height)
         self.renderer = Renderer(self.scene, self.intrinsics, seed, noise)
         objs = self.scene.objects
@@ -43,7 +51,16 @@ class Simulator:
         return self.frames
 
     def pose(self, index: int) -> np.ndarray:
+        """The true camera pose of frame ``index`` (the renderer's and the truth's)."""
         return self.scene.camera(index / FPS)
+
+    def reported_pose(self, index: int) -> np.ndarray:
+        """The pose the frame reports: the true one, or with ``drift`` > 0 an odometry-like estimate."""
+        if self.drift <= 0:
+            return self.pose(index)
+        if self._reported is None:
+            self._reported = drifted_poses([self.pose(i) for i in range(self.frames)], self.seed, self.drift)
+        return self._reported[index].copy()
 
     def render(self, index: int) -> Frame:
         if not 0 <= index < self.frames:
@@ -52,7 +69,8 @@ class Simulator:
         T = self.scene.camera(t)
         rng = np.random.default_rng([self.seed, index, 17])
         rgb, depth, inst, part = self.renderer.render(T, t, rng)
-        return Frame(index, t, rgb, depth, self.intrinsics, T, self.truth(index, T, inst, part))
+        reported = T if self.drift <= 0 else self.reported_pose(index)
+        return Frame(index, t, rgb, depth, self.intrinsics, reported, self.truth(index, T, inst, part))
 
     def truth(self, index: int, T: np.ndarray, instance: np.ndarray, part_instance: np.ndarray) -> FrameTruth:
         t = index / FPS
@@ -80,3 +98,36 @@ class Simulator:
     def __iter__(self):
         for i in range(self.frames):
             yield self.render(i)
+
+
+# Odometry drift at strength 1 (visual-inertial odometry keeps gravity, so only yaw and position
+# drift): per run a scale error and a yaw-rate bias, per frame noise on the step and the turn.
+DRIFT_SCALE_SD = 0.01  # relative error of every step's length, fixed per run
+DRIFT_STEP_SD = 0.02  # per-frame noise per axis, as a fraction of the step's length
+DRIFT_YAW_BIAS_SD = np.radians(1.0) / 30.0  # rad/s, fixed per run (about 1 degree per 30 s)
+DRIFT_YAW_SD = np.radians(0.03)  # rad per frame (random walk: about 1 degree per 30 s)
+DRIFT_TURN_SD = 0.01  # per-frame yaw noise as a fraction of the frame's turn
+
+
+def drifted_poses(poses: list[np.ndarray], seed: int, strength: float) -> np.ndarray:
+    """Poses as an odometry reports them: each frame's true motion from the previous frame, with
+    errors, chained on the previous reported pose (a random walk; the first pose is exact)."""
+    rng = np.random.default_rng([seed, 31])
+    k = float(strength)
+    scale = 1.0 + k * DRIFT_SCALE_SD * rng.standard_normal()
+    yaw_bias = k * DRIFT_YAW_BIAS_SD * rng.standard_normal() / FPS
+    out = np.empty((len(poses), 4, 4))
+    out[0] = poses[0]
+    for i in range(1, len(poses)):
+        rel = np.linalg.solve(poses[i - 1], poses[i])
+        step = np.linalg.norm(rel[:3, 3])
+        turn = np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1))
+        noisy = rel.copy()
+        noisy[:3, 3] = scale * rel[:3, 3] + k * DRIFT_STEP_SD * step * rng.standard_normal(3)
+        P = out[i - 1] @ noisy
+        dpsi = yaw_bias + k * (DRIFT_YAW_SD + DRIFT_TURN_SD * turn) * rng.standard_normal()
+        c, s = np.cos(dpsi), np.sin(dpsi)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        P[:3, :3] = Rz @ P[:3, :3]  # the heading error turns every later step with it
+        out[i] = P
+    return out

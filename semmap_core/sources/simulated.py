@@ -2,7 +2,10 @@
 
 Options: ``seed`` (int, 0), ``frames`` (int, 900 = 30 s at 30 Hz), ``parts`` (0/1: chairs,
 couches and benches built from disjoint parts), ``size`` (``WxH``, default 640x480), ``persons``
-(count, default per scene), ``noise`` (0/1, default 1). Scenes: office (default), warehouse, stress.
+(count, default per scene), ``noise`` (0/1, default 1), ``layout`` (office: ``varied``, the default,
+draws the object set per seed; ``fixed`` is the original office), ``drift`` (odometry-like pose
+drift of that strength in the reported pose, truth unchanged; 0 = exact poses, the default).
+Scenes: office (default), warehouse, stress.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ from ..frame import Frame
 from .base import Source, register
 
 DEFAULT_URI = "sim://office"
-_OPTIONS = {"seed", "frames", "parts", "size", "persons", "noise"}
+_OPTIONS = {"seed", "frames", "parts", "size", "persons", "noise", "layout", "drift"}
 
 
 def parse_sim_uri(uri: str) -> dict:
@@ -37,6 +40,14 @@ def parse_sim_uri(uri: str) -> dict:
                 if not (16 <= w <= 4096 and 16 <= h <= 4096):
                     raise ValueError
                 kwargs["width"], kwargs["height"] = w, h
+            elif key == "layout":
+                if value not in ("varied", "fixed") or (value == "varied" and scene != "office"):
+                    raise ValueError
+                kwargs[key] = value
+            elif key == "drift":
+                kwargs[key] = float(value)
+                if not 0 <= kwargs[key] <= 100:
+                    raise ValueError
             elif key in ("parts", "noise"):
                 if value not in ("0", "1", "true", "false"):
                     raise ValueError
@@ -85,4 +96,5 @@ class SimulatedSource(Source):
 
 
 register("sim", lambda uri: uri.startswith("sim://"), SimulatedSource,
-         "simulated scenes with ground truth: sim://office|warehouse|stress?seed=N&frames=N&parts=1")
+         "simulated scenes with ground truth: sim://office|warehouse|stress?seed=N&frames=N&parts=1"
+         "&layout=fixed&drift=1")
