@@ -515,6 +515,16 @@ class AssociationConfig(Section):
                                               "own or comes this close (-1 = off; not in the paper: a removed chair "
                                               "lives on through its neighbour's detections)",
                                          ge=-1.0, le=5.0, unit="m", step=0.05)
+    unsegmented_seen: bool = Field(True, description="An expected object inside the box of a compatible detection "
+                                                     "that segmentation dropped is not missed (the detector saw it; "
+                                                     "not in the paper)")
+    behind_occluder: bool = Field(True, description="A detection left over that is of a confirmed object hidden "
+                                                    "behind something nearer (its projected box matches the box, the "
+                                                    "depth there is nearer) starts no object (not in the paper)")
+    in_front_of: bool = Field(True, description="A static detection whose segment fills its box poorly (fit < 0.2) "
+                                                "and lies in front of a compatible object's near side neither "
+                                                "associates with nor starts an object (the segment is the occluder; "
+                                                "not in the paper)")
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)
     box_rule: Literal["evidence", "mean"] = Field(
@@ -570,8 +580,8 @@ class PersistenceConfig(Section):
                                      "turns it off)",
                                 ge=0.0, le=1.0, step=0.01)
     presence_fraction: float = param(0.5, "A confirmed static object missed by the detector while at least this "
-                                          "fraction of its stored points in view see their own surface in the depth "
-                                          "image is not missed (the detector failed, not the object; not in the "
+                                          "fraction of its stored points in view that the depth image shows either on "
+                                          "their surface or with the space behind them are on their surface is not missed (the detector failed, not the object; not in the "
                                           "paper); 0 = off", ge=0.0, le=1.0, step=0.05)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)

@@ -395,7 +395,8 @@ class ObjectMap:
         if self.cfg.semantics.merge_enabled:
             self.merger.count_apart([(oid, dets[i].detection) for i, oid in pairs.items()
                                      if not self._objects[oid].dynamic])
-        seen_2d = self._inside_boxes([oid for oid in expected if not self._objects[oid].associated], unsegmented)
+        seen_2d = (self._inside_boxes([oid for oid in expected if not self._objects[oid].associated], unsegmented)
+                   if self.cfg.association.unsegmented_seen else set())
         for oid in expected:
             o = self._objects[oid]
             if not o.associated and oid not in seen_2d:
@@ -403,9 +404,8 @@ class ObjectMap:
                 # detector's miss. Its space seen behind them: the place is empty (p_miss_empty);
                 # its own surface seen in place: the detector failed, not the object (no update).
                 place = self._depth_evidence(o, frame, T) if not o.dynamic else None
-                if place == "present" and self._confirmed(o):
-                    continue
-                self._miss(o, t, empty=place == "empty")
+                if not (place == "present" and self._confirmed(o)):
+                    self._miss(o, t, empty=place == "empty")
                 touched.add(oid)
         # Not in the paper: an object cut off by the image border is not expected (no detector
         # reports it), but where the depth shows the space behind its points in view the place is
@@ -428,7 +428,7 @@ class ObjectMap:
                 touched.add(oid)
         for i, d in enumerate(dets):
             if (i not in pairs and i not in behind and self._explained_by(d) is None
-                    and not self._behind_occluder(d, frame, T)):
+                    and not (self.cfg.association.behind_occluder and self._behind_occluder(d, frame, T))):
                 touched.add(self._create(d, t).id)
 
         # Delete below the threshold. A tentative object (never confirmed, see _confirmed) is
@@ -705,8 +705,9 @@ class ObjectMap:
         ``_EMPTY_FRACTION`` of its stored points off the floor that project into the image with
         valid depth not hidden by something in front of it (and at least ``_EMPTY_MIN`` of them) see
         depth more than ``_EMPTY_MARGIN`` behind them; "present" when at least
-        ``persistence.presence_fraction`` of them see their own surface (depth within the margin);
-        else None. A present object, also one missed by the detector or partly hidden, shows its
+        ``persistence.presence_fraction`` of those that see either their own surface (depth within
+        the margin) or the space behind them see their surface (and at least ``_EMPTY_MIN``); else
+        None. A present object, also one missed by the detector or partly hidden, shows its
         own surface there."""
         if not len(o.points):
             return None
@@ -729,8 +730,10 @@ class ObjectMap:
             return None
         if behind >= _EMPTY_FRACTION * n:
             return "empty"
+        # Of the points the depth says something about (their surface seen, or the space behind
+        # them), the share on their surface; points behind a nearer surface say nothing.
         frac = self.cfg.persistence.presence_fraction
-        if frac > 0 and in_place >= frac * n:
+        if frac > 0 and in_place >= _EMPTY_MIN and in_place >= frac * (in_place + behind):
             return "present"
         return None
 
@@ -841,7 +844,7 @@ class ObjectMap:
                 if need.any():
                     apart = np.any(np.abs(P - d.position) > (S + d.size) / 2 + margin[:, None], axis=1)
                     good &= ~(need & apart)
-                if d.fit < _FRONT_FIT and good.any():
+                if a.in_front_of and d.fit < _FRONT_FIT and good.any():
                     front = good & self._in_front_of(d, P, S, T)
                     if any(self._compatible(objs[k], d.detection) for k in np.flatnonzero(front)):
                         behind.add(i)

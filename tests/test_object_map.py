@@ -648,10 +648,10 @@ def test_object_in_an_unsegmented_detection_box_is_not_missed():
     assert o.expected and not o.associated and o.persistence == pytest.approx(p0, abs=0.02)
     assert m.get(o.id).misses == 0
     # an empty place (depth 4 m behind the object) counts as missed even inside such a box, and so
-    # does a box of an incompatible class
+    # does a box of an incompatible class (presence evidence off: the depth at 3 m shows the object)
     tv = Detection(np.array([60.0, 40.0, 100.0, 80.0]), 0.8, TV, "sim")
     for unseg, depth in (([box], 4.0), ([tv], 3.0)):
-        m2 = ObjectMap(cfg())
+        m2 = ObjectMap(cfg(persistence__presence_fraction=0.0))
         for i in range(5):
             m2.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
         m2.update([], frame(5, 5 / 15, depth=depth), unsegmented=unseg)
@@ -714,6 +714,24 @@ def test_a_miss_that_sees_through_the_place_counts_more():
     for i in range(30, 38):
         _, deleted = m.update([], frame(i, i / 30, depth=4.0))
         assert not deleted
+
+
+def test_a_present_object_the_detector_keeps_missing_is_not_deleted_in_plain_view():
+    # the depth shows the object's own surface where its points are (a 0.5 m box at 3 m: its front
+    # face at 2.75 m): the detector failed, not the object; with presence evidence off (the paper)
+    # the same misses delete it within about 50 frames
+    near_face = 2.75
+    assert _misses_to_delete(ObjectMap(cfg()), near_face, limit=300) is None
+    off = _misses_to_delete(ObjectMap(cfg(persistence__presence_fraction=0.0)), near_face, limit=300)
+    assert off is not None and off < 100
+    # an object not yet confirmed gets no such pass: a false detection is dropped as before
+    m = ObjectMap(cfg())
+    m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(0, 0.0))
+    for i in range(1, 5):
+        f = frame(i, i / 30)
+        f.depth[:] = near_face
+        m.update([], f)
+    assert len(m._objects) == 0
 
 
 def test_an_object_cut_off_by_the_image_border_is_deleted_when_its_place_shows_empty():

@@ -123,7 +123,21 @@ STEPS = {name: (key, off) for name, key, off in (
     ("evidence_box", "association.box_rule", "mean"),
     ("evidence_owner", "association.evidence_owner", False),
     ("merge_duplicates", "association.merge_duplicates", False),
-    ("overseg_merge", "semantics.merge_enabled", False),
+    ("presence", "persistence.presence_fraction", 0.0),
+    ("empty_place", "persistence.p_miss_empty", 0.6),
+    ("confirm_4", "persistence.confirm_updates", 1),
+    ("tentative_drop", "persistence.tentative_misses", 1000),
+    ("max_extent", "persistence.max_extent_scale", 0.0),
+    ("visible_fraction", "association.min_visible_fraction", 0.0),
+    ("expected_area", "association.min_expected_area", 0.0),
+    ("track_class_check", "association.track_class_check", False),
+    ("distance_weight", "association.distance_weight", 0.0),
+    ("explained_by_map", "association.explained_by_map", 0.0),
+    ("missed_overlap", "association.missed_overlap_margin", -1.0),
+    ("unsegmented_seen", "association.unsegmented_seen", False),
+    ("behind_occluder", "association.behind_occluder", False),
+    ("in_front_of", "association.in_front_of", False),
+    ("range_margin", "segmentation.range_margin", 0.0),
 )}
 
 REAL_KEYS = ("precision", "recall", "position_error_m", "duplicates", "churn", "dynamic_left")
