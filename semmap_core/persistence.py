@@ -37,7 +37,10 @@ def _logdiff(a: float, b: float) -> float:
         return a
     if b >= a:
         return _NEG_INF
-    return a + math.log1p(-math.exp(b - a))
+    e = math.exp(b - a)
+    if e == 1.0:  # b within an ulp below a: log1p(-1) would raise; expm1 keeps the tiny difference
+        return a + math.log(-math.expm1(b - a))
+    return a + math.log1p(-e)
 
 
 def _log(p: float) -> float:
