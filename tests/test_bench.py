@@ -33,3 +33,19 @@ def test_paper_steps_only_switches_off_real_additions():
         assert getattr(getattr(base, section), leaf) != value, f"{key} is already {value!r} by default"
         assert "paper" in field.description or "eqs. 5-8" in field.description, key
         assert getattr(getattr(base.with_value(key, value), section), leaf) == value
+
+
+def test_soak_growth_is_the_slope_after_warm_up_and_frames_reach_the_run(monkeypatch):
+    import numpy as np
+
+    from semmap_app.benchmarks import soak
+
+    frames = np.arange(0, 2000, 100)
+    rss = np.where(frames < 500, 0, 2**20 * 3 * frames / 1000)  # a warm-up step, then 3 MiB / 1000 frames
+    assert soak.growth_per_1000(frames, rss, warm_up=500) == pytest.approx(3.0)
+    asked = {}
+    monkeypatch.setattr(soak, "soak", lambda n, **kw: asked.setdefault("n", n) and {
+        "frames": n, "seconds": 1.0, "dropped": 0, "skipped": 0, "samples": [], "rrd_bytes": 10 * n,
+        "uri": "sim://x", "period": 0.5})
+    figs = {f.name: f.value for f in run_area("soak", quick=True, frames=40)}
+    assert asked["n"] == 40 and figs[".rrd size"] == pytest.approx(0.01)

@@ -65,6 +65,11 @@ def areas() -> list[str]:
     return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
 
 
-def run_area(area: str, quick: bool) -> list[Figure]:
+def run_area(area: str, quick: bool, frames: int | None = None) -> list[Figure]:
+    """``frames``: the length of the run, for the areas whose ``run`` takes it (``soak``)."""
+    import inspect
+
     mod = importlib.import_module(f"{__name__}.{area}")
+    if frames is not None and "frames" in inspect.signature(mod.run).parameters:
+        return mod.run(quick, frames=frames)
     return mod.run(quick)

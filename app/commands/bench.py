@@ -19,6 +19,8 @@ def bench(
     quick: bool = typer.Option(False, "--quick", help="Few repetitions: checks the benchmark runs, figures are rough"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the figures to this JSON file"),
     list_areas: bool = typer.Option(False, "--list", help="List the benchmark areas and exit"),
+    frames: Optional[int] = typer.Option(None, "--frames", min=10,
+                                         help="Frames of the long run (soak: default 10000, quick 150)"),
 ) -> None:
     """Run benchmarks and print medians, p95s and ratios measured in this one run."""
     console = Console()
@@ -36,7 +38,7 @@ def bench(
     figures = [machine_reference("before")]
     for area in chosen:
         with console.status(f"benchmark {area} ..."):
-            figs = run_area(area, quick)
+            figs = run_area(area, quick, frames=frames)
         figures.extend(figs)
     figures.append(machine_reference("after"))
     for f in figures:
