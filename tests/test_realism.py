@@ -140,6 +140,11 @@ def test_summary_rates_runs_false_boxes_persistence_confusions_and_motion():
     px = {tuple(b[:2]): b[2:] for b in chair["rate_by_pixels"]}
     assert px[(0.0, 1000.0)] == [pytest.approx(0.7), 10]  # 22.2^2 = 494 px²
     json.dumps(s)  # plain types: the simulator's fit reads the JSON
+    # The keys the simulator's fit reads (issue 30's contract).
+    assert {"visible_frames", "detection_rate", "miss_run_mean", "miss_run_median", "miss_run_p90", "miss_run_max",
+            "hit_run_mean", "rate_by_pixels"} <= set(chair)
+    assert {"mean", "median", "max"} <= set(s["false_box_persistence_frames"])
+    assert {"per_frame", "frames_with_any", "median_depth_m"} <= set(mf)
 
 
 def test_false_box_persistence_is_anchored_in_the_world():

@@ -246,6 +246,33 @@ def format_table(result: dict, classes: Sequence[str] = TABLE_CLASSES) -> str:
     return "\n".join(lines)
 
 
+def markdown(result: dict, command: str) -> str:
+    """The comparison as a Markdown section: the command, the table, confusions, per object, rate by size."""
+    out = [f"```\n{command}\n```", "", "| class | figure | real | sim | sim/real |", "|---|---|---|---|---|"]
+    out += [f"| {c} | {k} | {_fmt(a)} | {_fmt(b)} | {_fmt(r)} |" for c, k, a, b, r in rows(result)]
+    for side in ("real", "sim"):
+        s = result[side]
+        if not s:
+            continue
+        out += ["", f"**{side}** ({s['source']}, {s['frames']} frames): confusions "
+                + (", ".join(f"{k} {v}" for k, v in s["confusions"].items()) or "none")
+                + f"; motion false alarms depth p10-p90 "
+                + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p10_m'))}-"
+                + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p90_m'))} m", ""]
+        if side == "real":
+            out.append("per object: " + "; ".join(
+                f"{k} ({v['class']}) {v['visible_frames']} visible, rate {_fmt(v['detection_rate'])}, longest miss run "
+                f"{v['miss_run_max']}" for k, v in s["per_object"].items()))
+            out.append("")
+        for c in TABLE_CLASSES:
+            pc = s["per_class"].get(c)
+            if pc and pc["visible_frames"]:
+                px = " ".join(f"[{lo:g},{hi:g}) {_fmt(r)}/{n}" for lo, hi, r, n in pc["rate_by_pixels"] if n)
+                tr = " ".join(f"[{lo:g},{min(hi, 1):g}) {_fmt(r)}/{n}" for lo, hi, r, n in pc["rate_by_truncation"] if n)
+                out.append(f"- {c}: rate by projected px² (rate/visible frames) {px}; by truncation {tr}")
+    return "\n".join(out) + "\n"
+
+
 # ---- bench area ----------------------------------------------------------------------------------
 
 def _shared() -> Path | None:
@@ -285,6 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for both sides, repeatable (e.g. detectors.sim.model=independent)")
     ap.add_argument("--json", default=None, help="also write the stats dicts to this JSON file")
+    ap.add_argument("--markdown", default=None, help="also write the comparison as Markdown (command included)")
     a = ap.parse_args(argv)
     try:
         seeds = [int(s) for s in a.sim_seeds.split(",") if s.strip()]
@@ -298,6 +326,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1, default=float))
+    if a.markdown:
+        cmd = "python -m semmap_app.benchmarks.realism " + " ".join(argv if argv is not None else sys.argv[1:])
+        Path(a.markdown).write_text(markdown(res, cmd))
     return 0
 
 
