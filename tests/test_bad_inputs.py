@@ -229,3 +229,9 @@ def test_unwritable_outputs_and_out_of_range_frames(tmp_path, monkeypatch, capsy
                                     "--export-map", good)
         assert "numbered 0 to 5" in text
     assert json.loads(good.read_text())["good"] is True
+
+
+def test_manifest_first_last_outside_the_frames_names_them(tmp_path, monkeypatch, capsys):
+    rec = g.manifest(tmp_path / "rec", keys={"first": "10", "last": "20"})
+    text = assert_exit_2_naming(monkeypatch, capsys, rec, "info", rec)
+    assert "first = 10" in text and "numbered 0 to 5" in text

@@ -203,7 +203,11 @@ class ManifestSource(IndexedSource, Source):
             globbed = _glob.glob(str(self.folder / re.sub(r"%0?\d*d", "*", cpat)))
             nums = sorted(int(mm.group(1)) for g in globbed if (mm := rx.match(Path(g).name)))
             first, last = m.get("first"), m.get("last")
+            found = nums
             nums = [n for n in nums if (first is None or n >= first) and (last is None or n <= last)]
+            if found and not nums:
+                raise RecordingError(mp, f"first = {first} / last = {last} select none of the frames found, "
+                                         f"which are numbered {found[0]} to {found[-1]}")
             pairs = [(self.folder / (cpat % n), self.folder / (dpat % n)) for n in nums]
             return nums, pairs
         colors = sorted(_glob.glob(str(self.folder / cpat)))
