@@ -124,7 +124,7 @@ class FrameObservation:
     confusions: dict[str, list[str]] = field(default_factory=dict)  # per source: "true->pred"
     # per motion source: depth (m, nan = none) of each false alarm
     motion_alarms: dict[str, list[float]] = field(default_factory=dict)
-    n_false_confusion: dict[str, int] = field(default_factory=dict)
+    n_false_confusion: dict[str, dict[str, int]] = field(default_factory=dict)  # per source: class -> false boxes that are confusions
 
 
 def _median_depth(depth: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> float:
@@ -243,7 +243,7 @@ def observe_frame(index: int, truth: TruthFrame, boxes_by_source: dict[str, Sequ
             if not taken_box[i] and not detected[j]:
                 taken_box[i], detected[j] = True, True
         obs.detected[src] = detected
-        false, conf, n_conf = [], [], 0
+        false, conf, n_conf = [], [], {}
         for i, (b, c) in enumerate(boxes):
             if np.isfinite(own_cost[i]).any():
                 continue  # assigned, or a duplicate on an assigned object
@@ -256,7 +256,8 @@ def observe_frame(index: int, truth: TruthFrame, boxes_by_source: dict[str, Sequ
                 conf.append(f"{names[j]}->{c}")
             if c in evaluated:
                 false.append((c, _box_world(np.asarray(b, float), depth, world_from_camera, intr)))
-                n_conf += int(is_conf)
+                if is_conf:
+                    n_conf[c] = n_conf.get(c, 0) + 1
         obs.false_boxes[src] = false
         obs.confusions[src] = conf
         obs.n_false_confusion[src] = n_conf
@@ -340,7 +341,7 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
     frames = len(observations)
     per_obj: dict = {}  # id -> (class, [frame], [visible], [detected], [pixels], [truncation])
     false_by_class = {c: 0 for c in classes}
-    points, confusions, n_conf = [], {}, 0
+    points, confusions, n_conf = [], {}, {}
     for o in observations:
         det = o.detected.get(source)
         for j, oid in enumerate(o.ids):
@@ -356,7 +357,8 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
                 points.append((o.index, c, p))
         for pair in o.confusions.get(source, []):
             confusions[pair] = confusions.get(pair, 0) + 1
-        n_conf += o.n_false_confusion.get(source, 0)
+        for c, k in o.n_false_confusion.get(source, {}).items():
+            n_conf[c] = n_conf.get(c, 0) + k
     per_class = {}
     for c in classes:
         recs = [r for r in per_obj.values() if r[0] == c]
@@ -393,7 +395,9 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
     out = {
         "source": source, "frames": frames, "per_class": per_class, "per_object": per_object,
         "false_boxes_per_frame": {c: (false_by_class[c] / frames if frames else None) for c in false_by_class},
-        "false_boxes_not_confusion_per_frame": ((sum(false_by_class.values()) - n_conf) / frames
+        "false_boxes_not_confusion_by_class": {c: ((false_by_class[c] - n_conf.get(c, 0)) / frames if frames else None)
+                                               for c in false_by_class},
+        "false_boxes_not_confusion_per_frame": ((sum(false_by_class.values()) - sum(n_conf.values())) / frames
                                                 if frames else None),
         "false_box_persistence_frames": {"mean": sd["mean"], "median": sd["median"], "p90": sd["p90"],
                                          "max": sd["max"], "chains": sd["n"]},

@@ -49,3 +49,20 @@ def test_soak_growth_is_the_slope_after_warm_up_and_frames_reach_the_run(monkeyp
         "uri": "sim://x", "period": 0.5})
     figs = {f.name: f.value for f in run_area("soak", quick=True, frames=40)}
     assert asked["n"] == 40 and figs[".rrd size"] == pytest.approx(0.01)
+
+
+def test_bench_area_alias_runs_its_area(monkeypatch):
+    # 'semmap bench detector-realism' is the realism area under the name issue 30 gives it.
+    from typer.testing import CliRunner
+
+    import semmap_app.commands.bench as bench_cmd
+    from semmap_app.benchmarks import ALIASES, Figure
+    from semmap_app.cli import cli
+
+    assert all(a in areas() for a in ALIASES.values())
+    ran = []
+    monkeypatch.setattr(bench_cmd, "run_area", lambda area, quick, frames=None: ran.append(area) or
+                        [Figure(area, "x", 1.0, "")])
+    res = CliRunner().invoke(cli, ["bench", "detector-realism", "--quick"])
+    assert res.exit_code == 0, res.output
+    assert ran == ["realism"]

@@ -96,7 +96,7 @@ def test_one_to_one_assignment_duplicates_size_gate_and_confusion():
     assert ob.detected["cnn"].tolist() == [True]
     assert [c for c, _ in ob.false_boxes["cnn"]] == ["dining table", "cup"]
     assert ob.confusions["cnn"] == ["chair->cup", "chair->bench"]
-    assert ob.n_false_confusion["cnn"] == 1
+    assert ob.n_false_confusion["cnn"] == {"cup": 1}
     # A box on a chair truncated by the border (centre outside the image) matches by IoU.
     edge = truth([[1.2, 0, 2]])
     v = object_views(edge, depth(3.0), EYE, INTR, CFG)
@@ -129,6 +129,7 @@ def test_summary_rates_runs_false_boxes_persistence_confusions_and_motion():
     assert s["per_class"]["cup"]["visible_frames"] == 0 and s["per_class"]["cup"]["detection_rate"] is None
     assert s["false_boxes_per_frame"] == {"chair": pytest.approx(0.6), "cup": pytest.approx(0.1)}
     assert s["false_boxes_not_confusion_per_frame"] == pytest.approx(0.6)
+    assert s["false_boxes_not_confusion_by_class"] == {"chair": pytest.approx(0.6), "cup": 0.0}
     assert s["false_box_persistence_frames"]["chains"] == 3  # corner chair, other chair, the cup
     assert s["false_box_persistence_frames"]["max"] == 5
     assert s["false_box_persistence_frames"]["median"] == 1

@@ -61,6 +61,9 @@ def machine_reference(when: str) -> Figure:
                   "median of 7; compare between runs, not with other figures")
 
 
+ALIASES = {"detector-realism": "realism"}  # other names an area answers to on the command line
+
+
 def areas() -> list[str]:
     return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
 

@@ -207,8 +207,11 @@ def rows(result: dict, classes: Sequence[str] = TABLE_CLASSES) -> list[tuple[str
             out.append((c, k, rc.get(k), sc.get(k), _ratio(rc.get(k), sc.get(k))))
         rf, sf = real["false_boxes_per_frame"].get(c), sim.get("false_boxes_per_frame", {}).get(c)
         out.append((c, "false_boxes_per_frame", rf, sf, _ratio(rf, sf)))
-    rf, sf = real["false_boxes_not_confusion_per_frame"], sim.get("false_boxes_not_confusion_per_frame")
-    out.append(("all", "false_boxes_not_confusion_per_frame", rf, sf, _ratio(rf, sf)))
+    # Over the table's classes only: the two sides evaluate different class sets.
+    rn, sn = real.get("false_boxes_not_confusion_by_class", {}), sim.get("false_boxes_not_confusion_by_class", {})
+    rf = sum(rn.get(c) or 0.0 for c in classes) if rn else None
+    sf = sum(sn.get(c) or 0.0 for c in classes) if sn else None
+    out.append((f"{len(classes)} classes", "false_boxes_not_confusion_per_frame", rf, sf, _ratio(rf, sf)))
     for k in ("mean", "median", "max", "chains"):
         a, b = real["false_box_persistence_frames"][k], sim.get("false_box_persistence_frames", {}).get(k)
         out.append(("all", f"false_box_persistence_{k}", a, b, _ratio(a, b)))
@@ -259,6 +262,12 @@ def markdown(result: dict, command: str) -> str:
                 + f"; motion false alarms depth p10-p90 "
                 + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p10_m'))}-"
                 + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p90_m'))} m", ""]
+        if side == "sim":
+            out.append("per seed (detection rate chair / cup / dining table / tv; motion alarms per frame): " + "; ".join(
+                f"seed {seed} " + " / ".join(_fmt(st["per_class"].get(c, {}).get("detection_rate")) for c in TABLE_CLASSES)
+                + f"; {_fmt((st.get('motion_false_alarms') or {}).get('per_frame'))}"
+                for seed, st in result.get("sim_per_seed", {}).items()))
+            out.append("")
         if side == "real":
             out.append("per object: " + "; ".join(
                 f"{k} ({v['class']}) {v['visible_frames']} visible, rate {_fmt(v['detection_rate'])}, longest miss run "
@@ -280,14 +289,15 @@ def _shared() -> Path | None:
     return p if p.is_dir() else None
 
 
-def run(quick: bool) -> list[Figure]:
+def run(quick: bool, frames: int | None = None) -> list[Figure]:
+    """``frames``: the first N frames of each recording (default: all; quick: 15)."""
     shared = _shared()
     if shared is None:
         return [Figure(AREA, "skipped", 0, "", "shared data folder not found (set SEMMAP_SHARED)")]
     rec = shared / "data" / "7scenes-redkitchen"
     model = shared / "models" / "yolox-nano" / "yolox_nano.onnx"
     res = realism(str(rec), str(rec / "truth.json"), seeds=(1,) if quick else (1, 2, 3),
-                  frames=15 if quick else None, model=str(model) if model.is_file() else None)
+                  frames=frames or (15 if quick else None), model=str(model) if model.is_file() else None)
     note = f"{rec.name} frames 0-{res['real']['frames'] - 1} vs {', '.join(res['sim_uris'])}"
     figs = []
     for c, k, a, b, r in rows(res):

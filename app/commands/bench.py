@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from semmap_app.benchmarks import areas, machine_reference, run_area
+from semmap_app.benchmarks import ALIASES, areas, machine_reference, run_area
 from semmap_app.cli import cli
 
 
@@ -28,7 +28,7 @@ def bench(
         for a in areas():
             console.print(a)
         return
-    chosen = names or areas()
+    chosen = [ALIASES.get(n, n) for n in names] if names else areas()
     unknown = [n for n in chosen if n not in areas()]
     if unknown:
         raise typer.BadParameter(f"unknown benchmark area(s) {unknown}; known: {areas()}")
