@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,9 @@ def matches(uri: str) -> bool:
 
 def _read_intrinsics_file(path: Path) -> tuple[float, float, float, float]:
     try:
-        K = np.loadtxt(path, dtype=float)
+        with warnings.catch_warnings():  # an empty file: our error says it, not numpy's warning too
+            warnings.simplefilter("ignore")
+            K = np.loadtxt(path, dtype=float)
     except Exception as exc:
         raise RecordingError(path, f"intrinsics do not parse: {exc}") from None
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
