@@ -14,7 +14,7 @@ __all__ = ["Source", "open_source", "readers", "register"]
 
 # Modules that call register() at import. A module whose optional dependency is missing is
 # still imported: it registers and raises a clear error only when a matching recording is opened.
-_BUILTIN = ("sevenscenes", "tum", "realsense", "manifest", "simulated")
+_BUILTIN = ("sevenscenes", "tum", "realsense", "rosbag", "manifest", "simulated")
 _loaded = False
 
 
