@@ -125,7 +125,7 @@ def _default_sim_class_rates() -> dict[str, float]:
 
 
 def _default_sim_hold() -> dict[str, float]:
-    return {"chair": 2.7, "cup": 4.6, "dining table": 2.3, "tv": 1.9, "default": 3.0}
+    return {"chair": 3.3, "cup": 5.5, "dining table": 2.5, "tv": 2.2, "default": 3.0}
 
 
 def _default_sim_false_places() -> dict[str, float]:
@@ -133,7 +133,7 @@ def _default_sim_false_places() -> dict[str, float]:
 
 
 def _default_sim_confusions() -> dict[str, float]:
-    return {"chair->bed": 0.005, "cup->book": 0.003}
+    return {"dining table->bed": 0.009, "cup->book": 0.005, "chair->book": 0.001}
 
 
 def _check_sim_classes(v: dict[str, float], pairs: bool = False) -> dict[str, float]:
@@ -198,7 +198,7 @@ class SimDetectorConfig(Section):
         default_factory=_default_sim_false_places,
         description="calibrated: mean number of clutter places per class (Poisson per seed) where false boxes "
                     "of that class appear: fixed world points on the scene's furniture and walls")
-    false_on: float = param(0.03, "calibrated: probability that a clutter place in view gives a false box in a "
+    false_on: float = param(0.004, "calibrated: probability that a clutter place in view gives a false box in a "
                                  "frame", ge=0, le=1, step=0.01)
     false_hold: float = param(3.5, "calibrated: mean frames (>= 1) a clutter place keeps its on/off draw: false "
                                    "boxes last hold/(1-false_on) frames on average", ge=1, le=1000, unit="frames",
@@ -251,7 +251,7 @@ class SimMotionConfig(Section):
     parallax_px: float = param(2.5, "parallax: residual image motion (after the best homography, taken for the "
                                     "plane at the median depth) above which a pixel looks moving", ge=0.1, le=50,
                                unit="px/frame", step=0.1)
-    parallax_rate: float = param(0.4, "parallax: false alarms per frame per image fraction of a region moving by "
+    parallax_rate: float = param(0.48, "parallax: false alarms per frame per image fraction of a region moving by "
                                       "parallax (each region fires with probability 1 - exp(-rate x fraction))",
                                  ge=0, le=100, step=0.1)
     parallax_min_area: float = param(0.01, "parallax: smallest region (fraction of the image) that can give a "

@@ -126,14 +126,15 @@ def test_false_boxes_stay_at_fixed_world_places(frames):
     for f in fs:
         T = np.linalg.inv(f.truth.world_from_camera)
         for d in det._clutter_boxes(f, f.truth, T, f.depth.shape[1], f.depth.shape[0]):
-            c = (d.box[:2] + d.box[2:]) / 2
-            off = []
+            grow = 0.3 * (d.box[2:] - d.box[:2]) + 2  # corner noise; boxes are clipped at the border
+            inside = False
             for cls, p, _ in places:
                 q = T[:3, :3] @ p + T[:3, 3]
                 if q[2] > 0 and cls == d.class_id:
-                    off.append(np.hypot(*(c - [f.intrinsics.fx * q[0] / q[2] + f.intrinsics.cx,
-                                               f.intrinsics.fy * q[1] / q[2] + f.intrinsics.cy])))
-            assert off and min(off) < 0.25 * max(d.box[2] - d.box[0], d.box[3] - d.box[1]) + 3
+                    uv = np.array([f.intrinsics.fx * q[0] / q[2] + f.intrinsics.cx,
+                                   f.intrinsics.fy * q[1] / q[2] + f.intrinsics.cy])
+                    inside |= bool(np.all(uv >= d.box[:2] - grow) and np.all(uv <= d.box[2:] + grow))
+            assert inside
             shown += 1
     assert shown >= 10
 

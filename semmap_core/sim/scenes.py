@@ -226,8 +226,13 @@ def _office_varied(seed: int, duration: float, parts: bool, persons: int | None)
                 yaw = rng.uniform(-np.pi, np.pi)
             x, y = to_world(lx + rng.uniform(-0.06, 0.06), ly)
             chairs.append(b.add(S.chair(parts), x, y, 0, yaw=yaw))
-        # Things on the top, one per cell of a 3 x 2 grid so they do not overlap.
-        cells = rng.permutation(6)[:int(rng.integers(0, 5))]
+        # A screen in the middle of some tables, facing either side, and things on the top, one
+        # per cell of a 3 x 2 grid (the middle column left to the screen) so they do not overlap.
+        cells = np.arange(6)
+        if rng.random() < 0.35:
+            b.add(S.monitor(0.0), cx, cy, th, yaw=tyaw + np.pi * (rng.random() < 0.5) + rng.normal(0.0, 0.2))
+            cells = cells[cells % 3 != 1]
+        cells = rng.permutation(cells)[:int(rng.integers(0, 5))]
         for cell in cells:
             lx = ((cell % 3 + 0.5) / 3 - 0.5) * (tw - 0.35) + rng.uniform(-0.05, 0.05)
             ly = ((cell // 3 + 0.5) / 2 - 0.5) * (td - 0.3) + rng.uniform(-0.04, 0.04)
