@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from semmap_app import source_options as so
 from semmap_app.cli import cli
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
@@ -25,14 +26,14 @@ KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts
 
 
 def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_frames: int | None = None,
-                       export_map: Path | None = None, progress=None) -> dict:
+                       export_map: Path | None = None, progress=None, source_options: dict | None = None) -> dict:
     """Mapper + evaluator over a ``sim://`` recording; returns the summary (+ per-frame scores)."""
     from semmap_core.detectors import build_detectors
     from semmap_core.evaluation import Evaluator
     from semmap_core.pipeline import Pipeline
     from semmap_core.sources import open_source
 
-    src = open_source(uri)
+    src = open_source(uri, **(source_options or {}))
     n = len(src) if max_frames is None else min(len(src), max_frames)
     pipe = Pipeline(config, build_detectors(detectors, config))
     ev = Evaluator()
@@ -62,7 +63,8 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
 
 
 def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth, max_frames: int | None = None,
-                        export_map: Path | None = None, progress=None, detections: list | None = None) -> dict:
+                        export_map: Path | None = None, progress=None, detections: list | None = None,
+                        source_options: dict | None = None) -> dict:
     """Mapper over any recording, its final map and deletions scored against a truth file
     (``semmap_core.truth.RecordingTruth``). ``detections`` (one per-detector dict per frame)
     replaces the detectors, so configuration variants can be compared on the same boxes."""
@@ -71,7 +73,7 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
     from semmap_core.sources import open_source
     from semmap_core.truth import score_against_truth
 
-    src = open_source(uri)
+    src = open_source(uri, **(source_options or {}))
     n = len(src) if max_frames is None else min(len(src), max_frames)
     if n == 0:
         raise SemmapError(f"{uri}: the recording has no frames to evaluate")
@@ -166,6 +168,10 @@ def eval_cmd(
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Also save the final map (JSON)"),
     objects: bool = typer.Option(False, "--objects", help="Also list the map's objects at the end: false positives, "
                                                           "duplicates, wrong classes, position errors, missed objects"),
+    color_topic: Optional[str] = so.color_topic_option(),
+    depth_topic: Optional[str] = so.depth_topic_option(),
+    info_topic: Optional[str] = so.info_topic_option(),
+    pose_frame: Optional[str] = so.pose_frame_option(),
 ) -> None:
     """Score the object map against the recording's truth (the simulator's, or --truth FILE) and print the metrics."""
     from semmap_app.commands.run import default_detectors
@@ -179,6 +185,7 @@ def eval_cmd(
         raise SemmapError(f"{recording}: evaluation needs ground truth: a simulated recording (sim://...) "
                           "or a truth file (--truth FILE)")
     console = Console()
+    src_opts = so.source_options(color_topic, depth_topic, info_topic, pose_frame)
     if map_file is not None:
         summary = score_saved_map_with_truth(map_file, truth) if truth else score_saved_map(recording, map_file)
     else:
@@ -193,9 +200,10 @@ def eval_cmd(
             task = prog.add_task("eval", total=None)
             step = lambda i, n: prog.update(task, completed=i, total=n)  # noqa: E731
             if truth is not None:
-                summary = evaluate_with_truth(recording, cfg, names, truth, frames, export_map, step)
+                summary = evaluate_with_truth(recording, cfg, names, truth, frames, export_map, step,
+                                              source_options=src_opts)
             else:
-                summary = evaluate_recording(recording, cfg, names, frames, export_map, step)
+                summary = evaluate_recording(recording, cfg, names, frames, export_map, step, source_options=src_opts)
     title = f"semmap eval {recording}" + (f" --truth {truth_file}" if truth_file else "") + \
         (f" --map {map_file}" if map_file else "")
     table = Table(title=title)

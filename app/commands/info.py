@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import json
+from typing import Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from semmap_app import source_options as so
 from semmap_app.cli import cli
 from semmap_core.sources import open_source
 
@@ -26,9 +28,14 @@ def info(
     recording: str = typer.Argument(..., help="Recording path or URI (folder, manifest.toml, .bag, .db3, "
                                               "realsense://[serial], sim://...)"),
     as_json: bool = typer.Option(False, "--json", help="Print the information as JSON"),
+    color_topic: Optional[str] = so.color_topic_option(),
+    depth_topic: Optional[str] = so.depth_topic_option(),
+    info_topic: Optional[str] = so.info_topic_option(),
+    pose_frame: Optional[str] = so.pose_frame_option(),
 ) -> None:
     """Frames, resolution, frame rate, duration, intrinsics, depth range, poses and streams."""
-    with open_source(recording, poses="recording") as src:
+    with open_source(recording, poses="recording",
+                     **so.source_options(color_topic, depth_topic, info_topic, pose_frame)) as src:
         data = src.info()
         if not data.get("poses"):
             data["pose_source"] = "none in the recording: semmap runs RGB-D odometry"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from semmap_app import source_options as source_options_
 from semmap_app.cli import cli
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
@@ -56,6 +57,7 @@ class RunOptions:
     # None: the SEMMAP_LOGGER_PROCESS switch decides (default on), False: in-process.
     logger_process: bool | None = None
     image_every: int = IMAGE_EVERY  # colour and depth logged every N frames (1: every frame)
+    source_options: dict = field(default_factory=dict)  # reader options passed to open_source (robot-log topics)
 
 
 @dataclass
@@ -220,7 +222,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         store = store if store is not None else ParamStore(cfg)
         names = opts.detectors or default_detectors(opts.recording)
         check_outputs(opts)
-        source = open_source(opts.recording)
+        source = open_source(opts.recording, **opts.source_options)
         check_frames(source, rng, opts)
         interrupts.check()
         n_frames = len(source)
@@ -270,7 +272,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
             if logger:
                 logger.text(message, level=level, frame=frame, time_s=t)
 
-        runner = Runner(source, pipeline, reopen=lambda: open_source(opts.recording), frames=rng, sinks=sinks,
+        runner = Runner(source, pipeline, reopen=lambda: open_source(opts.recording, **opts.source_options), frames=rng, sinks=sinks,
                         text_sink=text, store=store, playback=playback, realtime=opts.realtime,
                         hold_at_end=hold_at_end, **(runner_options or {}))
         if on_start:
@@ -467,11 +469,16 @@ def run(
                              rich_help_panel=_TUNING),
     tuned_config: Path = typer.Option(Path("semmap-tuned.toml"), "--tuned-config",
                                       help="Default file the panel saves parameters to", rich_help_panel=_TUNING),
+    color_topic: Optional[str] = source_options_.color_topic_option(),
+    depth_topic: Optional[str] = source_options_.depth_topic_option(),
+    info_topic: Optional[str] = source_options_.info_topic_option(),
+    pose_frame: Optional[str] = source_options_.pose_frame_option(),
 ) -> None:
     """Run detectors, fusion, tracking, segmentation and the object map on a recording, streaming every stage to Rerun."""
     console = Console()
     opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
-                      export_mesh, export_grid, realtime, images, web_port, quiet=quiet, image_every=image_every)
+                      export_mesh, export_grid, realtime, images, web_port, quiet=quiet, image_every=image_every,
+                      source_options=source_options_.source_options(color_topic, depth_topic, info_topic, pose_frame))
     _sink_default(opts, console, demo=False)
     if not tune:
         outcome = execute(opts, console=console)

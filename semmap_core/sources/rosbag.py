@@ -364,10 +364,10 @@ class RosbagSource(Source):
             raise
 
     # ---- reading with recovery ---------------------------------------------------------------
-    def _messages(self, connections) -> Iterator[tuple[object, int, bytes]]:
+    def _messages(self, connections, gaps: list | None = None, gap_key=None) -> Iterator[tuple[object, int, bytes]]:
         """(connection, log time ns, raw) in log-time order. A part the library cannot read (a
         broken chunk) is stepped over: reading restarts after it, one step at a time, and the
-        problem is noted in ``broken``."""
+        problem is noted in ``broken``; ``gaps`` gets ``gap_key()`` at each such part."""
         start, last, done_at_last, step = None, None, set(), 1
         end = self._reader.end_time
         while True:
@@ -385,6 +385,8 @@ class RosbagSource(Source):
             except Exception as exc:  # noqa: BLE001 - corrupt data surfaces as several error types
                 where = "the start" if last is None else f"log time {last * 1e-9:.6f} s"
                 note = f"unreadable data after {where} ({type(exc).__name__}: {exc})"
+                if gaps is not None and (not gaps or gaps[-1] != gap_key()):
+                    gaps.append(gap_key())
                 if not self.broken or self.broken[-1] != note:
                     self.broken.append(note)
                     log.warning("%s: %s; skipping ahead", self.file, note)
@@ -501,23 +503,26 @@ class RosbagSource(Source):
     # ---- index: stamps, pairs, intrinsics ---------------------------------------------------------
     def _read_index(self, frames: int | None) -> None:
         r = self._reader
-        stamps: dict[str, list[float]] = {self.color.name: [], self.depth.name: []}
+        # per topic: (header stamp, log time) in log order; a message that does not decode has no stamp
+        seen: dict[str, list[tuple[float, int]]] = {self.color.name: [], self.depth.name: []}
+        gaps: list[int] = []  # colour messages read before each unreadable part of the log
         info = None
-        conns = self.color.connections + self.depth.connections + self.info_topic.connections
-        for conn, _, raw in self._messages(conns):
+        for conn, t_log, raw in self._messages(self._frame_connections(), gaps=gaps, gap_key=lambda: len(seen[self.color.name])):
             if conn.topic == self.info_topic.name:
                 if info is None:
                     try:
                         info = r.deserialize(raw, conn.msgtype)
                     except Exception:  # noqa: BLE001
                         pass
-                continue
+                if conn.topic not in seen:
+                    continue
             try:
-                stamps[conn.topic].append(_stamp(r.deserialize(raw, conn.msgtype)))
+                seen[conn.topic].append((_stamp(r.deserialize(raw, conn.msgtype)), t_log))
             except Exception:  # noqa: BLE001 - an undecodable message has no stamp: it is left out
-                stamps[conn.topic].append(np.nan)
+                seen[conn.topic].append((np.nan, t_log))
         if info is None:
             raise RecordingError(self.file, f"{self.info_topic.name} holds no readable CameraInfo message")
+        self._build_frames(seen[self.color.name], seen[self.depth.name], gaps, frames)
         K = np.asarray(_field(info, "K"), dtype=float).reshape(-1)
         D = np.asarray(_field(info, "D"), dtype=float).reshape(-1)
         if K.size != 9 or K[0] <= 0 or K[4] <= 0 or not np.all(np.isfinite(K)):
@@ -527,24 +532,6 @@ class RosbagSource(Source):
             log.warning("%s: %s", self.file, self.warnings[-1])
         self.intrinsics = Intrinsics(int(info.width), int(info.height), float(K[0]), float(K[4]), float(K[2]), float(K[5]))
         self.info_frame_id = info.header.frame_id
-        self._color_ids = np.array(stamps[self.color.name])  # stamps by message order
-        depth_t = np.array(stamps[self.depth.name])
-        self.color_stamps = self._color_ids
-        ok_c = np.flatnonzero(np.isfinite(self._color_ids))
-        ok_d = np.flatnonzero(np.isfinite(depth_t))
-        order_c = ok_c[np.argsort(self._color_ids[ok_c], kind="stable")]
-        order_d = ok_d[np.argsort(depth_t[ok_d], kind="stable")]
-        pairs = associate(self._color_ids[order_c], depth_t[order_d], self.sync_tolerance)
-        self._pairs = [(int(order_c[i]), int(order_d[j])) for i, j in pairs]  # (colour msg #, depth msg #)
-        self.unpaired_color = len(self._color_ids) - len(self._pairs)
-        if frames is not None:
-            self._pairs = self._pairs[:frames]
-        if not self._pairs:
-            raise RecordingError(self.file, f"no colour message of {self.color.name} has a depth message of "
-                                            f"{self.depth.name} within {self.sync_tolerance * 1e3:.0f} ms")
-        ts = np.array([self._color_ids[c] for c, _ in self._pairs])
-        self.t0 = float(ts[0])
-        self.frame_rate = float(1.0 / np.median(np.diff(ts))) if len(ts) > 1 and np.median(np.diff(ts)) > 0 else 30.0
         w, h = self.intrinsics.width, self.intrinsics.height
         for t in (self.color, self.depth):
             if t.size is not None and t.size != (w, h):
@@ -557,6 +544,54 @@ class RosbagSource(Source):
             self.warnings.append(f"depth frame {self.depth.frame_id!r} differs from colour frame "
                                  f"{self.color.frame_id!r}: taken as registered to colour (same size)")
             log.warning("%s: %s", self.file, self.warnings[-1])
+
+    def _frame_connections(self) -> list:
+        """Colour, depth and CameraInfo: the index and the frames read the same set, so that a broken
+        part of the log is stepped over the same way both times."""
+        out = []
+        for t in (self.color, self.depth, self.info_topic):
+            out += [c for c in t.connections if c not in out]
+        return out
+
+    def _build_frames(self, colors: list, depths: list, gaps: list[int], frames: int | None) -> None:
+        """Frames in colour order: (colour log time, depth log time, colour stamp), and a lost
+        frame (None, None, nan) for each colour message an unreadable part of the log held."""
+        c_t = np.array([s for s, _ in colors], dtype=float)
+        d_t = np.array([s for s, _ in depths], dtype=float)
+        ok_c = np.flatnonzero(np.isfinite(c_t))
+        ok_d = np.flatnonzero(np.isfinite(d_t))
+        order_c = ok_c[np.argsort(c_t[ok_c], kind="stable")]
+        order_d = ok_d[np.argsort(d_t[ok_d], kind="stable")]
+        pairs = dict((int(order_c[i]), int(order_d[j])) for i, j in associate(c_t[order_c], d_t[order_d],
+                                                                              self.sync_tolerance))
+        good = np.sort(c_t[ok_c])
+        period = float(np.median(np.diff(good))) if len(good) > 1 else 1.0 / 30.0
+        missing = max(0, self.color.count - len(colors))  # colour messages the index promised but never came
+        lost_at: dict[int, int] = {}
+        for g in gaps:  # each gap's share from the stamps on either side of it
+            if 0 < g < len(colors) and np.isfinite(c_t[g]) and np.isfinite(c_t[g - 1]):
+                m = min(missing, max(0, int(round((c_t[g] - c_t[g - 1]) / period)) - 1))
+                lost_at[g] = lost_at.get(g, 0) + m
+                missing -= m
+        if missing and gaps:  # the rest went where no stamp tells: the last gap
+            lost_at[gaps[-1]] = lost_at.get(gaps[-1], 0) + missing
+        entries = []
+        for i in sorted(set(range(len(colors))) | set(lost_at)):
+            entries += [(None, None, np.nan)] * lost_at.get(i, 0)
+            if i < len(colors) and i in pairs:
+                entries.append((colors[i][1], depths[pairs[i]][1], float(c_t[i])))
+        self.unpaired_color = len(colors) - len(pairs)
+        self.lost_color = sum(lost_at.values())
+        if frames is not None:
+            entries = entries[:frames]
+        self._entries = entries
+        ts = np.array([e[2] for e in entries if np.isfinite(e[2])])
+        if not len(ts):
+            raise RecordingError(self.file, f"no colour message of {self.color.name} has a depth message of "
+                                            f"{self.depth.name} within {self.sync_tolerance * 1e3:.0f} ms")
+        self.t0 = float(ts[0])
+        step = float(np.median(np.diff(ts))) if len(ts) > 1 else 0.0
+        self.frame_rate = 1.0 / step if step > 0 else 30.0
 
     # ---- poses -----------------------------------------------------------------------------------
     def _read_poses(self, pose_frame: str | None, pose_topic: str | None) -> None:
@@ -666,43 +701,48 @@ class RosbagSource(Source):
 
     # ---- frames ----------------------------------------------------------------------------------
     def __len__(self) -> int:
-        return len(self._pairs)
+        return len(self._entries)
 
     def frame_span(self) -> tuple[int, int] | None:
-        return (self.first_frame, self.first_frame + len(self._pairs) - 1) if self._pairs else None
+        return (self.first_frame, self.first_frame + len(self._entries) - 1) if self._entries else None
 
     def __iter__(self) -> Iterator[Frame]:
-        r = self._reader
-        want_c = {c: n for n, (c, _) in enumerate(self._pairs)}
-        want_d: dict[int, list[int]] = {}
-        for n, (_, d) in enumerate(self._pairs):
-            want_d.setdefault(d, []).append(n)
-        have_c: dict[int, tuple] = {}
-        have_d: dict[int, tuple] = {}
-        counts = {self.color.name: 0, self.depth.name: 0}
+        want = {}
+        for k, (c, d, _) in enumerate(self._entries):
+            if c is not None:
+                want.setdefault((self.color.name, c), []).append(("c", k))
+                want.setdefault((self.depth.name, d), []).append(("d", k))
+        have: dict[int, dict] = {}
         nxt = 0  # next frame to hand out, in order
-        same_topic = self.color.name == self.depth.name
-        conns = self.color.connections + ([] if same_topic else self.depth.connections)
-        for conn, _, raw in self._messages(conns):
-            k = counts[conn.topic]
-            counts[conn.topic] += 1
-            if conn.topic == self.color.name and k in want_c:
-                have_c[want_c[k]] = (conn.msgtype, raw)
-            if conn.topic == self.depth.name and k in want_d:
-                for n in want_d[k]:
-                    have_d[n] = (conn.msgtype, raw)
-            while nxt < len(self._pairs) and nxt in have_c and nxt in have_d:
-                frame = self._frame(nxt, have_c.pop(nxt), have_d.pop(nxt))
-                nxt += 1
-                if frame is not None:
-                    yield frame
-        for n in range(nxt, len(self._pairs)):  # frames whose messages never came (a broken part of the log)
-            self.skip(self.first_frame + n, self.file, "its colour or depth message could not be read"
+
+        def lost(k: int) -> None:
+            self.skip(self.first_frame + k, self.file, "its colour message lies in an unreadable part of the log"
                       + (f" ({self.broken[0]})" if self.broken else ""))
+
+        for conn, t_log, raw in self._messages(self._frame_connections()):
+            for role, k in want.get((conn.topic, t_log), ()):
+                have.setdefault(k, {})[role] = (conn.msgtype, raw)
+            while nxt < len(self._entries):
+                if self._entries[nxt][0] is None:
+                    lost(nxt)
+                elif len(have.get(nxt, ())) == 2:
+                    parts = have.pop(nxt)
+                    frame = self._frame(nxt, parts["c"], parts["d"])
+                    if frame is not None:
+                        yield frame
+                else:
+                    break
+                nxt += 1
+        for k in range(nxt, len(self._entries)):  # frames whose messages never came
+            if self._entries[k][0] is None:
+                lost(k)
+            else:
+                self.skip(self.first_frame + k, self.file, "its colour or depth message could not be read"
+                          + (f" ({self.broken[-1]})" if self.broken else ""))
 
     def _frame(self, k: int, color: tuple, depth: tuple) -> Frame | None:
         r = self._reader
-        t_c = float(self._color_ids[self._pairs[k][0]])
+        t_c = self._entries[k][2]
         n = self.first_frame + k
         try:
             cmsg = r.deserialize(color[1], color[0])
@@ -742,8 +782,8 @@ class RosbagSource(Source):
     # ---- info ------------------------------------------------------------------------------------
     def info(self) -> dict:
         out = super().info()
-        if len(self) > 1:
-            ts = [self._color_ids[c] for c, _ in self._pairs]
+        ts = [e[2] for e in self._entries if np.isfinite(e[2])]
+        if len(ts) > 1:
             out["duration_s"] = float(ts[-1] - ts[0] + 1.0 / self.frame_rate)
         topics = []
         for t in self.topics.values():
@@ -759,7 +799,8 @@ class RosbagSource(Source):
                    streams=[self.color.name, self.depth.name, self.info_topic.name],
                    pose_frame=self.pose_frame, camera_frame=self.camera_frame,
                    sync_tolerance_s=self.sync_tolerance, unpaired_color_messages=self.unpaired_color,
-                   first_stamp_s=self.t0, warnings=self.warnings + self.broken)
+                   lost_color_messages=self.lost_color,
+                   first_stamp=f"{self.t0:.6f} s (frame times count from it)", warnings=self.warnings + self.broken)
         if self.manifest:
             out["manifest"] = self.manifest
         out.update(depth_stats(depths))
