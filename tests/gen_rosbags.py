@@ -47,15 +47,20 @@ class Log:
     info: bool = True
     poses: str = "tf"  # tf (odom -> base_link dynamic, base_link -> camera static), odometry, posestamped, none
     depth_offset_s: float = 0.002  # depth stamps lag colour by this
+    chunk_bytes: int | None = None  # ROS1: bz2 chunks of about this size (default: 1 MiB, uncompressed)
     extra: list[tuple[str, str]] = field(default_factory=list)  # more (topic, kind) image topics: color
     # (the colour's encoding), another colour encoding (jpeg, ...), or depth (16UC1)
 
 
-def _write_ros1(path: Path, items: list) -> None:
+def _write_ros1(path: Path, items: list, chunk_bytes: int | None = None) -> None:
     from rosbags.rosbag1 import Writer
 
     ts = typestore(True)
-    with Writer(path) as w:
+    w = Writer(path)
+    if chunk_bytes:  # small bz2 chunks: a corrupt byte breaks exactly one (bz2 checks a CRC)
+        w.chunk_threshold = chunk_bytes
+        w.set_compression(Writer.CompressionFormat.BZ2)
+    with w:
         conns = {}
         for topic, typ, t_ns, msg in items:
             if topic not in conns:
@@ -198,7 +203,7 @@ def write(path: Path, kind: str, spec: Log | None = None) -> Path:
     "bare-mcap" (``path`` a .mcap file). Returns what to open."""
     spec = spec or Log()
     if kind == "ros1":
-        _write_ros1(path, messages(spec, ros1=True))
+        _write_ros1(path, messages(spec, ros1=True), spec.chunk_bytes)
         return path
     if kind == "bare-mcap":
         folder = path.with_suffix("")
@@ -208,3 +213,17 @@ def write(path: Path, kind: str, spec: Log | None = None) -> Path:
         return path
     _write_ros2(path, messages(spec, ros1=False), kind)
     return path
+
+
+def break_chunk(bag: Path, frame: int) -> None:
+    """Overwrite 16 bytes in the middle of the ROS1 chunk that holds frame ``frame``'s colour."""
+    from rosbags.rosbag1 import Reader
+
+    t = int(round((T0 + frame / RATE) * 1e9))
+    with Reader(bag) as r:
+        pos = next(c.pos for c in r.chunk_infos if c.start_time <= t <= c.end_time)
+        chunk = r.chunks[pos]
+    data = bytearray(bag.read_bytes())
+    mid = chunk.datapos + chunk.datasize // 2
+    data[mid:mid + 16] = bytes(16)
+    bag.write_bytes(bytes(data))

@@ -235,3 +235,43 @@ def test_manifest_first_last_outside_the_frames_names_them(tmp_path, monkeypatch
     rec = g.manifest(tmp_path / "rec", keys={"first": "10", "last": "20"})
     text = assert_exit_2_naming(monkeypatch, capsys, rec, "info", rec)
     assert "first = 10" in text and "numbered 0 to 5" in text
+
+
+# ---- robot logs (ROS .bag / .mcap, semmap_core/sources/rosbag.py) ---------------------------------
+ROBOT_LOG_FAULTS = {  # a whole-log fault: exit 2, the file and the fault named
+    "unknown colour encoding": (dict(color="yuv422"), "yuv422"),
+    "missing CameraInfo": (dict(info=False), "CameraInfo"),
+    "depth not registered to colour": (dict(depth="32x24"), "registered to colour"),
+}
+
+
+@pytest.mark.parametrize("fault", list(ROBOT_LOG_FAULTS))
+@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+def test_bad_robot_log_is_exit_2_naming_it(tmp_path, monkeypatch, capsys, kind, fault):
+    gr = pytest.importorskip("gen_rosbags")
+    spec, words = ROBOT_LOG_FAULTS[fault]
+    log = gr.write(tmp_path / ("log.bag" if kind == "ros1" else "log"), kind, gr.Log(**spec))
+    text = assert_exit_2_naming(monkeypatch, capsys, log, "info", log)
+    assert words in text
+
+
+@pytest.mark.parametrize("fault", ["empty", "random bytes", "truncated"])
+@pytest.mark.parametrize("name", ["log.bag", "log.mcap"])
+def test_broken_robot_log_file_is_exit_2_naming_it(tmp_path, monkeypatch, capsys, fault, name):
+    gr = pytest.importorskip("gen_rosbags")
+    p = gr.write(tmp_path / name, "ros1" if name.endswith(".bag") else "bare-mcap")
+    FILE_FAULTS[fault](p)
+    assert_exit_2_naming(monkeypatch, capsys, p, "info", p)
+
+
+def test_a_broken_chunk_in_a_robot_log_is_a_counted_skip(tmp_path, monkeypatch, capsys):
+    gr = pytest.importorskip("gen_rosbags")
+    log = gr.write(tmp_path / "log.bag", "ros1", gr.Log(n=8, chunk_bytes=2000))
+    gr.break_chunk(log, BAD)
+    src = open_source(log)
+    assert len(src) == 8 and [f.index for f in src] == [i for i in range(8) if i != BAD]
+    assert [(s.frame, s.path) for s in src.skipped] == [(BAD, str(log))]
+    out = tmp_path / "map.json"
+    code, text = semmap(monkeypatch, capsys, "run", log, "-d", "motion", "--export-map", out)
+    assert code == 0 and "7 frames in" in text and "1 frames skipped" in text
+    assert [(s["frame"], s["path"]) for s in json.loads(out.read_text())["skipped_frames"]] == [(BAD, str(log))]

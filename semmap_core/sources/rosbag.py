@@ -436,6 +436,7 @@ class RosbagSource(Source):
 
     def _pick_image(self, role: str, given: str | None) -> _Topic:
         option = f"--{role}-topic"
+        word = "colour" if role == "color" else role
         if given:
             t = self._need(given, option)
             if t.msgtype not in (IMAGE, COMPRESSED):
@@ -443,7 +444,7 @@ class RosbagSource(Source):
             want = ("color", "mono") if role == "color" else ("depth",)
             if t.kind not in want:
                 raise RecordingError(self.file, f"{option} {given}: encoding {t.encoding!r} is not a supported "
-                                                f"{role} encoding (colour: {', '.join(COLOR_ENCODINGS)}, jpeg, png; "
+                                                f"{word} encoding (colour: {', '.join(COLOR_ENCODINGS)}, jpeg, png; "
                                                 f"depth: 16UC1, mono16, 32FC1, compressedDepth)")
             self.picked[role] = f"{given} (given)"
             return t
@@ -468,11 +469,11 @@ class RosbagSource(Source):
                 why = "raw and compressed of one stream: the raw one"
         if not cands:
             unknown = [f"{t.name} ({t.encoding})" for t in self.topics.values() if t.kind == "unknown"]
-            raise RecordingError(self.file, f"no {role} image topic"
+            raise RecordingError(self.file, f"no {word} image topic"
                                  + (f" with a supported encoding (unsupported: {', '.join(unknown)})" if unknown else "")
                                  + "; topics: " + ", ".join(f"{t.name} ({t.msgtype})" for t in self.topics.values()))
         if len(cands) > 1:
-            raise RecordingError(self.file, f"several {role} image topics, choose one with {option}: "
+            raise RecordingError(self.file, f"several {word} image topics, choose one with {option}: "
                                  + ", ".join(f"{t.name} ({t.encoding})" for t in cands))
         self.picked[role] = f"{cands[0].name} ({why})"
         return cands[0]
