@@ -113,6 +113,10 @@ def figures(report: dict) -> list[Figure]:
         rss = samples[:, col] if len(samples) else np.zeros(0)
         figs.append(Figure(AREA, f"RSS growth ({who})", growth_per_1000(samples[:, 0], rss, warm_up)
                            if len(samples) else float("nan"), "MiB/1000 frames", note + " (bar 10)"))
+        # the second half alone: growth that only settles slowly (allocator arenas, Rerun's
+        # first chunks) shows here as much smaller than over the whole run after the warm-up
+        figs.append(Figure(AREA, f"RSS growth, second half ({who})", growth_per_1000(samples[:, 0], rss, n // 2)
+                           if len(samples) else float("nan"), "MiB/1000 frames", f"after frame {n // 2}"))
         figs.append(Figure(AREA, f"peak RSS ({who})", float(rss.max() / 2**20) if len(rss) else float("nan"), "MiB",
                            f"{len(samples)} samples every {report['period']} s"))
     figs += [Figure(AREA, ".rrd size", report["rrd_bytes"] / n / 1e3, "KB/frame",
