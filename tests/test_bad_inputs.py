@@ -190,15 +190,14 @@ def test_wrong_type_manifest_value_is_exit_2_naming_manifest_and_key(tmp_path, m
     assert key in text
 
 
-# ---- RealSense files --------------------------------------------------------------------------
+# ---- RealSense and robot-log files (whichever reader takes them) ---------------------------------
 @pytest.mark.parametrize("fault", ["empty", "random bytes", "truncated"])
-@pytest.mark.parametrize("ext", [".bag", ".db3"])
-def test_bad_realsense_file_is_exit_2_naming_it(shared, tmp_path, monkeypatch, capsys, fault, ext):
-    pytest.importorskip("pyrealsense2")
+@pytest.mark.parametrize("ext", [".bag", ".db3", ".mcap"])
+def test_bad_bag_file_is_exit_2_naming_it(shared, tmp_path, monkeypatch, capsys, fault, ext):
     p = tmp_path / f"broken{ext}"
     if fault == "truncated":
-        if ext == ".db3":
-            pytest.skip("no .db3 in the shared data to cut (a generated one is written by test_app_run)")
+        if ext != ".bag":
+            pytest.skip(f"no {ext} in the shared data to cut")
         data = (shared / "data" / "realsense" / "redkitchen-30f-pose.bag").read_bytes()
         p.write_bytes(data[: len(data) // 2])
     else:
