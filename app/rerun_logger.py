@@ -525,6 +525,19 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
 
 
+# The web viewer's parent in its session: runs ``python -m rerun ARGS`` and, when semmap is gone
+# without stopping it (SIGKILL, SIGHUP: no cleanup ran), stops its whole session itself.
+_WEB_WATCHDOG = """
+import os, signal, subprocess, sys, time
+parent = int(sys.argv[1])
+viewer = subprocess.Popen([sys.executable, "-m", "rerun", *sys.argv[2:]], stdin=subprocess.DEVNULL,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+while viewer.poll() is None:
+    if os.getppid() != parent:
+        os.killpg(0, signal.SIGTERM)
+    time.sleep(0.5)
+"""
+
 # Web viewers started and not yet stopped: stopped at interpreter exit too, so an exit path that
 # never reaches Viewer.close() (an exception before it exists in the caller) leaves no orphan.
 _WEB_VIEWERS: set = set()
@@ -624,8 +637,10 @@ class Viewer:
         import sys
         import urllib.parse
 
+        import os
+
         self._web = subprocess.Popen(
-            [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
+            [sys.executable, "-c", _WEB_WATCHDOG, str(os.getpid()), "--serve-web", "--bind", "127.0.0.1",
              "--web-viewer-port", str(port), self.grpc_url],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
             start_new_session=True)  # Ctrl-C reaches semmap only; semmap stops the viewer itself

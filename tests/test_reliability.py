@@ -323,3 +323,37 @@ def test_sigint_with_output_to_a_file_ends_with_the_summary(tmp_path, when):
     text = one_line(out.read_text())
     assert rc == 130 and "interrupted:" in text and "frames in" in text, text[-2000:]
     assert "Traceback" not in text
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.5)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_web_viewer_goes_when_semmap_is_killed(tmp_path):
+    """SIGKILL leaves no Python cleanup to run: the web viewer (in its own session, so that
+    Ctrl-C reaches semmap only) must notice by itself that semmap is gone."""
+    import re
+
+    p = subprocess.Popen([sys.executable, "-c", "from semmap_app.cli import main; main()", "run",
+                          "sim://office?size=80x60&frames=2", "--serve", "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="300"))
+    try:
+        url, deadline = None, time.time() + 120
+        while url is None and time.time() < deadline and p.poll() is None:
+            m = re.search(r"http://127\.0\.0\.1:(\d+)/\?url=", p.stdout.readline())
+            url = m and int(m.group(1))
+        assert url, "no web viewer URL printed"
+        deadline = time.time() + 30
+        while not _listening(url) and time.time() < deadline:
+            time.sleep(0.2)
+        assert _listening(url)
+    finally:
+        p.kill()
+        p.wait()
+    deadline = time.time() + 15
+    while _listening(url) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not _listening(url), "the web viewer outlived a killed semmap"
