@@ -124,7 +124,8 @@ class FrameObservation:
     confusions: dict[str, list[str]] = field(default_factory=dict)  # per source: "true->pred"
     # per motion source: depth (m, nan = none) of each false alarm
     motion_alarms: dict[str, list[float]] = field(default_factory=dict)
-    n_false_confusion: dict[str, dict[str, int]] = field(default_factory=dict)  # per source: class -> false boxes that are confusions
+    # per source: class -> how many of its false boxes are confusions
+    n_false_confusion: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def _median_depth(depth: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> float:
@@ -224,7 +225,6 @@ def observe_frame(index: int, truth: TruthFrame, boxes_by_source: dict[str, Sequ
     n = len(names)
     obs = FrameObservation(index, list(truth.ids), names, views.visible, views.pixels, views.truncation)
     evaluated = set(evaluated)
-    cls_arr = np.array(names, dtype=object)
     for src, boxes in boxes_by_source.items():
         gated = [gate_costs(np.asarray(b, float), views, cfg, with_iou=True) for b, _ in boxes]
         costs = np.array([g[0] for g in gated]).reshape(len(boxes), n)

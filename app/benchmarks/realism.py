@@ -184,7 +184,8 @@ def realism(rec: str, truth_path: str, seeds: Sequence[int] = (1, 2, 3), frames:
             "frames": frames, "definitions": "semmap_core/realism.py docstring",
             "realism_config": rcfg.__dict__, "overrides": list(overrides),
             "yolox": cfg.detectors.yolox.model_dump(), "motion": cfg.detectors.motion.model_dump(),
-            "sim_detector": cfg.detectors.sim.model_dump(), "sim_motion_detector": cfg.detectors.sim_motion.model_dump()}
+            "sim_detector": cfg.detectors.sim.model_dump(),
+            "sim_motion_detector": cfg.detectors.sim_motion.model_dump()}
 
 
 # ---- the side-by-side table -------------------------------------------------------------------
@@ -263,21 +264,24 @@ def markdown(result: dict, command: str) -> str:
                 + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p10_m'))}-"
                 + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p90_m'))} m", ""]
         if side == "sim":
-            out.append("per seed (detection rate chair / cup / dining table / tv; motion alarms per frame): " + "; ".join(
-                f"seed {seed} " + " / ".join(_fmt(st["per_class"].get(c, {}).get("detection_rate")) for c in TABLE_CLASSES)
-                + f"; {_fmt((st.get('motion_false_alarms') or {}).get('per_frame'))}"
-                for seed, st in result.get("sim_per_seed", {}).items()))
+            seeds = []
+            for seed, st in result.get("sim_per_seed", {}).items():
+                rates = " / ".join(_fmt(st["per_class"].get(c, {}).get("detection_rate")) for c in TABLE_CLASSES)
+                seeds.append(f"seed {seed} {rates}; {_fmt((st.get('motion_false_alarms') or {}).get('per_frame'))}")
+            out.append("per seed (detection rate " + " / ".join(TABLE_CLASSES) + "; motion alarms per frame): "
+                       + "; ".join(seeds))
             out.append("")
         if side == "real":
             out.append("per object: " + "; ".join(
-                f"{k} ({v['class']}) {v['visible_frames']} visible, rate {_fmt(v['detection_rate'])}, longest miss run "
-                f"{v['miss_run_max']}" for k, v in s["per_object"].items()))
+                f"{k} ({v['class']}) {v['visible_frames']} visible, rate {_fmt(v['detection_rate'])}, "
+                f"longest miss run {v['miss_run_max']}" for k, v in s["per_object"].items()))
             out.append("")
         for c in TABLE_CLASSES:
             pc = s["per_class"].get(c)
             if pc and pc["visible_frames"]:
                 px = " ".join(f"[{lo:g},{hi:g}) {_fmt(r)}/{n}" for lo, hi, r, n in pc["rate_by_pixels"] if n)
-                tr = " ".join(f"[{lo:g},{min(hi, 1):g}) {_fmt(r)}/{n}" for lo, hi, r, n in pc["rate_by_truncation"] if n)
+                tr = " ".join(f"[{lo:g},{min(hi, 1):g}) {_fmt(r)}/{n}"
+                              for lo, hi, r, n in pc["rate_by_truncation"] if n)
                 out.append(f"- {c}: rate by projected px² (rate/visible frames) {px}; by truncation {tr}")
     return "\n".join(out) + "\n"
 
