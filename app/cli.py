@@ -51,7 +51,7 @@ def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug
         logging.getLogger("semmap").setLevel(logging.DEBUG)
 
 # Command modules register their commands on `cli` when imported.
-COMMAND_MODULES = ("info", "run", "eval", "detect", "models", "bench")
+COMMAND_MODULES = ("info", "run", "eval", "detect", "models", "bench", "batch")
 for _name in COMMAND_MODULES:
     try:
         importlib.import_module(f"semmap_app.commands.{_name}")
