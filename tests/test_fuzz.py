@@ -65,7 +65,8 @@ def _segment(spec: dict, T: np.ndarray) -> Segment:
     g = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, n)] * 3, indexing="ij"), -1).reshape(-1, 3)
     centre = np.asarray(spec["at"], float)
     pc = centre + g * np.asarray(spec["size"], float)
-    u, v = INTR.fx * pc[:, 0] / pc[:, 2] + INTR.cx, INTR.fy * pc[:, 1] / pc[:, 2] + INTR.cy
+    z = np.maximum(pc[:, 2], 0.05)  # a detector's box is finite even when points reach behind the camera
+    u, v = INTR.fx * pc[:, 0] / z + INTR.cx, INTR.fy * pc[:, 1] / z + INTR.cy
     box = np.array([u.min(), v.min(), max(u.max(), u.min() + 1), max(v.max(), v.min() + 1)])
     det = Detection(box, spec["score"], spec["cls"], "sim", dynamic=spec["dynamic"], track_id=spec["track"])
     return Segment(det, centre, pc.min(0), pc.max(0), pc.astype(np.float32))
