@@ -64,7 +64,8 @@ def summary_table(rows: list[dict], title: str) -> Table:
         t.add_column(col, justify="right" if col not in ("recording", "parameters", "status", "host") else "left")
     for r in rows:
         params = ", ".join(f"{k}={v}" for k, v in json.loads(r.get("params") or "{}").items()) or "-"
-        status = r["status"] if r["status"] == "ok" else f"[red]error[/]: {r.get('error')}"
+        err = str(r.get("error") or "")
+        status = r["status"] if r["status"] == "ok" else f"[red]error[/]: {err[:120] + ('…' if len(err) > 120 else '')}"
         t.add_row(Path(r["recording"]).name if "://" not in r["recording"] else r["recording"], params, status,
                   _fmt(r.get("f1")), _fmt(r.get("precision")), _fmt(r.get("recall")), _fmt(r.get("position_error_m")),
                   _fmt(r.get("frames")), _fmt(r.get("fps")), _fmt(r.get("wall_s")), _fmt(r.get("host")))
