@@ -32,7 +32,9 @@ Definitions (camera frame OpenCV, poses ``world_from_camera``):
   another class is also a **confusion** ``"true->pred"`` (the object of those it gates whose
   projected box has the highest IoU with the box); so is a box of a class not evaluated (a
   "bench" on a chair) that gates an object. ``false_boxes_not_confusion_per_frame`` leaves the
-  confusions out.
+  confusions out. Boxes of a class not evaluated that gate no object are **other-class boxes**
+  (on things the truth does not list, a sink or a book, or on nothing): per frame and persistence,
+  chained as false boxes are.
 - **persistence** of false boxes: each false box is placed in the world at the median valid depth
   of the central half of the box, along the ray through the box centre; boxes of one class closer
   than ``chain_distance`` in frames at most ``chain_gap`` + 1 apart form a chain; its persistence
@@ -122,6 +124,8 @@ class FrameObservation:
     # per source: (class, world position or None) of each false box
     false_boxes: dict[str, list[tuple[str, np.ndarray | None]]] = field(default_factory=dict)
     confusions: dict[str, list[str]] = field(default_factory=dict)  # per source: "true->pred"
+    # per source: (class, world position or None) of each box of a class not evaluated on no object
+    other_boxes: dict[str, list[tuple[str, np.ndarray | None]]] = field(default_factory=dict)
     # per motion source: depth (m, nan = none) of each false alarm
     motion_alarms: dict[str, list[float]] = field(default_factory=dict)
     # per source: class -> how many of its false boxes are confusions
@@ -243,7 +247,7 @@ def observe_frame(index: int, truth: TruthFrame, boxes_by_source: dict[str, Sequ
             if not taken_box[i] and not detected[j]:
                 taken_box[i], detected[j] = True, True
         obs.detected[src] = detected
-        false, conf, n_conf = [], [], {}
+        false, conf, n_conf, other_boxes = [], [], {}, []
         for i, (b, c) in enumerate(boxes):
             if np.isfinite(own_cost[i]).any():
                 continue  # assigned, or a duplicate on an assigned object
@@ -258,9 +262,12 @@ def observe_frame(index: int, truth: TruthFrame, boxes_by_source: dict[str, Sequ
                 false.append((c, _box_world(np.asarray(b, float), depth, world_from_camera, intr)))
                 if is_conf:
                     n_conf[c] = n_conf.get(c, 0) + 1
+            elif not is_conf:
+                other_boxes.append((c, _box_world(np.asarray(b, float), depth, world_from_camera, intr)))
         obs.false_boxes[src] = false
         obs.confusions[src] = conf
         obs.n_false_confusion[src] = n_conf
+        obs.other_boxes[src] = other_boxes
     return obs
 
 
@@ -342,6 +349,7 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
     per_obj: dict = {}  # id -> (class, [frame], [visible], [detected], [pixels], [truncation])
     false_by_class = {c: 0 for c in classes}
     points, confusions, n_conf = [], {}, {}
+    other_by_class, other_points = {}, []
     for o in observations:
         det = o.detected.get(source)
         for j, oid in enumerate(o.ids):
@@ -355,6 +363,10 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
             false_by_class[c] = false_by_class.get(c, 0) + 1
             if p is not None:
                 points.append((o.index, c, p))
+        for c, p in o.other_boxes.get(source, []):
+            other_by_class[c] = other_by_class.get(c, 0) + 1
+            if p is not None:
+                other_points.append((o.index, c, p))
         for pair in o.confusions.get(source, []):
             confusions[pair] = confusions.get(pair, 0) + 1
         for c, k in o.n_false_confusion.get(source, {}).items():
@@ -392,6 +404,7 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
                                     "miss_run_max": max(m, default=0), "hit_run_max": max(h, default=0)}
     spans = chain_spans(points, cfg.chain_distance, cfg.chain_gap)
     sd = _dist(spans)
+    od = _dist(chain_spans(other_points, cfg.chain_distance, cfg.chain_gap))
     out = {
         "source": source, "frames": frames, "per_class": per_class, "per_object": per_object,
         "false_boxes_per_frame": {c: (false_by_class[c] / frames if frames else None) for c in false_by_class},
@@ -402,6 +415,10 @@ def summarize(observations: Sequence[FrameObservation], source: str, classes: Se
         "false_box_persistence_frames": {"mean": sd["mean"], "median": sd["median"], "p90": sd["p90"],
                                          "max": sd["max"], "chains": sd["n"]},
         "confusions": dict(sorted(confusions.items(), key=lambda kv: -kv[1])),
+        "other_class_boxes_per_frame": {c: k / frames for c, k in sorted(other_by_class.items(), key=lambda kv: -kv[1])}
+        if frames else {},
+        "other_class_box_persistence_frames": {"mean": od["mean"], "median": od["median"], "p90": od["p90"],
+                                               "max": od["max"], "chains": od["n"]},
     }
     if motion_source is not None:
         per_frame = [o.motion_alarms.get(motion_source, []) for o in observations]

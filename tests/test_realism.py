@@ -117,6 +117,8 @@ def test_summary_rates_runs_false_boxes_persistence_confusions_and_motion():
             boxes.append((np.array([80.0, 0, 95, 15]), "chair"))  # another, once
         if f == 3:
             boxes.append((_box(50, 50, 10), "cup"))  # a cup box on the chair
+        if f < 3:
+            boxes.append((np.array([60.0, 80, 80, 95]), "sink"))  # a class not evaluated, on no object
         motion = [(np.array([0.0, 0, 40, 40]), "moving object")] * (2 if f == 0 else int(f == 5))
         obs.append(observe_frame(f, t, {"cnn": boxes, "mo": motion}, depth(3.0), EYE, INTR, ["chair", "cup"],
                                  motion_sources=["mo"]))
@@ -134,6 +136,8 @@ def test_summary_rates_runs_false_boxes_persistence_confusions_and_motion():
     assert s["false_box_persistence_frames"]["max"] == 5
     assert s["false_box_persistence_frames"]["median"] == 1
     assert s["confusions"] == {"chair->cup": 1}
+    assert s["other_class_boxes_per_frame"] == {"sink": pytest.approx(0.3)}
+    assert (s["other_class_box_persistence_frames"]["chains"], s["other_class_box_persistence_frames"]["max"]) == (1, 3)
     mf = s["motion_false_alarms"]
     assert mf["per_frame"] == pytest.approx(0.3)
     assert mf["frames_with_any"] == pytest.approx(0.2)

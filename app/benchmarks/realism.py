@@ -216,6 +216,13 @@ def rows(result: dict, classes: Sequence[str] = TABLE_CLASSES) -> list[tuple[str
     for k in ("mean", "median", "max", "chains"):
         a, b = real["false_box_persistence_frames"][k], sim.get("false_box_persistence_frames", {}).get(k)
         out.append(("all", f"false_box_persistence_{k}", a, b, _ratio(a, b)))
+    ro, so = real.get("other_class_boxes_per_frame"), sim.get("other_class_boxes_per_frame")
+    a, b = (sum(ro.values()) if ro is not None else None), (sum(so.values()) if so is not None else None)
+    out.append(("other", "other_class_boxes_per_frame", a, b, _ratio(a, b)))
+    for k in ("mean", "max"):
+        a = (real.get("other_class_box_persistence_frames") or {}).get(k)
+        b = (sim.get("other_class_box_persistence_frames") or {}).get(k)
+        out.append(("other", f"other_class_box_persistence_{k}", a, b, _ratio(a, b)))
     rm, sm = real.get("motion_false_alarms") or {}, sim.get("motion_false_alarms") or {}
     for k in ("per_frame", "frames_with_any", "median_depth_m"):
         out.append(("motion", k, rm.get(k), sm.get(k), _ratio(rm.get(k), sm.get(k))))
@@ -263,6 +270,9 @@ def markdown(result: dict, command: str) -> str:
                 + f"; motion false alarms depth p10-p90 "
                 + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p10_m'))}-"
                 + f"{_fmt((s.get('motion_false_alarms') or {}).get('depth_p90_m'))} m", ""]
+        out += ["other-class boxes per frame: " + (", ".join(f"{k} {_fmt(v)}" for k, v in
+                                                          list(s.get("other_class_boxes_per_frame", {}).items())[:10])
+                                                 or "none"), ""]
         if side == "sim":
             seeds = []
             for seed, st in result.get("sim_per_seed", {}).items():
