@@ -95,7 +95,7 @@ def test_export_map_path_is_checked_before_the_first_frame(tmp_path, monkeypatch
     assert "frames in" not in text  # refused before running
 
 
-def _run_breaking(tmp_path: Path, path: Path, break_it):
+def _run_breaking(tmp_path: Path, path: Path, break_it, export: str = "export_map"):
     """execute() on a small recording; ``break_it`` runs once the runner exists (after the
     path check) and makes the path unwritable."""
     from rich.console import Console
@@ -105,7 +105,7 @@ def _run_breaking(tmp_path: Path, path: Path, break_it):
     rec = g.sevenscenes(tmp_path / "rec", n=4)
     console = Console(record=True, width=400)
     with pytest.raises(SemmapError) as exc:
-        execute(RunOptions(str(rec), detectors="motion", export_map=path, quiet=False), console=console,
+        execute(RunOptions(str(rec), detectors="motion", quiet=False, **{export: path}), console=console,
                 on_start=lambda runner: break_it())
     return str(exc.value), console.export_text()
 
@@ -357,3 +357,22 @@ def test_web_viewer_goes_when_semmap_is_killed(tmp_path):
     while _listening(url) and time.time() < deadline:
         time.sleep(0.2)
     assert not _listening(url), "the web viewer outlived a killed semmap"
+
+
+def test_export_mesh_that_is_no_ply_is_refused_before_the_first_frame(tmp_path, monkeypatch, capsys):
+    rec = g.sevenscenes(tmp_path / "rec", n=3)
+    code, out, err = semmap(monkeypatch, capsys, "run", rec, "-d", "motion", "--export-mesh", tmp_path / "m.obj")
+    text = one_line(out + err)
+    assert code == 2 and "--export-mesh" in text and ".ply" in text and "frames in" not in text
+
+
+def test_layer_export_failing_at_the_end_is_a_message(tmp_path):
+    path = tmp_path / "out" / "mesh.ply"
+    path.parent.mkdir()
+
+    def break_it():
+        path.mkdir()  # a directory where the mesh goes: its rename fails at the end
+
+    message, printed = _run_breaking(tmp_path, path, break_it, export="export_mesh")
+    assert "--export-mesh" in message and str(path) in message
+    assert "frames in" in one_line(printed)

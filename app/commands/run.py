@@ -113,6 +113,8 @@ def check_outputs(opts: "RunOptions") -> None:
                          ("--export-grid", opts.export_grid)):
         if path is not None:
             check_output(path, option)
+    if opts.export_mesh is not None and Path(opts.export_mesh).suffix.lower() != ".ply":
+        raise SemmapError(f"--export-mesh {opts.export_mesh}: the obstacle mesh is written as .ply")
 
 
 def check_frames(source: Any, rng: Any, opts: "RunOptions") -> None:
@@ -206,6 +208,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
     logger = None
     runner = None
     map_problem = ""  # None once the map is written where asked
+    layer_problems: list[str] = []  # --export-mesh / --export-grid that failed at the end
     try:
         from semmap_core import kernels
         from semmap_core.detectors import build_detectors
@@ -311,16 +314,20 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
                     "dropped_frames": runner.stats.dropped, "interrupted": runner.stats.interrupted},
                     runner.stats.frames, console)
             layers = getattr(pipeline, "layers", None)
-            if opts.export_mesh is not None and layers is not None:
-                layers.export_mesh(opts.export_mesh)
-            if opts.export_grid is not None and layers is not None:
-                layers.export_grid(opts.export_grid)
+            for option, path, export in (("--export-mesh", opts.export_mesh, "export_mesh"),
+                                         ("--export-grid", opts.export_grid, "export_grid")):
+                if path is not None and layers is not None:
+                    try:
+                        getattr(layers, export)(path)
+                    except (OSError, SemmapError) as exc:  # checked before the run: the disk changed since
+                        layer_problems.append(f"{option} {path}: cannot write: "
+                                              f"{getattr(exc, 'strerror', None) or exc}")
         runner.stats.interrupted |= interrupts.noted
         summary = make_summary(runner)
         if not opts.quiet:
             print_summary(console, summary, opts if map_problem is None else replace(opts, export_map=None))
-        if map_problem:
-            raise SemmapError(map_problem)
+        if map_problem or layer_problems:
+            raise SemmapError("; ".join(p for p in (map_problem, *layer_problems) if p))
         if viewer.url and opts.wait and not runner.stats.interrupted:
             console.print(f"serving the web viewer at {viewer.url} — Ctrl-C to stop", highlight=False)
             interrupts.immediate = True  # Ctrl-C ends the wait
