@@ -314,6 +314,10 @@ class _Topic:
     connections: list = field(default_factory=list)
 
 
+class Unreadable(RecordingError):
+    """rosbags cannot open the file at all (``_open`` then tries the RealSense reader on a .bag/.db3)."""
+
+
 class RosbagSource(Source):
     """A ROS1 / ROS2 robot log (see the module docstring)."""
 
@@ -356,7 +360,7 @@ class RosbagSource(Source):
             self._reader = AnyReader([path])
             self._reader.open()
         except Exception as exc:  # noqa: BLE001 - rosbags raises many types for unreadable files
-            raise RecordingError(self.file, f"not a ROS bag rosbags can read ({type(exc).__name__}: {exc})") from None
+            raise Unreadable(self.file, f"not a ROS bag rosbags can read ({type(exc).__name__}: {exc})") from None
         try:
             self._describe(color_topic, depth_topic, info_topic, pose_frame, pose_topic, frames)
         except BaseException:
@@ -813,6 +817,24 @@ class RosbagSource(Source):
             reader.close()
 
 
-register("rosbag", matches, RosbagSource,
+def _open(uri: str, **options) -> Source:
+    try:
+        return RosbagSource(uri, **options)
+    except Unreadable as exc:
+        if Path(uri).suffix.lower() not in (".bag", ".db3"):
+            raise
+        # Not readable as a ROS bag: maybe librealsense can still play it; else say both.
+        from ._io import _reason
+        from .realsense import RealSenseRecording
+
+        try:
+            return RealSenseRecording(uri, **options)
+        except RecordingError as rs_exc:
+            raise RecordingError(exc.path, f"not a RealSense recording or a ROS bag rosbags can read (rosbags: "
+                                           f"{_reason(exc).removeprefix('not a ROS bag rosbags can read ')}; "
+                                           f"librealsense: {_reason(rs_exc)})") from None
+
+
+register("rosbag", matches, _open,
          "ROS1 .bag, ROS2 folder/.db3/.mcap robot log (sensor_msgs Image/CompressedImage, CameraInfo, /tf)",
          priority=4)
