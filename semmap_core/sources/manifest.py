@@ -150,7 +150,7 @@ class ManifestSource(IndexedSource, Source):
         if frames is not None:
             self._numbers, self._pairs = self._numbers[:frames], self._pairs[:frames]
         if not self._pairs:
-            raise RecordingError(mp, f"no colour files match {m['color']!r} in {self.folder}")
+            raise RecordingError(mp, f"no colour files match {m['color']!r} in {self.folder} ({PATH_RULE})")
         self.static = m.get("static_camera", False)
         self._poses: dict[int, np.ndarray] | None = None
         self.poses_file: Path | None = None
