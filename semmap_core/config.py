@@ -583,6 +583,10 @@ class PersistenceConfig(Section):
                                           "fraction of its stored points in view that the depth image shows either on "
                                           "their surface or with the space behind them are on their surface is not missed (the detector failed, not the object; not in the "
                                           "paper); 0 = off", ge=0.0, le=1.0, step=0.05)
+    presence_min_rate: float = param(0.1, "presence_fraction applies to objects detected in at least this fraction "
+                                          "of the frames they were expected in (a false detection's surface is in "
+                                          "place too, but the detector stops reporting it)", ge=0.0, le=1.0,
+                                     step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
     max_extent_scale: float = param(1.0, "A static object whose box is longer along the floor than this x its "

@@ -161,6 +161,7 @@ class MapObject:
     gamma: float = 0.0
     evidence: _Evidence = field(default_factory=_Evidence)  # static objects' voxel hit counts
     misses: int = 0  # expected-but-missed frames since the last association
+    missed_views: int = 0  # expected-but-missed frames in all (presence-evidence ones included)
     apart_anchor: np.ndarray | None = None  # static: its position when its apart counts began (``_JUMP``)
     expected: bool = False
     associated: bool = False
@@ -404,7 +405,8 @@ class ObjectMap:
                 # detector's miss. Its space seen behind them: the place is empty (p_miss_empty);
                 # its own surface seen in place: the detector failed, not the object (no update).
                 place = self._depth_evidence(o, frame, T) if not o.dynamic else None
-                if not (place == "present" and self._confirmed(o)):
+                o.missed_views += 1
+                if not (place == "present" and self._detected_enough(o)):
                     self._miss(o, t, empty=place == "empty")
                 touched.add(oid)
         # Not in the paper: an object cut off by the image border is not expected (no detector
@@ -495,6 +497,7 @@ class ObjectMap:
         a.size = hi - lo
         a.position = (hi + lo) / 2
         a.updates += b.updates
+        a.missed_views += b.missed_views
         a.points = self._cap_points(np.concatenate([a.points, b.points]), merge=True)
         if len(b.evidence):
             a.evidence.merge(b.evidence.keys, b.evidence.counts, self.cfg.association.max_voxels)
@@ -699,6 +702,14 @@ class ObjectMap:
         o.filter.update(False, t, p_miss=self.cfg.persistence.p_miss_empty if empty else None)
         o.persistence = o.filter.predict(t)
         o.misses += 1
+
+    def _detected_enough(self, o: MapObject) -> bool:
+        """Presence evidence is for a real object the detector misses: one confirmed whose
+        detections make up at least ``persistence.presence_min_rate`` of its expected views. A
+        false detection's surface is in place too, but the detector stops reporting it, so its
+        rate falls and its misses count again."""
+        rate = o.updates / max(o.updates + o.missed_views, 1)
+        return self._confirmed(o) and rate >= self.cfg.persistence.presence_min_rate
 
     def _depth_evidence(self, o: MapObject, frame: Frame, T: np.ndarray) -> str | None:
         """What the depth image says of a static object's place: "empty" when at least

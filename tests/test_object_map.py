@@ -734,6 +734,29 @@ def test_a_present_object_the_detector_keeps_missing_is_not_deleted_in_plain_vie
     assert len(m._objects) == 0
 
 
+def test_presence_evidence_keeps_an_object_detected_at_a_real_rate_but_not_a_false_one():
+    # both objects' surfaces stay in view (depth 2.75 m, the boxes' front faces). One is detected
+    # in 1 of 4 frames, as YOLOX detects a real chair; the other (a false detection) 5 times, then
+    # never again: its detection rate falls below presence_min_rate and its misses count again
+    near_face = 2.75
+
+    def frames_survived(every):
+        m = ObjectMap(cfg())
+        for i in range(5):
+            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
+        for i in range(5, 600):
+            f = frame(i, i / 30)
+            f.depth[:] = near_face
+            hit = every and i % every == 0
+            if m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))] if hit else [], f)[1]:
+                return i
+        return None
+
+    assert frames_survived(every=4) is None
+    gone = frames_survived(every=0)
+    assert gone is not None and gone < 200  # 45 misses to fall below 0.1, then the paper's ~50
+
+
 def test_an_object_cut_off_by_the_image_border_is_deleted_when_its_place_shows_empty():
     """The camera moves up until the object's box is mostly below the image (centre out of it, 44 %
     of the box in it): not expected, so no detector miss counts; but where the depth shows the
