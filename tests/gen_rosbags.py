@@ -45,7 +45,9 @@ class Log:
     color: str = "jpeg"  # jpeg, png, rgb8, bgr8, mono8, yuv422 (unsupported)
     depth: str = "16UC1"  # 16UC1, 32FC1, compressedDepth, or a size "WxH" of 16UC1 depth
     info: bool = True
-    poses: str = "tf"  # tf (odom -> base_link dynamic, base_link -> camera static), odometry, posestamped, none
+    # tf (odom -> base_link dynamic, base_link -> camera static), odometry (of the camera), odometry-base
+    # (of base_link, with the static /tf), posestamped, none
+    poses: str = "tf"
     depth_offset_s: float = 0.002  # depth stamps lag colour by this
     chunk_bytes: int | None = None  # ROS1: bz2 chunks of about this size (default: 1 MiB, uncompressed)
     extra: list[tuple[str, str]] = field(default_factory=list)  # more (topic, kind) image topics: color
@@ -128,6 +130,12 @@ def messages(spec: Log, ros1: bool) -> list:
     def depth_msg(t, mm, kind):
         if kind == "32FC1":
             return "sensor_msgs/msg/Image", image(t, mm.astype(np.float32) / 1000.0, "32FC1")
+        if kind == "compressedDepth32":  # 32FC1: quantised inverse depth v = qa / z + qb in a 16-bit PNG
+            qa, qb = 100.0 * 101.0, 1.0 - 100.0 * 101.0 / 10.0  # depth_quantization 100, depth_max 10 m
+            z = mm.astype(np.float64) / 1000.0
+            v = np.where(z > 0, np.round(qa / np.where(z > 0, z, 1.0) + qb), 0).astype(np.uint16)
+            data = struct.pack("<iff", 0, qa, qb) + g.png(v)
+            return "sensor_msgs/msg/CompressedImage", compressed(t, data, "32FC1; compressedDepth png")
         if kind == "compressedDepth":  # compressed_depth_image_transport: 12-byte header, then the PNG
             data = struct.pack("<iff", 0, 0.0, 0.0) + g.png(mm)
             return "sensor_msgs/msg/CompressedImage", compressed(t, data, "16UC1; compressedDepth png")
@@ -153,7 +161,7 @@ def messages(spec: Log, ros1: bool) -> list:
     fx, fy, cx, cy = g.K
     items = []
     tf = "tf2_msgs/msg/TFMessage"
-    if spec.poses == "tf":
+    if spec.poses in ("tf", "odometry-base"):
         items.append(("/tf_static", tf, T0 * 10**9, T[tf](transforms=[transform(T0, "base_link", CAM, base_from_cam)])))
     for i in range(spec.n):
         t = T0 + i / RATE
@@ -167,7 +175,7 @@ def messages(spec: Log, ros1: bool) -> list:
             items.append((topic, typ2, t_ns, msg2))
         td = t + spec.depth_offset_s
         typ, msg = depth_msg(td, mm, spec.depth)
-        items.append((DEPTH + ("/compressedDepth" if spec.depth == "compressedDepth" else ""), typ,
+        items.append((DEPTH + ("/compressedDepth" if spec.depth.startswith("compressedDepth") else ""), typ,
                       int(round(td * 1e9)), msg))
         if spec.info:
             K = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float)
@@ -182,13 +190,15 @@ def messages(spec: Log, ros1: bool) -> list:
         world_from_base = cam_pose(i) @ np.linalg.inv(base_from_cam)
         if spec.poses == "tf":
             items.append(("/tf", tf, t_ns, T[tf](transforms=[transform(t, "odom", "base_link", world_from_base)])))
-        elif spec.poses == "odometry":
+        elif spec.poses in ("odometry", "odometry-base"):  # of the camera, or of base_link (+ /tf_static)
             cov = np.zeros(36)
             twist = T["geometry_msgs/msg/TwistWithCovariance"](
                 twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
                                                    angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0)), covariance=cov)
-            msg = T["nav_msgs/msg/Odometry"](header=header(t, "odom"), child_frame_id=CAM,
-                                             pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(cam_pose(i)), covariance=cov),
+            base = spec.poses == "odometry-base"
+            msg = T["nav_msgs/msg/Odometry"](header=header(t, "odom"), child_frame_id="base_link" if base else CAM,
+                                             pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                                                 pose=pose(world_from_base if base else cam_pose(i)), covariance=cov),
                                              twist=twist)
             items.append(("/odom", "nav_msgs/msg/Odometry", t_ns, msg))
         elif spec.poses == "posestamped":

@@ -118,18 +118,20 @@ def test_colour_encodings(tmp_path, color):
     assert np.array_equal(f.rgb, want) and f.rgb_jpeg is None  # only an unmodified JPEG is passed on
 
 
-@pytest.mark.parametrize("depth", ["32FC1", "compressedDepth"])
+@pytest.mark.parametrize("depth", ["32FC1", "compressedDepth", "compressedDepth32"])
 def test_depth_encodings(tmp_path, depth):
     src = open_source(gr.write(tmp_path / "log.bag", "ros1", gr.Log(depth=depth)))
     f = next(iter(src))
     _, mm = g.image_pair(0)
-    assert np.allclose(f.depth, mm / 1000.0, atol=1e-6) and f.depth.dtype == np.float32
+    atol = 2e-3 if depth == "compressedDepth32" else 1e-6  # the inverse-depth quantisation: ~0.4 mm at 2 m
+    assert np.allclose(f.depth, mm / 1000.0, atol=atol) and f.depth.dtype == np.float32
 
 
-@pytest.mark.parametrize("poses,frame", [("odometry", "odom"), ("posestamped", "map")])
+@pytest.mark.parametrize("poses,frame", [("odometry", "odom"), ("odometry-base", "odom"), ("posestamped", "map")])
 def test_pose_topics(tmp_path, poses, frame):
     src = open_source(gr.write(tmp_path / "log", "db3", gr.Log(poses=poses)))
     assert src.pose_source == "pose topic" and src.pose_frame == frame
+    assert ("then /tf base_link -> camera_color_optical_frame" in src.picked["poses"]) == (poses == "odometry-base")
     for f in src:
         assert np.allclose(f.world_from_camera, gr.cam_pose(f.index), atol=1e-9)
 

@@ -636,7 +636,12 @@ class RosbagSource(Source):
             return out
 
         pose_topics = [t for t in self.topics.values() if t.msgtype in (ODOMETRY, POSE_STAMPED) and t.count]
-        if pose_topic is None and edges and cam in parent:
+        up = chain_up(cam)
+        # A chain of static transforms only (base_link -> camera) is the mount, not the motion: an
+        # Odometry / PoseStamped topic then gives the motion, unless a fixed frame was asked for.
+        moving = any(not edges[(up[k + 1], up[k])].static for k in range(len(up) - 1))
+        use_tf = pose_topic is None and cam in parent and (moving or pose_frame or not pose_topics)
+        if use_tf:
             up = chain_up(cam)
             if pose_frame:
                 if pose_frame not in up:
