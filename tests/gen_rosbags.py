@@ -49,6 +49,10 @@ class Log:
     # (of base_link, with the static /tf), posestamped, none
     poses: str = "tf"
     depth_offset_s: float = 0.002  # depth stamps lag colour by this
+    # Real frames instead of the generated ones: (BGR, uint16 mm depth, world_from_camera, JPEG bytes
+    # or None) each, with their intrinsics (fx, fy, cx, cy); n is then their number.
+    frames: list | None = None
+    K: tuple | None = None
     chunk_bytes: int | None = None  # ROS1: bz2 chunks of about this size (default: 1 MiB, uncompressed)
     extra: list[tuple[str, str]] = field(default_factory=list)  # more (topic, kind) image topics: color
     # (the colour's encoding), another colour encoding (jpeg, ...), or depth (16UC1)
@@ -158,16 +162,26 @@ def messages(spec: Log, ros1: bool) -> list:
 
     base_from_cam = np.eye(4)
     base_from_cam[:3, 3] = [0.1, 0.0, 0.3]
-    fx, fy, cx, cy = g.K
+    fx, fy, cx, cy = spec.K or g.K
+    n = len(spec.frames) if spec.frames is not None else spec.n
+
+    def frame(i: int):
+        if spec.frames is not None:
+            return spec.frames[i]
+        bgr, mm = g.image_pair(i)
+        return bgr, mm, cam_pose(i), None
     items = []
     tf = "tf2_msgs/msg/TFMessage"
     if spec.poses in ("tf", "odometry-base"):
         items.append(("/tf_static", tf, T0 * 10**9, T[tf](transforms=[transform(T0, "base_link", CAM, base_from_cam)])))
-    for i in range(spec.n):
+    for i in range(n):
         t = T0 + i / RATE
         t_ns = int(round(t * 1e9))
-        bgr, mm = g.image_pair(i)
-        typ, msg = color_msg(t, bgr, spec.color)
+        bgr, mm, world_from_cam, jpeg = frame(i)
+        if jpeg is not None and spec.color == "jpeg":
+            typ, msg = "sensor_msgs/msg/CompressedImage", compressed(t, jpeg, "jpeg")
+        else:
+            typ, msg = color_msg(t, bgr, spec.color)
         items.append((COLOR + ("/compressed" if typ.endswith("CompressedImage") else ""), typ, t_ns, msg))
         for topic, kind in spec.extra:
             typ2, msg2 = depth_msg(t, mm, "16UC1") if kind == "depth" else \
@@ -181,13 +195,13 @@ def messages(spec: Log, ros1: bool) -> list:
             K = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float)
             kw = dict(D=np.zeros(5), K=K, R=np.eye(3).ravel(), P=np.zeros(12)) if ros1 else \
                 dict(d=np.zeros(5), k=K, r=np.eye(3).ravel(), p=np.zeros(12))
-            info = T["sensor_msgs/msg/CameraInfo"](header=header(t), height=g.H, width=g.W, distortion_model="plumb_bob",
+            info = T["sensor_msgs/msg/CameraInfo"](header=header(t), height=bgr.shape[0], width=bgr.shape[1], distortion_model="plumb_bob",
                                                    binning_x=0, binning_y=0,
                                                    roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
                                                                                             width=0, do_rectify=False),
                                                    **kw)
             items.append((INFO, "sensor_msgs/msg/CameraInfo", t_ns, info))
-        world_from_base = cam_pose(i) @ np.linalg.inv(base_from_cam)
+        world_from_base = world_from_cam @ np.linalg.inv(base_from_cam)
         if spec.poses == "tf":
             items.append(("/tf", tf, t_ns, T[tf](transforms=[transform(t, "odom", "base_link", world_from_base)])))
         elif spec.poses in ("odometry", "odometry-base"):  # of the camera, or of base_link (+ /tf_static)
@@ -198,12 +212,12 @@ def messages(spec: Log, ros1: bool) -> list:
             base = spec.poses == "odometry-base"
             msg = T["nav_msgs/msg/Odometry"](header=header(t, "odom"), child_frame_id="base_link" if base else CAM,
                                              pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                                                 pose=pose(world_from_base if base else cam_pose(i)), covariance=cov),
+                                                 pose=pose(world_from_base if base else world_from_cam), covariance=cov),
                                              twist=twist)
             items.append(("/odom", "nav_msgs/msg/Odometry", t_ns, msg))
         elif spec.poses == "posestamped":
             items.append(("/camera_pose", "geometry_msgs/msg/PoseStamped", t_ns,
-                          T["geometry_msgs/msg/PoseStamped"](header=header(t, "map"), pose=pose(cam_pose(i)))))
+                          T["geometry_msgs/msg/PoseStamped"](header=header(t, "map"), pose=pose(world_from_cam))))
     items.sort(key=lambda x: x[2])
     return items
 

@@ -73,6 +73,29 @@ def test_shared_log_gives_the_7scenes_frames_and_map(shared, log, first):
     assert max(np.abs(p - q).max() for (_, p), (_, q) in zip(a, b)) < 0.01
 
 
+@pytest.mark.parametrize("kind,color", [("db3", "rgb8"), ("mcap", "jpeg"), ("ros1", "bgr8")])
+def test_held_out_kitchen_frames_written_here_map_as_7scenes(shared, tmp_path, kind, color):
+    """Other frames (60-79) in other containers and encodings, through odom -> base_link -> camera."""
+    from semmap_core.sources.sevenscenes import SevenScenesSource
+
+    ref = [f for f in SevenScenesSource(str(shared / "data" / "7scenes-redkitchen"), frames=80) if f.index >= 60]
+    frames = [(np.ascontiguousarray(f.rgb[:, :, ::-1]), np.rint(f.depth * 1000).astype(np.uint16), f.world_from_camera,
+               f.rgb_jpeg) for f in ref]
+    k = ref[0].intrinsics
+    log = gr.write(tmp_path / ("log.bag" if kind == "ros1" else "log"), kind,
+                   gr.Log(frames=frames, K=(k.fx, k.fy, k.cx, k.cy), color=color))
+    src = open_source(log, first_frame=60)
+    got = list(src)
+    assert [f.index for f in got] == [f.index for f in ref] and src.intrinsics == k
+    for f, r in zip(got, ref):
+        assert np.array_equal(f.rgb, r.rgb) and np.array_equal(f.depth, r.depth)
+        assert (f.rgb_jpeg == r.rgb_jpeg) if color == "jpeg" else f.rgb_jpeg is None
+        assert np.abs(f.world_from_camera - r.world_from_camera).max() < 1e-4
+    a, b = _map(got, shared), _map(ref, shared)
+    assert [c for c, _ in a] == [c for c, _ in b] and len(a) >= 2
+    assert max(np.abs(p - q).max() for (_, p), (_, q) in zip(a, b)) < 0.01
+
+
 def test_info_lists_topics_and_what_it_picked(shared, monkeypatch, capsys):
     code, text = semmap(monkeypatch, capsys, "info", shared / "data" / "robot-logs" / "kitchen-ros2", "--json")
     assert code == 0
