@@ -274,3 +274,30 @@ def test_a_broken_chunk_in_a_robot_log_is_a_counted_skip(tmp_path, monkeypatch, 
     code, text = semmap(monkeypatch, capsys, "run", log, "-d", "motion", "--export-map", out)
     assert code == 0 and "7 frames in" in text and "1 frames skipped" in text
     assert [(s["frame"], s["path"]) for s in json.loads(out.read_text())["skipped_frames"]] == [(BAD, str(log))]
+
+
+@pytest.mark.parametrize("bad", ["not a rotation", "NaN translation"])
+def test_bad_pose_stream_sample_is_a_counted_skip(shared, monkeypatch, bad):
+    """A RealSense pose-stream sample that is no pose (zero or NaN quaternion, NaN position): the
+    frame is skipped and named, the others read (as a bad pose file is in the file readers)."""
+    pytest.importorskip("pyrealsense2")
+    from semmap_core.sources import realsense
+
+    bag = shared / "data" / "realsense" / "redkitchen-30f-pose.bag"
+    real = realsense.RealSenseRecording._pose_at
+
+    def broken(poses, t):
+        if abs(t - 3 / 30) > 1e-3:
+            return real(poses, t)
+        if bad == "not a rotation":
+            raise ValueError("quaternion has zero or non-finite norm")
+        T = real(poses, t)
+        T[0, 3] = np.nan
+        return T
+
+    monkeypatch.setattr(realsense.RealSenseRecording, "_pose_at", staticmethod(broken))
+    src = open_source(bag)
+    frames = [f.index for f in src]
+    assert len(frames) == 29 and 3 not in frames
+    (skip,) = src.skipped
+    assert skip.frame == 3 and skip.path == str(bag) and "pose" in skip.reason

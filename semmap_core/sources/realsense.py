@@ -329,9 +329,16 @@ class RealSenseRecording(Source):
                     continue
                 pose = None
                 if self.has_poses:
-                    pose = self._pose_at(poses, t)
+                    try:
+                        pose = self._pose_at(poses, t)
+                    except ValueError as exc:  # a zero or NaN quaternion in the stream
+                        self.skip(n, self.uri, f"pose-stream sample at colour time {t:.6f} s is no pose: {exc}")
+                        continue
                     if pose is None:
                         self.skip(n, self.uri, f"no pose-stream sample around colour time {t:.6f} s")
+                        continue
+                    if not np.all(np.isfinite(pose)):
+                        self.skip(n, self.uri, f"pose-stream sample at colour time {t:.6f} s holds NaN or inf")
                         continue
                     pose = pose @ self.pose_from_color
                 # Keep one depth before t for the next colour frame; older ones are not needed.
