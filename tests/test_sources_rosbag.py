@@ -206,11 +206,12 @@ def test_cli_passes_the_topic_options(tmp_path, monkeypatch, capsys):
 
 
 def test_manifest_keys_choose_the_topics(tmp_path):
-    two = gr.write(tmp_path / "two.bag", "ros1", gr.Log(extra=[("/camera/left/image_raw/compressed", "color")]))
+    gr.write(tmp_path / "two.bag", "ros1", gr.Log(extra=[("/camera/left/image_raw/compressed", "color")]))
     m = tmp_path / "robot.manifest.toml"
     m.write_text('bag = "two.bag"\ncolor_topic = "/camera/left/image_raw/compressed"\nfirst_frame = 100\n')
-    src = open_source(m)
+    src = open_source(m)  # the bag's path is relative to the manifest
     assert isinstance(src, RosbagSource) and src.frame_span() == (100, 105)
+    assert src.picked["color"] == "/camera/left/image_raw/compressed (given)" and [f.index for f in src] == list(range(100, 106))
     m.write_text('bag = "two.bag"\ncolor_topic = 3\n')
     with pytest.raises(RecordingError, match="key 'color_topic' must be a string"):
         open_source(m)

@@ -372,18 +372,18 @@ class RosbagSource(Source):
         """(connection, log time ns, raw) in log-time order. A part the library cannot read (a
         broken chunk) is stepped over: reading restarts after it, one step at a time, and the
         problem is noted in ``broken``; ``gaps`` gets ``gap_key()`` at each such part."""
-        start, last, done_at_last, step = None, None, set(), 1
+        start, last, done_at_last, tries = None, None, set(), 0  # tries: restarts since the last message
         end = self._reader.end_time
         while True:
             try:
                 for conn, t, raw in self._reader.messages(connections=connections, start=start):
                     key = (conn.topic, t)
                     if last is not None and t == last and key in done_at_last:
-                        continue
+                        continue  # a restart at the last time read hands its messages out again
                     if t != last:
                         last, done_at_last = t, set()
                     done_at_last.add(key)
-                    step = 1
+                    tries = 0
                     yield conn, t, raw
                 return
             except Exception as exc:  # noqa: BLE001 - corrupt data surfaces as several error types
@@ -394,9 +394,13 @@ class RosbagSource(Source):
                 if not self.broken or self.broken[-1] != note:
                     self.broken.append(note)
                     log.warning("%s: %s; skipping ahead", self.file, note)
-                base = self._reader.start_time if last is None else last
-                start = (base if start is None or start < base else start) + step * 1_000_000  # 1 ms, doubling
-                step *= 2
+                # First again at the last time read (its other messages), then ahead in steps
+                # doubling from 1 ms up to 50 ms, so at most ~50 ms past the broken part is lost.
+                if tries == 0:
+                    start = last if last is not None else self._reader.start_time + 1_000_000
+                else:
+                    start += min(2 ** (tries - 1), 50) * 1_000_000
+                tries += 1
                 if start >= end:
                     return
 
