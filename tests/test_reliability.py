@@ -293,6 +293,13 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _maps(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/maps").read_bytes()
+    except OSError:
+        return b""
+
+
 @pytest.mark.parametrize("when", ["while importing", "while starting", "while mapping"])
 def test_sigint_with_output_to_a_file_ends_with_the_summary(tmp_path, when):
     out, rrd = tmp_path / "out.txt", tmp_path / "run.rrd"
@@ -306,8 +313,10 @@ def test_sigint_with_output_to_a_file_ends_with_the_summary(tmp_path, when):
         p = subprocess.Popen([*cmd, "run", "sim://office?size=80x60&frames=3000", "--save", str(rrd)],
                              stdout=fh, stderr=subprocess.STDOUT, env=env)
         try:
-            if when == "while importing":
-                time.sleep(0.15)
+            if when == "while importing":  # numpy loads during semmap_app.cli's imports, before main()
+                deadline = time.time() + 60
+                while time.time() < deadline and b"multiarray" not in _maps(p.pid):
+                    time.sleep(0.005)
             deadline = time.time() + 120 if when != "while importing" else 0
             # starting: the logger process exists (execute() has begun); mapping: frames in the .rrd
             while time.time() < deadline and p.poll() is None:
