@@ -215,3 +215,18 @@ def test_manifest_keys_choose_the_topics(tmp_path):
     m.write_text('bag = "two.bag"\ncolor_topic = 3\n')
     with pytest.raises(RecordingError, match="key 'color_topic' must be a string"):
         open_source(m)
+
+
+def test_eval_of_the_ros2_log_scores_as_the_7scenes_frames(shared, tmp_path, monkeypatch, capsys):
+    kitchen = shared / "data" / "7scenes-redkitchen"
+    common = ["--truth", kitchen / "truth.json", "--model", shared / MODEL]
+    code, text = semmap(monkeypatch, capsys, "eval", shared / "data" / "robot-logs" / "kitchen-ros2", *common,
+                        "--color-topic", "/camera/color/image_raw/compressed", "--json", tmp_path / "log.json")
+    assert code == 0, text
+    code, text = semmap(monkeypatch, capsys, "eval", kitchen, "--frames", "30", *common, "--json", tmp_path / "ref.json")
+    assert code == 0, text
+    got, ref = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("log", "ref"))
+    assert got["frames"] == ref["frames"] == 30
+    for k in ("precision", "recall", "f1", "matched", "map_objects"):
+        assert got[k] == pytest.approx(ref[k], abs=1e-9), k
+    assert got["position_error_m"] == pytest.approx(ref["position_error_m"], abs=0.01)
