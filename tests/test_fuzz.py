@@ -18,7 +18,6 @@ from hypothesis import strategies as st  # noqa: E402
 from semmap_core.classes import class_id  # noqa: E402
 from semmap_core.config import PipelineConfig  # noqa: E402
 from semmap_core.frame import NO_TRACK, Detection, Frame, Intrinsics, Segment  # noqa: E402
-from semmap_core.geometry import invert_pose, transform_points  # noqa: E402
 from semmap_core.map_io import objects_from_map, read_map, write_map  # noqa: E402
 from semmap_core.object_map import ObjectMap  # noqa: E402
 from semmap_core.persistence import make_filter  # noqa: E402

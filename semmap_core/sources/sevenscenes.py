@@ -50,7 +50,7 @@ def _read_intrinsics_file(path: Path) -> tuple[float, float, float, float]:
     except Exception as exc:
         raise RecordingError(path, f"intrinsics do not parse: {exc}") from None
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise RecordingError(path, f"intrinsics must be a 3x3 camera matrix with positive focal lengths")
+        raise RecordingError(path, "intrinsics must be a 3x3 camera matrix with positive focal lengths")
     return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
 
 
