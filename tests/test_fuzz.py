@@ -1,4 +1,5 @@
-"""Property-based fuzzing (hypothesis) of the object map, the persistence filter, SORT, the map
+"""Property-based fuzzing (hypothesis) of the object map (positions, sizes, persistence,
+trajectories and class probabilities finite and in range), the persistence filter, SORT, the map
 file and the pipeline's snapshot/restore on random detection streams.
 
 Fixed seed (``derandomize=True``: the same examples every run, in CI too), at least 200 random
@@ -98,6 +99,11 @@ def _check_object(o, where: str) -> None:
     assert np.all(np.isfinite(o.position)) and np.shape(o.position) == (3,), (where, o.position)
     assert np.all(np.isfinite(o.size)) and np.all(np.asarray(o.size) >= 0), (where, o.size)
     assert 0.0 <= o.persistence <= 1.0 and math.isfinite(o.persistence), (where, o.persistence)
+    traj = o.trajectory.array() if hasattr(o.trajectory, "array") else np.asarray(o.trajectory)
+    assert np.all(np.isfinite(traj)), (where, "trajectory")
+    if o.class_probs is not None:
+        p = np.asarray(o.class_probs)
+        assert np.all(np.isfinite(p)) and np.all(p >= 0) and np.all(p <= 1 + 1e-9), (where, "class_probs")
 
 
 def run_map(stream: list[dict]) -> tuple[ObjectMap, list, list]:
