@@ -103,12 +103,14 @@ class RunSpec:
     truth_file: str | None = None
     frames: int | None = None
     base_config: str = ""  # the base config's text, part of the run's identity
+    source_options: dict = field(default_factory=dict)  # reader options (robot-log topics), for open_source
     run_id: str = field(default="")
 
     def __post_init__(self) -> None:
         if not self.run_id:
             key = json.dumps({"recording": self.recording, "params": self.params, "detectors": self.detectors,
-                              "truth": self.truth_file, "frames": self.frames, "config": self.base_config},
+                              "truth": self.truth_file, "frames": self.frames, "config": self.base_config,
+                              "source": self.source_options},
                              sort_keys=True, default=str)
             self.run_id = hashlib.sha1(key.encode()).hexdigest()[:12]
 
@@ -124,7 +126,7 @@ def _map_only(spec: RunSpec, map_path: Path) -> dict:
     from semmap_core.pipeline import Pipeline
     from semmap_core.sources import open_source
 
-    src = open_source(spec.recording)
+    src = open_source(spec.recording, **spec.source_options)
     pipe = Pipeline(spec.config, build_detectors(spec.detectors, spec.config))
     done = 0
     try:
@@ -155,9 +157,10 @@ def run_one(spec: RunSpec) -> dict:
         try:
             if spec.truth is not None:
                 summary = evaluate_with_truth(spec.recording, spec.config, spec.detectors, spec.truth, spec.frames,
-                                              map_path)
+                                              map_path, source_options=spec.source_options)
             elif spec.recording.startswith("sim://"):
-                summary = evaluate_recording(spec.recording, spec.config, spec.detectors, spec.frames, map_path)
+                summary = evaluate_recording(spec.recording, spec.config, spec.detectors, spec.frames, map_path,
+                                             source_options=spec.source_options)
             else:
                 summary = _map_only(spec, map_path)
             row.update(_scalar_metrics(summary))

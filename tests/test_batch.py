@@ -92,3 +92,15 @@ def test_sweep_finds_the_better_value_with_ray_tune(tmp_path, monkeypatch, capsy
 
     assert PipelineConfig.load(out / "best.toml").segmentation.voxel_size == best
     assert f"best mean F1 {trials.f1.max():.3f}" in text
+
+
+def test_batch_passes_the_robot_log_options(tmp_path, monkeypatch, capsys):
+    gr = pytest.importorskip("gen_rosbags")
+    log = gr.write(tmp_path / "two.bag", "ros1", gr.Log(extra=[("/camera/left/image_raw/compressed", "color")]))
+    out = tmp_path / "out"
+    code, text = semmap(monkeypatch, capsys, "batch", log, "--detectors", "motion", "--out", out)
+    assert code == 0 and "--color-topic" in text and "1 runs failed" in text  # two colour topics: which one?
+    code, text = semmap(monkeypatch, capsys, "batch", log, "--detectors", "motion", "--out", out,
+                        "--color-topic", "/camera/left/image_raw/compressed")
+    df = pd.read_csv(out / "results.csv")
+    assert code == 0 and list(df.status) == ["ok"] and list(df.frames) == [6] and "f1" not in df  # no truth: no scores

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from semmap_app import source_options as so
 from semmap_app.cli import cli
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
@@ -91,6 +92,10 @@ def batch(
     model: Optional[Path] = typer.Option(None, "--model", help="YOLOX ONNX model (a path every worker can read)"),
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Only the first N frames of each recording"),
     redo: bool = typer.Option(False, "--redo", help="Run every row again, also the finished ones"),
+    color_topic: Optional[str] = so.color_topic_option(),
+    depth_topic: Optional[str] = so.depth_topic_option(),
+    info_topic: Optional[str] = so.info_topic_option(),
+    pose_frame: Optional[str] = so.pose_frame_option(),
 ) -> None:
     """Run every (recording x parameter set) as a Ray task; write each map, its metrics, a results table
     (Parquet + CSV) and plots of each metric against each swept parameter."""
@@ -105,8 +110,9 @@ def batch(
         b.apply_params(base, params)
     uris = [_uri(r) for r in recordings]
     truths = _truths(uris, truth)
+    src_opts = so.source_options(color_topic, depth_topic, info_topic, pose_frame)
     specs = [b.RunSpec(uri, params, b.apply_params(base, params), detectors or default_detectors(uri), t, tf, frames,
-                       base_text) for uri, (t, tf) in zip(uris, truths) for params in sets]
+                       base_text, src_opts) for uri, (t, tf) in zip(uris, truths) for params in sets]
     started = b.connect(address, cpus)
     try:
         def progress(row: dict, done: int, total: int) -> None:
