@@ -168,7 +168,11 @@ def sweep(
         grid = b.run_sweep(space, base=base, recordings=recs, detectors={u: detectors or default_detectors(u) for u in uris},
                            frames=frames, samples=samples, out=out)
         df = grid.get_dataframe()
-        best = grid.get_best_result(metric="f1", mode="max")
+        try:
+            best = grid.get_best_result(metric="f1", mode="max")
+        except RuntimeError:  # no trial reported an F1
+            best = None
+        errors = [str(e).strip().splitlines()[-1] for e in grid.errors]
     finally:
         if started:
             b._ray().shutdown()
@@ -176,8 +180,7 @@ def sweep(
     cols = [c for c in df.columns if c.startswith("config/")] + [c for c in ("f1", "precision", "recall",
                                                                             "position_error_m", "error") if c in df]
     df[cols].to_csv(out / "trials.csv", index=False)
-    if best.metrics is None or best.metrics.get("f1") is None:
-        errors = [str(r.error) for r in grid if r.error]
+    if best is None or not best.metrics or best.metrics.get("f1") is None:
         raise SemmapError(f"no trial finished; first error: {errors[0] if errors else 'none reported'}")
     b.apply_params(base, best.config).save(out / "best.toml")
     t = Table(title=f"semmap sweep: {len(df)} trials, best mean F1 {best.metrics['f1']:.3f}")

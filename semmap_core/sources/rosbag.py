@@ -428,7 +428,8 @@ class RosbagSource(Source):
                 if msg is None:
                     t.kind = "unknown"
                     continue
-                t.kind, t.encoding, t.frame_id = classify(t.msgtype, msg), _encoding(t.msgtype, msg), msg.header.frame_id
+                t.kind, t.frame_id = classify(t.msgtype, msg), msg.header.frame_id
+                t.encoding = msg.encoding if t.msgtype == IMAGE else msg.format  # as recorded, for messages
                 if t.msgtype == IMAGE:
                     t.size = (int(msg.width), int(msg.height))
         self.color = self._pick_image("color", color_topic)
