@@ -121,15 +121,15 @@ class MotionConfig(Section):
 
 
 def _default_sim_class_rates() -> dict[str, float]:
-    return {"chair": 0.85, "cup": 0.8, "dining table": 0.95, "tv": 0.97, "default": 0.8}
+    return {"chair": 0.98, "cup": 0.96, "dining table": 0.99, "tv": 0.995, "default": 0.9}
 
 
 def _default_sim_hold() -> dict[str, float]:
-    return {"chair": 3.3, "cup": 5.5, "dining table": 2.5, "tv": 2.2, "default": 3.0}
+    return {"chair": 2.2, "cup": 3.4, "dining table": 2.4, "tv": 1.8, "default": 3.0}
 
 
 def _default_sim_false_places() -> dict[str, float]:
-    return {"chair": 1.0, "cup": 1.5, "tv": 3.0}
+    return {"book": 2.0, "sink": 2.0, "microwave": 2.0, "laptop": 0.5}
 
 
 def _default_sim_confusions() -> dict[str, float]:
@@ -167,9 +167,10 @@ class SimDetectorConfig(Section):
                           step=0.01)
     class_rates: dict[str, float] = Field(
         default_factory=_default_sim_class_rates,
-        description="calibrated: detection probability (0-1) of a fully visible, large object, per class name; "
-                    "'default' for the other classes")
-    object_spread: float = param(0.6, "calibrated: spread of the detection probability between objects of one "
+        description="calibrated: detection probability (0-1) of a fully visible, large object of the class's "
+                    "median difficulty (object_spread spreads the objects around it), per class name; 'default' "
+                    "for the other classes")
+    object_spread: float = param(2.0, "calibrated: spread of the detection probability between objects of one "
                                       "class: standard deviation of a per-object offset on its log-odds "
                                       "(0 = all alike)", ge=0, le=5, step=0.05)
     size_half: float = param(15.0, "calibrated: object size (square root of its full projected area) at which "
@@ -198,7 +199,7 @@ class SimDetectorConfig(Section):
         default_factory=_default_sim_false_places,
         description="calibrated: mean number of clutter places per class (Poisson per seed) where false boxes "
                     "of that class appear: fixed world points on the scene's furniture and walls")
-    false_on: float = param(0.004, "calibrated: probability that a clutter place in view gives a false box in a "
+    false_on: float = param(0.09, "calibrated: probability that a clutter place in view gives a false box in a "
                                  "frame", ge=0, le=1, step=0.01)
     false_hold: float = param(3.5, "calibrated: mean frames (>= 1) a clutter place keeps its on/off draw: false "
                                    "boxes last hold/(1-false_on) frames on average", ge=1, le=1000, unit="frames",

@@ -62,7 +62,8 @@ RENEW_BLOCK = 64  # frames per seeded block of an object's renewal sequence
 # takes for one: a stool for a chair, a jar for a cup, a dark window for a screen).
 CLUTTER_SIZE = {"chair": (0.5, 0.8), "cup": (0.09, 0.11), "dining table": (1.2, 0.6), "tv": (0.8, 0.5),
                 "bench": (1.0, 0.5), "bottle": (0.08, 0.25), "book": (0.17, 0.24), "couch": (1.6, 0.8),
-                "laptop": (0.34, 0.24), "potted plant": (0.4, 0.6)}
+                "laptop": (0.34, 0.24), "potted plant": (0.4, 0.6), "sink": (0.6, 0.25), "microwave": (0.5, 0.3),
+                "oven": (0.6, 0.6)}
 DEFAULT_CLUTTER_SIZE = (0.4, 0.4)
 
 
@@ -283,7 +284,8 @@ class SimDetector(Detector):
         cfg = self.cfg
         oid = int(truth.ids[r])
         base = self._class_value(cfg.class_rates, int(truth.class_ids[r]), 0.6)
-        offset = cfg.object_spread * float(np.random.default_rng([cfg.seed, oid, 505]).standard_normal())
+        scene_seed = truth.scene.seed if truth.scene is not None else 0
+        offset = cfg.object_spread * float(np.random.default_rng([cfg.seed, scene_seed, oid, 505]).standard_normal())
         rate = 1.0 / (1.0 + np.exp(-(_logit(base) + offset)))
         return float(rate * size_factor(size_px, cfg.size_half, cfg.size_slope)
                      * visibility_factor(visible, cfg.visible_min, cfg.visible_full)
@@ -298,6 +300,8 @@ class SimDetector(Detector):
         out: list[Detection] = []
         boxes = truth.boxes
         scene = truth.scene
+        # Object ids repeat between scenes: the scene's seed keeps their draws apart.
+        scene_key = (scene.seed if scene is not None else 0) << 20
         for r in eligible(truth, cfg.min_area, cfg.max_range, h * w):
             oid = int(truth.ids[r])
             # Every number drawn for every eligible object, detected or not (stable streams).
@@ -312,7 +316,7 @@ class SimDetector(Detector):
                 size_px, inside = np.sqrt(max(area, pix)), in_img / max(area, 1.0)
             p = self.detection_probability(truth, r, visible, size_px, inside)
             hold = self._class_value(cfg.hold_frames, int(truth.class_ids[r]), 4.0)
-            if held_draw(cfg.seed, 1, oid, frame.index, hold) >= p:
+            if held_draw(cfg.seed, 1, oid + scene_key, frame.index, hold) >= p:
                 continue
             vis_box = boxes[oid]
             box = vis_box + cfg.amodal * u_box * (np.clip(full, 0, [w, h, w, h]) - vis_box)
@@ -367,7 +371,8 @@ class SimDetector(Detector):
             d = frame.depth[int(v), int(u)]
             if 0 < d < z - 0.15:  # hidden behind something nearer
                 continue
-            if held_draw(cfg.seed, 2, k, frame.index, cfg.false_hold) >= cfg.false_on:
+            key = k + (truth.scene.seed << 20)
+            if held_draw(cfg.seed, 2, key, frame.index, cfg.false_hold) >= cfg.false_on:
                 continue
             rng = np.random.default_rng([cfg.seed, frame.index, k, 212])
             hw, hh = 0.5 * sw * intr.fx / z, 0.5 * sh * intr.fy / z

@@ -248,7 +248,8 @@ def _office_varied(seed: int, duration: float, parts: bool, persons: int | None)
     n_persons = int(rng.integers(1, 4)) if persons is None else persons
     ring = _office_ring(W / 2 - 1.45, D / 2 - 1.25)
     for _ in range(n_persons):
-        b.add(S.person(rng.uniform(1.6, 1.9)), *doors[0], 0.0, dynamic=True, trips=_person_trips(rng, doors, ring, duration))
+        b.add(S.person(rng.uniform(1.6, 1.9)), *doors[0], 0.0, dynamic=True,
+              trips=_person_trips(rng, doors, ring, duration))
     cam = LoopCamera(a_cam, b_cam, rng.uniform(1.25, 1.55), period=30.0, rng=rng)
     return b.scene("office", cam, duration, max_range=8.0, seed=seed)
 
