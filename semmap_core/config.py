@@ -412,7 +412,7 @@ class SegmentationConfig(Section):
     floor_jump: float = param(0.3, "A frame's floor plane this much above the floor seen so far is a table top or a "
                                    "counter: the known floor is used instead (needs poses)", ge=0.01, le=5.0,
                               unit="m", step=0.05)
-    wall_removal: bool = Field(True, description="Remove walls (large vertical planes with nothing seen behind "
+    wall_removal: bool = Field(False, description="Remove walls (large vertical planes with nothing seen behind "
                                                  "them, fitted every third frame with detections and kept in the map frame) from every box "
                                                  "before clustering (not in the paper: furniture against a wall links "
                                                  "to it)")
@@ -434,18 +434,18 @@ class SegmentationConfig(Section):
     exclusive: bool = Field(True, description="One cluster, one object: when two detections (boxes not nearly "
                                               "equal) chose the same cluster, the one whose box fits it best keeps it "
                                               "and the other takes its next cluster or is dropped (not in the paper)")
-    split_touching: bool = Field(True, description="Two objects side by side, linked into one cluster (a plant 2 cm "
+    split_touching: bool = Field(False, description="Two objects side by side, linked into one cluster (a plant 2 cm "
                                                    "from a couch's end): where two detections' boxes overlap, each "
                                                    "segment's points there go to the segment whose points outside the "
                                                    "overlap reach them first along the cloud (not in the paper)")
-    floor_standing: bool = Field(True, description="Furniture that stands on the floor (segmentation.FLOOR_CLASSES: "
+    floor_standing: bool = Field(False, description="Furniture that stands on the floor (segmentation.FLOOR_CLASSES: "
                                                    "tables, chairs, couches...) gets its box extended down to the floor "
                                                    "plane and its centre half-way up (not in the paper: only a table's "
                                                    "top is seen, so its segment sits high)")
-    min_depth: bool = Field(True, description="floor_standing furniture seen from one side only is extended away "
+    min_depth: bool = Field(False, description="floor_standing furniture seen from one side only is extended away "
                                               "from the camera to its class's smallest depth (segmentation.MIN_DEPTH: "
                                               "a fridge's front is not the fridge; not in the paper)")
-    support_split: bool = Field(True, description="When the chosen cluster still carries on past the box (a table top "
+    support_split: bool = Field(False, description="When the chosen cluster still carries on past the box (a table top "
                                                   "under a cup), remove its horizontal plane and cluster again (not in "
                                                   "the paper)")
     support_continuation: float = param(0.5, "support_split: the chosen cluster's continuation that triggers it",
@@ -466,7 +466,7 @@ class SegmentationConfig(Section):
                                                 "0.76 -> 0.69 and raised the position error 0.16 -> 0.18-0.21 m")
     size_prior_scale: float = param(1.0, "size_prior: the class limits are multiplied by this", ge=0.1, le=10.0,
                                     step=0.05)
-    explained: float = param(0.8, "In the box of support furniture (a table, a couch), a cluster with this share of "
+    explained: float = param(0.0, "In the box of support furniture (a table, a couch), a cluster with this share of "
                                   "its voxels projecting inside the box of another, smaller detection of the frame "
                                   "is that detection's object: eq. 1 passes it over when another cluster is left (a "
                                   "chair in front of a table; not in the paper); 0 = off", ge=0.0, le=1.0, step=0.05)
@@ -499,7 +499,7 @@ class AssociationConfig(Section):
                                         "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
                                         "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
                                    ge=0.0, le=10.0, step=0.05)
-    explained_by_map: float = param(0.8, "A static detection that associates with nothing starts no new object when "
+    explained_by_map: float = param(0.0, "A static detection that associates with nothing starts no new object when "
                                          "this share of its points lies inside the box of a confirmed object of "
                                          "another class that saw half of its voxels before (that object seen through "
                                          "another detector's box; not in the paper; 0 = off)", ge=0.0, le=1.0,
@@ -511,7 +511,7 @@ class AssociationConfig(Section):
                                         "(900 frames) the mean position error fell 0.154 -> 0.132 m but the mean "
                                         "precision 0.927 -> 0.869 (segments shifted off their object start new ones)",
                                   ge=-1.0, le=5.0, unit="m", step=0.05)
-    missed_overlap_margin: float = param(0.1, "By class (step 2), a static object missed in its last expected "
+    missed_overlap_margin: float = param(-1.0, "By class (step 2), a static object missed in its last expected "
                                               "view(s) associates only with a detection whose 3D box overlaps its "
                                               "own or comes this close (-1 = off; not in the paper: a removed chair "
                                               "lives on through its neighbour's detections)",
@@ -519,10 +519,10 @@ class AssociationConfig(Section):
     unsegmented_seen: bool = Field(True, description="An expected object inside the box of a compatible detection "
                                                      "that segmentation dropped is not missed (the detector saw it; "
                                                      "not in the paper)")
-    behind_occluder: bool = Field(True, description="A detection left over that is of a confirmed object hidden "
+    behind_occluder: bool = Field(False, description="A detection left over that is of a confirmed object hidden "
                                                     "behind something nearer (its projected box matches the box, the "
                                                     "depth there is nearer) starts no object (not in the paper)")
-    in_front_of: bool = Field(True, description="A static detection whose segment fills its box poorly (fit < 0.2) "
+    in_front_of: bool = Field(False, description="A static detection whose segment fills its box poorly (fit < 0.2) "
                                                 "and lies in front of a compatible object's near side neither "
                                                 "associates with nor starts an object (the segment is the occluder; "
                                                 "not in the paper)")
@@ -542,7 +542,7 @@ class AssociationConfig(Section):
                                       "is the object (a neighbour that came along in its clusters, or the old place "
                                       "of one that moved, is another group; not for support furniture such as "
                                       "tables); 0 keeps them all", ge=0.0, le=2.0, unit="m", step=0.05)
-    evidence_owner: bool = Field(True, description="box_rule 'evidence': a voxel that a reported object overlapping "
+    evidence_owner: bool = Field(False, description="box_rule 'evidence': a voxel that a reported object overlapping "
                                                      "or touching this one saw in more than twice the share of its "
                                                      "detections is left out of this object's box (a plant's "
                                                      "detections that took in the arm of the couch beside it; office "
@@ -590,11 +590,11 @@ class PersistenceConfig(Section):
                                      step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
-    max_extent_scale: float = param(1.0, "A static object whose box is longer along the floor than this x its "
+    max_extent_scale: float = param(0.0, "A static object whose box is longer along the floor than this x its "
                                          "class's largest plausible extent (segmentation.MAX_EXTENT) holds more than "
                                          "its object (a chair object that took in the table behind it): dropped when "
                                          "tentative or when another object of its class stands in its box, else "
-                                         "rebuilt from the next detections; 0 = off",
+                                         "rebuilt from the next detections (not in the paper); 0 = off",
                                     ge=0.0, le=10.0, step=0.05)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
                                     ge=1.01, le=1e6, step=1.0)

@@ -20,17 +20,17 @@ def test_benchmark_area_runs_quick(area, shared, monkeypatch):
 
 
 def test_paper_steps_only_switches_off_real_additions():
-    # The bench's "paper's steps only" figure: every switch names a config field, differs from
-    # its default, and the field's help says the step is not the main paper's (or is the second
-    # paper's merger, eqs. 5-8).
-    from semmap_app.benchmarks.mapping import PAPER_STEPS_ONLY
+    # The step audit's rows and the bench's "paper's steps only" figure: every switch names a
+    # config field whose help says the step is not the main paper's (or is the second paper's
+    # merger, eqs. 5-8), and its off value validates.
+    from semmap_app.benchmarks.mapping import PAPER_STEPS_ONLY, STEPS
     from semmap_core.config import PipelineConfig
 
     base = PipelineConfig()
+    assert {key for key, _ in STEPS.values()} <= set(PAPER_STEPS_ONLY)
     for key, value in PAPER_STEPS_ONLY.items():
         section, leaf = key.split(".")
         field = type(getattr(base, section)).model_fields[leaf]
-        assert getattr(getattr(base, section), leaf) != value, f"{key} is already {value!r} by default"
         assert "paper" in field.description or "eqs. 5-8" in field.description, key
         assert getattr(getattr(base.with_value(key, value), section), leaf) == value
 

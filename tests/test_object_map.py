@@ -448,7 +448,7 @@ def test_a_detection_of_a_hidden_object_whose_segment_is_the_occluder_starts_non
     plant_box = np.array([80 - x, 60 - x, 80 + x, 60 + x])
 
     def run_with(box, dynamic=False):
-        m = ObjectMap(cfg())
+        m = ObjectMap(cfg(association__behind_occluder=True))
         for i in range(5):
             s = seg((0, 0, 4), (1.0, 1.0, 0.4), cls=plant, n=11)
             s.detection.box = plant_box.copy()
@@ -477,7 +477,7 @@ def test_a_poorly_fitting_segment_in_front_of_an_object_does_not_move_it():
     laptop = class_id("laptop")
 
     def run_with(center, fit):
-        m = ObjectMap(cfg())
+        m = ObjectMap(cfg(association__in_front_of=True))
         for i in range(4):
             m.update([seg((0.0, 0.0, 3.0), (0.4, 0.3, 0.3), cls=laptop)], frame(i, i / 15, depth=2.9))
         oid = m.objects()[0].id
@@ -547,7 +547,7 @@ def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
     object stands inside its box, and otherwise rebuilt from the next detections (not lost)."""
     floor = (np.array([0.0, 1.0, 0.0]), 0.5)  # camera frame = map frame: y down, floor 0.5 m below
     wide = dict(size=(1.4, 0.8, 0.45), n=16)  # points 0.09 m apart: one footprint group
-    m = ObjectMap(cfg())
+    m = ObjectMap(cfg(persistence__max_extent_scale=1.0))
     for i in range(6):
         objs, _ = m.update([seg((0, 0.1, 3), **wide)], frame(i, i / 15), floor=floor)
         assert objs == []
@@ -556,7 +556,7 @@ def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
         objs, _ = off.update([seg((0, 0.1, 3), **wide)], frame(i, i / 15), floor=floor)
     assert len(objs) == 1 and objs[0].size[0] > 1.3
     # reported as a chair first, then the chair's detections take in the table: the only chair there
-    m = ObjectMap(cfg())
+    m = ObjectMap(cfg(persistence__max_extent_scale=1.0))
     for i in range(4):
         objs, _ = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=7)], frame(i, i / 15), floor=floor)
     oid = objs[0].id
@@ -564,7 +564,7 @@ def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
         objs, deleted = m.update([seg((0.45, 0.1, 3), track=7, **wide)], frame(i, i / 15), floor=floor)
         assert [o.id for o in objs] == [oid] and deleted == []
     # two chairs; the second one's detections (track 7) take in the table over the first: deleted
-    m = ObjectMap(cfg())
+    m = ObjectMap(cfg(persistence__max_extent_scale=1.0))
     for i in range(4):
         objs, _ = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=3),
                             seg((0.9, 0.1, 3), (0.45, 0.8, 0.45), track=7)], frame(i, i / 15), floor=floor)

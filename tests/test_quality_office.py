@@ -23,14 +23,29 @@ from semmap_core.evaluation import Evaluator
 from semmap_core.pipeline import Pipeline
 from semmap_core.sources import open_source
 
-# Pinned to the original office and the old simulated detectors: what these bars measured
-# (the calibrated detector's bars are issue 30's, on the varied layout).
+# Pinned to the original office, the old simulated detectors and the mapping steps that were on
+# by default then (the real-quality audit switched them off, docs/steps.md): what these bars
+# measured, kept as a regression guard of those steps (the calibrated detector's bars are issue
+# 30's, on the varied layout: tests/test_quality_sim.py).
 URI = "sim://office?seed=7&frames=300&size=160x120&layout=fixed"
+ISSUE4_STEPS = {
+    "segmentation.wall_removal": True, "segmentation.split_touching": True, "segmentation.floor_standing": True,
+    "segmentation.min_depth": True, "segmentation.support_split": True, "segmentation.explained": 0.8,
+    "association.evidence_owner": True, "persistence.max_extent_scale": 1.0, "association.explained_by_map": 0.8,
+    "association.missed_overlap_margin": 0.1, "association.behind_occluder": True, "association.in_front_of": True,
+}
+
+
+def issue4_config() -> PipelineConfig:
+    cfg = with_old_models(PipelineConfig())
+    for key, value in ISSUE4_STEPS.items():
+        cfg = cfg.with_value(key, value)
+    return cfg
 
 
 @pytest.fixture(scope="module")
 def run():
-    cfg = with_old_models(PipelineConfig())
+    cfg = issue4_config()
     src = open_source(URI)
     pipe = Pipeline(cfg, build_detectors("sim,sim-motion", cfg))
     ev = Evaluator()

@@ -431,7 +431,7 @@ def test_cup_on_a_table_is_split_from_the_table_top():
     world = lambda s: s.points @ T[:3, :3].T + T[:3, 3]  # noqa: E731
     paper = Segmenter(SegmentationConfig(context_margin=0.0, support_split=False)).segment(frame, [det])[0]
     assert (world(paper)[:, 2] < 0.755).sum() >= 3  # the table top came along
-    s = Segmenter(SegmentationConfig()).segment(frame, [det])[0]
+    s = Segmenter(SegmentationConfig(support_split=True)).segment(frame, [det])[0]
     pw = world(s)
     assert pw[:, 2].min() > 0.75 and np.ptp(pw[:, 1]) < 0.15  # the cup alone
     centre = T[:3, :3] @ s.center + T[:3, 3]
@@ -456,7 +456,7 @@ def test_table_top_crossing_the_box_of_a_chair_behind_it_is_split_off():
 
     def x_of(cls, **kw):
         det = Detection(box=box, score=0.9, class_id=class_id(cls), source="sim")
-        s = Segmenter(SegmentationConfig(**kw)).segment(frame, [det])[0]
+        s = Segmenter(SegmentationConfig(support_split=True, **kw)).segment(frame, [det])[0]
         return (T[:3, :3] @ s.center + T[:3, 3])[0]
 
     assert x_of("chair", support_continuation_floor=0.5) < 2.4  # the general threshold: the top
@@ -491,7 +491,7 @@ def test_floor_standing_furniture_reaches_the_floor():
     top = ((1.6, -0.6, 0.72), (2.4, 0.6, 0.75))
     frame, which = _scene_frame(T, [FLOOR, top])
     det = Detection(box=np.array(_box_of(which, 1)), score=0.9, class_id=60, source="sim")  # dining table
-    seg = Segmenter(SegmentationConfig())
+    seg = Segmenter(SegmentationConfig(floor_standing=True))
     s = seg.segment(frame, [det])[0]
     centre = T[:3, :3] @ s.center + T[:3, 3]
     assert centre[2] == pytest.approx(0.375, abs=0.03)  # half-way between floor and top
@@ -515,15 +515,15 @@ def test_furniture_seen_from_one_side_gets_its_least_depth():
     def x_of(s):
         return (T[:3, :3] @ s.center + T[:3, 3])[0]
 
-    off = Segmenter(SegmentationConfig(min_depth=False)).segment(frame, [det])[0]
-    on = Segmenter(SegmentationConfig()).segment(frame, [det])[0]
+    off = Segmenter(SegmentationConfig(floor_standing=True, min_depth=False)).segment(frame, [det])[0]
+    on = Segmenter(SegmentationConfig(floor_standing=True, min_depth=True)).segment(frame, [det])[0]
     assert x_of(off) == pytest.approx(2.4, abs=0.05)  # only the front face is seen
     assert x_of(on) == pytest.approx(2.4 + 0.3, abs=0.05)  # half the least depth (0.6 m) behind it
     pw = on.points @ T[:3, :3].T + T[:3, 3]
     assert pw[:, 0].max() >= 2.95 and on.box_max[2] - on.box_min[2] >= 0.5  # camera z: about the view axis
     # a class without a least depth (a tv's screen is thin) is left as seen
     tv = Detection(box=det.box, score=0.9, class_id=class_id("tv"), source="sim")
-    assert x_of(Segmenter(SegmentationConfig()).segment(frame, [tv])[0]) == pytest.approx(2.4, abs=0.05)
+    assert x_of(Segmenter(SegmentationConfig(floor_standing=True, min_depth=True)).segment(frame, [tv])[0]) == pytest.approx(2.4, abs=0.05)
 
 
 def test_pixel_grid_sampling_keeps_the_segments_quality():
@@ -615,7 +615,7 @@ def test_a_cluster_inside_a_smaller_detections_box_is_passed_over():
     # the scene above: the chair in front fills the table's box and wins eq. 1 there; lying inside
     # the chair's own (smaller) box, it is the chair's object, and the table's box takes the top
     T, frame, chair, table = _chair_before_table()
-    cfg = SegmentationConfig(floor_standing=False, trim_above_top=False)
+    cfg = SegmentationConfig(floor_standing=False, trim_above_top=False, explained=0.8)
     out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [table, chair])}
     assert sorted(out) == [56, 60]
     world = {c: T[:3, :3] @ s.center + T[:3, 3] for c, s in out.items()}
@@ -732,7 +732,7 @@ def test_an_object_on_a_wall_keeps_the_wall_points():
     wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
     clock = ((3.965, -0.16, 1.5), (4.0, 0.16, 1.82))  # 3.5 cm deep, inside the wall's slab
     T = _pose(1.6, 10.0)
-    seg = Segmenter(SegmentationConfig(ground_axis="+z"))
+    seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=True))
     for index in range(4):  # walls are fitted on calls 0 and 3
         frame, which = _scene_frame(T, [FLOOR, wall, clock], index)
         out = seg.segment(frame, [Detection(box=np.array(_box_of(which, 2)), score=0.9, class_id=74, source="t")])
@@ -745,7 +745,7 @@ def test_walls_are_fitted_by_call_count_not_frame_index():
     wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
     fridge = ((3.3, -0.35, 0.0), (3.97, 0.35, 1.8))
     T = _pose(1.2, 20.0)
-    seg = Segmenter(SegmentationConfig(ground_axis="+z"))
+    seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=True))
     for index in (1, 4, 7, 10):
         frame, which = _scene_frame(T, [FLOOR, wall, fridge], index)
         b = _box_of(which, 2)

@@ -8,8 +8,9 @@ computed once, then every variant maps them: the difference between variants is 
     python tools/ab.py --real ... --sim-seeds ... --steps --markdown docs/steps.md   # the step audit
 
 A variant is ``name=key=value,key=value`` (values parsed as JSON, else kept as text); ``@paper`` stands
-for every switch of ``PAPER_STEPS_ONLY``. ``--steps`` runs, for each switch of ``STEPS``, the default
-with that step off and the paper's steps with that step on.
+for every switch of ``PAPER_STEPS_ONLY`` (``semmap_app.benchmarks.mapping``). ``--steps`` runs, for each
+step of ``STEPS`` there, the default with that step off and the paper's steps with that step on (a
+step off by default: the default with it on).
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from semmap_app.benchmarks.mapping import PAPER_STEPS_ONLY
+from semmap_app.benchmarks.mapping import PAPER_STEPS_ONLY, STEPS
 from semmap_core.config import PipelineConfig
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -108,38 +109,6 @@ def map_sim(data, cfg: PipelineConfig) -> dict:
     return ev.summary()
 
 
-# The steps not in the papers, each with the value that switches it off (the audit's rows).
-STEPS = {name: (key, off) for name, key, off in (
-    ("ground_removal", "segmentation.ground_removal", False),
-    ("wall_removal", "segmentation.wall_removal", False),
-    ("context_ring", "segmentation.context_margin", 0.0),
-    ("exclusive", "segmentation.exclusive", False),
-    ("split_touching", "segmentation.split_touching", False),
-    ("floor_standing", "segmentation.floor_standing", False),
-    ("min_depth", "segmentation.min_depth", False),
-    ("support_split", "segmentation.support_split", False),
-    ("trim_above_top", "segmentation.trim_above_top", False),
-    ("explained", "segmentation.explained", 0.0),
-    ("evidence_box", "association.box_rule", "mean"),
-    ("evidence_owner", "association.evidence_owner", False),
-    ("merge_duplicates", "association.merge_duplicates", False),
-    ("presence", "persistence.presence_fraction", 0.0),
-    ("empty_place", "persistence.p_miss_empty", 0.6),
-    ("confirm_4", "persistence.confirm_updates", 1),
-    ("tentative_drop", "persistence.tentative_misses", 1000),
-    ("max_extent", "persistence.max_extent_scale", 0.0),
-    ("visible_fraction", "association.min_visible_fraction", 0.0),
-    ("expected_area", "association.min_expected_area", 0.0),
-    ("track_class_check", "association.track_class_check", False),
-    ("distance_weight", "association.distance_weight", 0.0),
-    ("explained_by_map", "association.explained_by_map", 0.0),
-    ("missed_overlap", "association.missed_overlap_margin", -1.0),
-    ("unsegmented_seen", "association.unsegmented_seen", False),
-    ("behind_occluder", "association.behind_occluder", False),
-    ("in_front_of", "association.in_front_of", False),
-    ("range_margin", "segmentation.range_margin", 0.0),
-)}
-
 REAL_KEYS = ("precision", "recall", "position_error_m", "duplicates", "churn", "dynamic_left")
 SIM_KEYS = ("precision", "recall", "position_error_m", "ghosts", "static_lost", "duplicates")
 
@@ -147,7 +116,7 @@ SIM_KEYS = ("precision", "recall", "position_error_m", "ghosts", "static_lost", 
 def run(args) -> dict:
     variants = [("default", {})] + [parse_variant(v) for v in args.variant]
     if args.steps:
-        paper = {**PAPER_STEPS_ONLY, **{key: off for key, off in STEPS.values()}}
+        paper = dict(PAPER_STEPS_ONLY)
         variants = [("default", {}), ("paper", paper)]
         for step, (key, off) in STEPS.items():
             variants.append((f"-{step}", {key: off}))
