@@ -150,6 +150,7 @@ def compare(frames: int = 300, seeds: tuple[int, ...] = (1, 2, 3), confusion: fl
     """One row per (seed, class rule, merge): the evaluator's summary keys above + map ms/frame."""
     from semmap_core.config import PipelineConfig
     from semmap_core.detectors import build_detectors
+    from semmap_core.detectors.simulated import with_old_models
     from semmap_core.evaluation import Evaluator
     from semmap_core.pipeline import Pipeline
     from semmap_core.sources import open_source
@@ -158,12 +159,14 @@ def compare(frames: int = 300, seeds: tuple[int, ...] = (1, 2, 3), confusion: fl
     for seed in seeds:
         cfgs = []
         for rule, merge in VARIANTS:
-            c = PipelineConfig().with_value("detectors.sim.confusion", confusion).with_value("detectors.sim.seed", seed)
+            # The old simulated detectors on the original office: `confusion` is the old model's.
+            c = with_old_models(PipelineConfig()).with_value("detectors.sim.confusion", confusion)
+            c = c.with_value("detectors.sim.seed", seed)
             cfgs.append(c.with_value("association.class_rule", rule).with_value("semantics.merge_enabled", merge))
         pipes = [Pipeline(c, build_detectors("sim,sim-motion", c)) for c in cfgs]
         evs = [Evaluator() for _ in cfgs]
         map_ms = [0.0] * len(cfgs)
-        src = open_source(f"sim://office?parts=1&seed={seed}&frames={frames}")
+        src = open_source(f"sim://office?parts=1&seed={seed}&frames={frames}&layout=fixed")
         n = 0
         try:
             for frame in src:  # render once, map three times
