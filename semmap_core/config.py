@@ -499,7 +499,7 @@ class AssociationConfig(Section):
                                         "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
                                         "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
                                    ge=0.0, le=10.0, step=0.05)
-    explained_by_map: float = param(0.0, "A static detection that associates with nothing starts no new object when "
+    explained_by_map: float = param(0.8, "A static detection that associates with nothing starts no new object when "
                                          "this share of its points lies inside the box of a confirmed object of "
                                          "another class that saw half of its voxels before (that object seen through "
                                          "another detector's box; not in the paper; 0 = off)", ge=0.0, le=1.0,
@@ -519,7 +519,7 @@ class AssociationConfig(Section):
     unsegmented_seen: bool = Field(True, description="An expected object inside the box of a compatible detection "
                                                      "that segmentation dropped is not missed (the detector saw it; "
                                                      "not in the paper)")
-    behind_occluder: bool = Field(False, description="A detection left over that is of a confirmed object hidden "
+    behind_occluder: bool = Field(True, description="A detection left over that is of a confirmed object hidden "
                                                     "behind something nearer (its projected box matches the box, the "
                                                     "depth there is nearer) starts no object (not in the paper)")
     in_front_of: bool = Field(False, description="A static detection whose segment fills its box poorly (fit < 0.2) "
