@@ -27,7 +27,9 @@ def test_paper_steps_only_switches_off_real_additions():
     from semmap_core.config import PipelineConfig
 
     base = PipelineConfig()
-    assert {key for key, _ in STEPS.values()} <= set(PAPER_STEPS_ONLY)
+    assert {key for key, _, _ in STEPS.values()} <= set(PAPER_STEPS_ONLY)
+    for key, off, on in STEPS.values():
+        assert off != on and PipelineConfig().with_value(key, on)  # both ends validate
     for key, value in PAPER_STEPS_ONLY.items():
         section, leaf = key.split(".")
         field = type(getattr(base, section)).model_fields[leaf]

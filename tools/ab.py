@@ -9,8 +9,8 @@ computed once, then every variant maps them: the difference between variants is 
 
 A variant is ``name=key=value,key=value`` (values parsed as JSON, else kept as text); ``@paper`` stands
 for every switch of ``PAPER_STEPS_ONLY`` (``semmap_app.benchmarks.mapping``). ``--steps`` runs, for each
-step of ``STEPS`` there, the default with that step off and the paper's steps with that step on (a
-step off by default: the default with it on).
+step of ``STEPS`` there, the default with that step off (or, for a step off by default, with it on)
+and the paper's steps with that step on.
 """
 from __future__ import annotations
 
@@ -118,9 +118,12 @@ def run(args) -> dict:
     if args.steps:
         paper = dict(PAPER_STEPS_ONLY)
         variants = [("default", {}), ("paper", paper)]
-        for step, (key, off) in STEPS.items():
-            variants.append((f"-{step}", {key: off}))
-            variants.append((f"paper+{step}", {k: v for k, v in paper.items() if k != key}))
+        for step, (key, off, on) in STEPS.items():
+            if _default(key) == on:
+                variants.append((f"-{step}", {key: off}))  # on by default: the default without it
+            else:
+                variants.append((f"+{step}", _with_on(key, on)))  # off by default: the default with it
+            variants.append((f"paper+{step}", {**paper, **_with_on(key, on)}))
     results: dict = {name: {"real": None, "sim": []} for name, _ in variants}
     configs = {name: config_of(ch) for name, ch in variants}
     if args.real:
@@ -149,6 +152,11 @@ def run(args) -> dict:
             "real": args.real, "sim_seeds": args.sim_seeds, "sim_frames": args.sim_frames}
 
 
+def _with_on(key: str, on) -> dict:
+    # min_depth works on floor_standing furniture only: switching it on needs floor_standing too
+    return {key: on, **({"segmentation.floor_standing": True} if key == "segmentation.min_depth" else {})}
+
+
 def _default(key: str):
     section, field = key.rsplit(".", 1)
     obj = PipelineConfig()
@@ -167,7 +175,7 @@ def _fmt(v) -> str:
 
 def table(doc: dict) -> str:
     rows = ["| variant | real P | real R | real pos m | real dup | churn | dyn left | sim P mean (min) | "
-            "sim R mean (min) | sim pos m | sim ghosts | sim lost |",
+            "sim R mean (min) | sim pos m | sim ghosts | sim lost (out of view) |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in doc["results"].items():
         real = r["real"] or {}
@@ -178,7 +186,8 @@ def table(doc: dict) -> str:
         sim_cells = [
             f"{_fmt(agg('precision'))} ({_fmt(agg('precision', np.min))})" if sims else "-",
             f"{_fmt(agg('recall'))} ({_fmt(agg('recall', np.min))})" if sims else "-",
-            _fmt(agg("position_error_m")), _fmt(agg("ghosts", np.sum)), _fmt(agg("static_lost", np.sum)),
+            _fmt(agg("position_error_m")), _fmt(agg("ghosts", np.sum)),
+            f"{_fmt(agg('static_lost', np.sum))} ({_fmt(agg('static_lost_out_of_view', np.sum))})" if sims else "-",
         ]
         rows.append("| " + " | ".join([name] + [_fmt(real.get(k)) for k in REAL_KEYS] + sim_cells) + " |")
     return "\n".join(rows)

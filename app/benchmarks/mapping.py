@@ -87,41 +87,41 @@ def _core_stages(quick: bool) -> list[Figure]:
 
 
 # Every step this project added to the papers' (each field's help says "not in the paper"), with
-# the value that switches it off: the rows of the step audit (``tools/ab.py --steps``,
-# docs/steps.md) and, all off, the "paper's steps only" figure below. Our speed measures (the
-# compiled kernels, the pixel stride of large boxes) stay on.
-STEPS: dict[str, tuple[str, object]] = {name: (key, off) for name, key, off in (
-    ("ground_removal", "segmentation.ground_removal", False),
-    ("wall_removal", "segmentation.wall_removal", False),
-    ("context_ring", "segmentation.context_margin", 0.0),
-    ("exclusive", "segmentation.exclusive", False),
-    ("split_touching", "segmentation.split_touching", False),
-    ("floor_standing", "segmentation.floor_standing", False),
-    ("min_depth", "segmentation.min_depth", False),
-    ("support_split", "segmentation.support_split", False),
-    ("trim_above_top", "segmentation.trim_above_top", False),
-    ("explained", "segmentation.explained", 0.0),
-    ("range_margin", "segmentation.range_margin", 0.0),
-    ("evidence_box", "association.box_rule", "mean"),
-    ("evidence_owner", "association.evidence_owner", False),
-    ("merge_duplicates", "association.merge_duplicates", False),
-    ("visible_fraction", "association.min_visible_fraction", 0.0),
-    ("expected_area", "association.min_expected_area", 0.0),
-    ("track_class_check", "association.track_class_check", False),
-    ("distance_weight", "association.distance_weight", 0.0),
-    ("explained_by_map", "association.explained_by_map", 0.0),
-    ("missed_overlap", "association.missed_overlap_margin", -1.0),
-    ("unsegmented_seen", "association.unsegmented_seen", False),
-    ("behind_occluder", "association.behind_occluder", False),
-    ("in_front_of", "association.in_front_of", False),
-    ("presence", "persistence.presence_fraction", 0.0),
-    ("empty_place", "persistence.p_miss_empty", 0.6),
-    ("confirm_4", "persistence.confirm_updates", 1),
-    ("tentative_drop", "persistence.tentative_misses", 1000),
-    ("max_extent", "persistence.max_extent_scale", 0.0),
+# the value that switches it off and the value that switches it on: the rows of the step audit
+# (``tools/ab.py --steps``, docs/steps.md) and, all off, the "paper's steps only" figure below.
+# Our speed measures (the compiled kernels, the pixel stride of large boxes) stay on.
+STEPS: dict[str, tuple[str, object, object]] = {name: (key, off, on) for name, key, off, on in (
+    ("ground_removal", "segmentation.ground_removal", False, True),
+    ("wall_removal", "segmentation.wall_removal", False, True),
+    ("context_ring", "segmentation.context_margin", 0.0, 0.1),
+    ("exclusive", "segmentation.exclusive", False, True),
+    ("split_touching", "segmentation.split_touching", False, True),
+    ("floor_standing", "segmentation.floor_standing", False, True),
+    ("min_depth", "segmentation.min_depth", False, True),
+    ("support_split", "segmentation.support_split", False, True),
+    ("trim_above_top", "segmentation.trim_above_top", False, True),
+    ("explained", "segmentation.explained", 0.0, 0.8),
+    ("range_margin", "segmentation.range_margin", 0.0, 0.5),
+    ("evidence_box", "association.box_rule", "mean", "evidence"),
+    ("evidence_owner", "association.evidence_owner", False, True),
+    ("merge_duplicates", "association.merge_duplicates", False, True),
+    ("visible_fraction", "association.min_visible_fraction", 0.0, 0.5),
+    ("expected_area", "association.min_expected_area", 0.0, 0.004),
+    ("track_class_check", "association.track_class_check", False, True),
+    ("distance_weight", "association.distance_weight", 0.0, 0.5),
+    ("explained_by_map", "association.explained_by_map", 0.0, 0.8),
+    ("missed_overlap", "association.missed_overlap_margin", -1.0, 0.1),
+    ("unsegmented_seen", "association.unsegmented_seen", False, True),
+    ("behind_occluder", "association.behind_occluder", False, True),
+    ("in_front_of", "association.in_front_of", False, True),
+    ("presence", "persistence.presence_fraction", 0.0, 0.5),
+    ("empty_place", "persistence.p_miss_empty", 0.6, 0.3),
+    ("confirm_4", "persistence.confirm_updates", 1, 4),
+    ("tentative_drop", "persistence.tentative_misses", 1000, 2),
+    ("max_extent", "persistence.max_extent_scale", 0.0, 1.0),
 )}
 # The main paper's steps alone (the second paper's over-segmentation merge off too).
-PAPER_STEPS_ONLY = {**{key: off for key, off in STEPS.values()}, "semantics.merge_enabled": False}
+PAPER_STEPS_ONLY = {**{key: off for key, off, _ in STEPS.values()}, "semantics.merge_enabled": False}
 
 
 def _paper_steps(frames, fused) -> list[float]:
