@@ -304,19 +304,7 @@ def _office_fixed(seed: int = 0, duration: float = 30.0, parts: bool = False, pe
     b.add(S.potted_plant(scale=0.45), bx + 0.3, -0.05, 0.75)
 
     n_persons = int(rng.integers(1, 4)) if persons is None else persons
-    ra, rb = 3.55, 2.25
-
-    def ring(d_in, d_out, rng):
-        a_in, a_out = np.arctan2(d_in[1] / rb, d_in[0] / ra), np.arctan2(d_out[1] / rb, d_out[0] / ra)
-        span = (a_out - a_in) % (2 * np.pi)
-        if rng.random() < 0.5:
-            span -= 2 * np.pi
-        if abs(span) < 1.0:  # same door: walk most of the way round
-            span = np.sign(span or 1) * 2 * np.pi * 0.8
-        angles = a_in + np.linspace(0, span, max(3, int(abs(span) / 0.17)))
-        arc = np.stack([ra * np.cos(angles), rb * np.sin(angles)], axis=1)
-        # Leave out the arc ends so the turns from the doors onto the ring are wide (smooth walking).
-        return np.vstack([d_in, arc[2:-2] if len(arc) > 5 else arc, d_out])
+    ring = _office_ring(3.55, 2.25)
 
     for _ in range(n_persons):
         b.add(S.person(rng.uniform(1.6, 1.9)), *doors[0], 0.0, dynamic=True, trips=_person_trips(rng, doors, ring, duration))
