@@ -32,8 +32,8 @@ from . import kernels, semantics
 from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
-from .geometry import invert_pose, iou_pair, is_rigid, overlap_aabb, transform_points
-from .persistence import make_filter
+from .geometry import invert_pose, iou_pair, is_rigid, overlap_aabb, transform_points, voxel_indices, voxel_keys
+from .persistence import PersistenceFilter, make_filter
 from .results import DeletedObject, ObjectView
 from .segmentation import max_extent_by_id, voxel_downsample
 
@@ -597,6 +597,118 @@ class ObjectMap:
 
     def deepcopy_state(self) -> "ObjectMap":
         return copy.deepcopy(self)
+
+    # ------------------------------------------------------------------ saved maps (map_io)
+    def saved_state(self) -> dict:
+        """What a saved map needs, beyond the reported views, for a later run to continue it
+        (``load_saved``): per reported object its persistence filter's state, voxel evidence,
+        stored points and whole class state; the next id, the last frame's time and the floor.
+        Tentative objects are left out as they are of the reported map."""
+        objects = {}
+        for oid in self._views:
+            o = self._objects[oid]
+            objects[oid] = {"filter": o.filter.state(), "points": np.asarray(o.points, np.float32).reshape(-1, 3),
+                            "evidence_keys": o.evidence.keys.copy(), "evidence_counts": o.evidence.counts.copy(),
+                            "class_probs": None if o.class_probs is None else np.asarray(o.class_probs, float).copy(),
+                            "gamma": float(o.gamma), "misses": int(o.misses), "missed_views": int(o.missed_views)}
+        floor = None
+        if self._floor_w is not None:
+            floor = [float(x) for x in self._floor_w[0]] + [float(self._floor_w[1])]
+        return {"objects": objects, "next_id": int(self._next_id), "end_time": self.last_time, "floor": floor}
+
+    def load_saved(self, views: list[ObjectView], states: dict[int, dict] | None = None, *, next_id: int = 0,
+                   time_shift: float = 0.0, world_from_map: np.ndarray | None = None,
+                   voxel_size: float | None = None, floor: list[float] | None = None,
+                   end_time: float | None = None) -> int:
+        """Put a saved map's objects into this (empty of them) map; returns how many objects had
+        their voxel evidence rebuilt.
+
+        ``states`` (per id, ``saved_state``'s entries; None or a missing id: a version-1 file):
+        filters, evidence, points and class state come back as saved. An object without one gets
+        a fresh filter seeded with one detection at its ``last_seen`` (it was confirmed), no
+        evidence or points (its box is rebuilt from its next detection) and Gamma = its updates.
+        ``time_shift`` (s) is added to every time (the new recording's clock, see
+        ``Pipeline.load_map``); ``world_from_map`` (4x4 rigid) moves every object into this run's
+        world frame. The evidence's voxel keys hold the saved ``voxel_size``'s grid in the saved
+        frame: under another size or a transform it is rebuilt, each saved voxel's count going to
+        the new voxel holding its centre (the largest where several meet: a count is how many
+        detections hit the voxel, and one detection hitting two old voxels hit the new one once).
+        Tracking ids are not kept (the tracker starts again)."""
+        T = None if world_from_map is None else np.asarray(world_from_map, dtype=float)
+        if T is not None and np.allclose(T, np.eye(4), rtol=0.0, atol=0.0):
+            T = None
+        R, tr = (np.eye(3), np.zeros(3)) if T is None else (T[:3, :3], T[:3, 3])
+        leaf = float(self.cfg.segmentation.voxel_size)
+        old_leaf = leaf if voxel_size is None else float(voxel_size)
+        states = states or {}
+        rebuilt: list[MapObject] = []
+        for v in views:
+            if v.id in self._objects:
+                raise ValueError(f"object id {v.id} is already in the map")
+            st = states.get(v.id)
+            pos = np.asarray(v.position, float) if T is None else R @ np.asarray(v.position, float) + tr
+            # An axis-aligned box rotated: the axis-aligned box around it.
+            size = np.asarray(v.size, float) if T is None else np.abs(R) @ np.asarray(v.size, float)
+            traj = np.asarray(v.trajectory, float).reshape(-1, 4).copy()
+            traj[:, 0] += time_shift
+            if T is not None and len(traj):
+                traj[:, 1:] = traj[:, 1:] @ R.T + tr
+            first, last = float(v.first_seen) + time_shift, float(v.last_seen) + time_shift
+            if st is not None:
+                f = PersistenceFilter.from_state(st["filter"], time_shift)
+                probs, gamma = st.get("class_probs"), float(st.get("gamma", 0.0))
+                misses, missed_views = int(st.get("misses", 0)), int(st.get("missed_views", 0))
+                points = np.asarray(st.get("points", np.empty((0, 3))), np.float32).reshape(-1, 3)
+                if T is not None and len(points):
+                    points = transform_points(T, points).astype(np.float32)
+            else:
+                f = make_filter(self.cfg.persistence, bool(v.dynamic), last)
+                f.update(True, last)
+                probs, gamma, misses, missed_views = v.class_probs, float(v.updates), 0, 0
+                points = np.empty((0, 3), np.float32)
+            o = MapObject(id=int(v.id), class_id=int(v.class_id), dynamic=bool(v.dynamic), track_id=NO_TRACK,
+                          position=pos, size=size, updates=int(v.updates), filter=f,
+                          persistence=f.predict(last) if st is None else float(v.persistence),
+                          first_seen=first, last_seen=last, points=points,
+                          class_probs=None if probs is None else np.asarray(probs, float).copy(), gamma=gamma,
+                          misses=misses, missed_views=missed_views)
+            o.trajectory.extend(traj)
+            keys = np.asarray(st.get("evidence_keys", ()) if st else (), np.int64)
+            if len(keys):
+                counts = np.asarray(st["evidence_counts"], np.int64)
+                if T is None and old_leaf == leaf:
+                    o.evidence.keys, o.evidence.counts = keys.copy(), counts.copy()
+                else:
+                    centres = (voxel_indices(keys) + 0.5) * old_leaf
+                    if T is not None:
+                        centres = transform_points(T, centres)
+                    new, inv = np.unique(voxel_keys(centres, leaf), return_inverse=True)
+                    merged = np.zeros(len(new), np.int64)
+                    np.maximum.at(merged, inv.reshape(-1), counts)
+                    o.evidence.keys, o.evidence.counts = new, merged
+                    rebuilt.append(o)
+            self._objects[o.id] = o
+            self._grid.insert(o.id, o.position)
+            if o.dynamic:
+                self._dynamic.add(o.id)
+            self._views[o.id] = self._view(o)
+        if floor is not None:
+            n, c = R @ np.asarray(floor[:3], float), float(floor[3])
+            self._floor_w = (n, c + float(n @ tr))
+        if self.cfg.association.box_rule == "evidence":
+            for o in rebuilt:  # the box from the rebuilt evidence, as after a detection
+                if not o.dynamic:
+                    centres = self._fit_evidence_box(o)
+                    if centres is not None:
+                        o.points = self._cap_points(centres)
+                    self._grid.move(o.id, o.position)
+                    self._views[o.id] = self._view(o)
+        ids = [o.id for o in self._objects.values()]
+        self._next_id = max([self._next_id, int(next_id)] + [i + 1 for i in ids])
+        if end_time is not None:
+            t = float(end_time) + time_shift
+            self.last_time = t if self.last_time is None else max(self.last_time, t)
+        return len(rebuilt)
 
     # ------------------------------------------------------------------ (1) transform
     def _to_map(self, seg: Segment, T: np.ndarray) -> _Det | None:

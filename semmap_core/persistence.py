@@ -76,6 +76,9 @@ class ExponentialPrior:
     def log_survival(self, dt: float) -> float:
         return -self.rate * dt if dt > 0.0 else 0.0
 
+    def state(self) -> dict:
+        return {"kind": "exponential", "rate": self.rate}
+
 
 class LogUniformPrior:
     """Rosen et al.'s general-purpose prior: an exponential whose rate is log-uniform on
@@ -92,6 +95,37 @@ class LogUniformPrior:
         if dt <= 0.0:
             return 0.0
         return _logdiff(_log_e1(dt * self.lower), _log_e1(dt * self.upper)) - self._log_norm
+
+    def state(self) -> dict:
+        return {"kind": "log_uniform", "lower": self.lower, "upper": self.upper}
+
+
+def prior_from_state(state: dict) -> ExponentialPrior | LogUniformPrior:
+    """The prior a ``state()`` describes; ValueError naming what is wrong."""
+    if not isinstance(state, dict):
+        raise ValueError(f"prior must be an object, got {state!r}")
+    kind = state.get("kind")
+    try:
+        if kind == "exponential":
+            return ExponentialPrior(_number(state, "rate"))
+        if kind == "log_uniform":
+            return LogUniformPrior(_number(state, "lower"), _number(state, "upper"))
+    except (TypeError, KeyError) as exc:
+        raise ValueError(f"prior {state!r}: {exc}") from None
+    raise ValueError(f"prior kind must be 'exponential' or 'log_uniform', got {kind!r}")
+
+
+def _number(state: dict, key: str, log: bool = False) -> float:
+    """A finite number of a saved state; with ``log``, None stands for -inf (the log of a zero
+    probability, which JSON cannot write)."""
+    if key not in state:
+        raise ValueError(f"has no {key!r}")
+    v = state[key]
+    if log and v is None:
+        return _NEG_INF
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{key} must be a finite number{' or null' if log else ''}, got {v!r}")
+    return float(v)
 
 
 class PersistenceFilter:
@@ -153,6 +187,44 @@ class PersistenceFilter:
             return math.exp(self.log_survival(t))
         return float(min(1.0, math.exp(self._log_l - self._log_evidence + self.log_survival(t))))
 
+    # ---- saved maps (map_io): the whole state, so that a loaded filter continues exactly
+    def state(self) -> dict:
+        """The filter as plain JSON values: prior, P_M, P_F, times and the recursion's logs (a log
+        of a zero probability, -inf, as None). ``from_state(f.state())`` updates and predicts
+        exactly as ``f`` does."""
+        def enc(x: float) -> float | None:
+            return None if x == _NEG_INF else float(x)
+
+        return {"prior": self.prior.state(), "p_miss": self.p_miss, "p_false_alarm": self.p_false_alarm,
+                "init_time": self.init_time, "last_time": self.last_time, "updates": self.updates,
+                "log_s_last": enc(self._log_s_last), "log_l": enc(self._log_l), "log_L": enc(self._log_L),
+                "log_evidence": enc(self._log_evidence)}
+
+    @classmethod
+    def from_state(cls, state: dict, time_shift: float = 0.0) -> "PersistenceFilter":
+        """The filter of a ``state()``; ``time_shift`` (s) is added to its times (a recording on
+        another clock: the prior depends on t - init_time only, so the shift changes nothing
+        else). Raises ValueError naming the bad key."""
+        if not isinstance(state, dict):
+            raise ValueError(f"filter must be an object, got {state!r}")
+        prior = prior_from_state(state.get("prior"))
+        pm, pf = _number(state, "p_miss"), _number(state, "p_false_alarm")
+        if not (0.0 <= pm <= 1.0 and 0.0 <= pf <= 1.0):
+            raise ValueError(f"p_miss and p_false_alarm must lie in [0, 1], got {pm}, {pf}")
+        updates = state.get("updates")
+        if isinstance(updates, bool) or not isinstance(updates, int) or updates < 0:
+            raise ValueError(f"updates must be an integer >= 0, got {updates!r}")
+        init, last = _number(state, "init_time") + time_shift, _number(state, "last_time") + time_shift
+        if last < init:
+            raise ValueError(f"last_time {last - time_shift} is before init_time {init - time_shift}")
+        logs = [_number(state, k, log=True) for k in ("log_s_last", "log_l", "log_L", "log_evidence")]
+        if any(v > 1e-9 for v in logs):
+            raise ValueError("log_s_last, log_l, log_L and log_evidence are logs of probabilities (<= 0)")
+        f = cls(prior, pm, pf, init_time=init)
+        f.last_time, f.updates = last, updates
+        f._log_s_last, f._log_l, f._log_L, f._log_evidence = logs
+        return f
+
 
 def make_filter(cfg, dynamic: bool, t: float) -> PersistenceFilter:
     """The filter of a new map object created at time t, from the ``persistence`` config section.
@@ -172,4 +244,4 @@ def make_filter(cfg, dynamic: bool, t: float) -> PersistenceFilter:
     return PersistenceFilter(prior, cfg.p_miss, cfg.p_false_alarm, init_time=t)
 
 
-__all__ = ["ExponentialPrior", "LogUniformPrior", "PersistenceFilter", "make_filter"]
+__all__ = ["ExponentialPrior", "LogUniformPrior", "PersistenceFilter", "make_filter", "prior_from_state"]

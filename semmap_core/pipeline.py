@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +24,21 @@ from .object_map import ObjectMap
 from .results import DeletedObject, FrameResult
 
 log = logging.getLogger("semmap.pipeline")
+
+@dataclass
+class _LoadedMap:
+    """A saved map read by ``Pipeline.load_map``, waiting for the first frame's time."""
+
+    path: str
+    objects: list
+    states: dict
+    next_id: int
+    end_time: float | None
+    voxel_size: float
+    floor: list | None
+    map_age: float | None
+    world_from_map: Any
+
 
 class _Snapshot:
     """Opaque pipeline state for ``restore``."""
@@ -48,6 +65,8 @@ class Pipeline:
         self.frames = 0
         self.deleted: list[DeletedObject] = []  # every object deleted so far (for the map export)
         self.rebuilt: list[str] = []  # stages rebuilt by the last applied config change
+        self._loaded: _LoadedMap | None = None  # a saved map put into the map at the first frame (load_map)
+        self.loaded_gap: float | None = None  # s between the loaded map's last frame and this run's first
 
     # ------------------------------------------------------------------ config
     @property
@@ -138,6 +157,8 @@ class Pipeline:
         t2 = time.perf_counter()
         segments = self.segmenter.segment(frame, tracked)
         t3 = time.perf_counter()
+        if self._loaded is not None and math.isfinite(float(frame.timestamp)):
+            self._put_loaded(float(frame.timestamp))
         n_skip = len(self.map.skipped)
         objects, deleted = self.map.update(segments, frame, [d for d, _ in self.segmenter.dropped],
                                            floor=self.segmenter.ground)
@@ -166,7 +187,7 @@ class Pipeline:
         return _Snapshot(copy.deepcopy({"tracker": self.tracker, "segmenter": self.segmenter,
                                         "map": self.map, "layers": self.layers,
                                         "frames": self.frames, "deleted": self.deleted,
-                                        "config": self._config}))
+                                        "config": self._config, "loaded": self._loaded}))
 
     def restore(self, snap: _Snapshot) -> None:
         """Go back to a snapshot (the snapshot stays valid: it can be restored again). The
@@ -178,6 +199,77 @@ class Pipeline:
             self._pending = None
         self.tracker, self.segmenter, self.map, self.layers = s["tracker"], s["segmenter"], s["map"], s["layers"]
         self.frames, self.deleted, self._config = s["frames"], s["deleted"], s["config"]
+        self._loaded = s.get("loaded")
+
+    def load_map(self, path: str | Path, map_age: float | None = None,
+                 world_from_map: Any = None) -> list[str]:
+        """Start from a saved map (``semmap run --load-map``): its objects, with their ids, class
+        state, evidence, points and persistence filters, go into the map at the first frame
+        processed, whose time decides the clock shift (``_put_loaded``). Call before the first
+        frame. Returns the lines to tell the user (version 1, a config mismatch); bad files raise
+        ``MapFileError`` naming the file and the entry.
+
+        Time: the map's end (its last frame's time, "end_time") lies ``map_age`` seconds before
+        the first frame; by default the two recordings share one clock when the new one starts at
+        or after the map's end (the gap is the clocks' difference) and otherwise the new
+        recording starts where the map ends (gap 0). The gap counts in every filter's survival
+        prior. Space: the recordings share one world frame, or ``world_from_map`` (4x4) maps the
+        saved map's frame into this run's.
+
+        A saved map made with another ``segmentation.voxel_size`` is a warning, not an error: its
+        filters and class state do not depend on the voxel size, and its evidence is carried onto
+        the new grid (``ObjectMap.load_saved``) and refined by the next detections; refusing would
+        make every saved map unusable after retuning one parameter."""
+        import numpy as np
+
+        from .map_io import MapFileError, map_end_time, objects_from_map, read_map, saved_states
+
+        if self.frames:
+            raise RuntimeError("load_map must come before the first frame")
+        doc = read_map(path)
+        objects, deleted = objects_from_map(doc)
+        states = saved_states(doc, path)
+        if map_age is not None and not (math.isfinite(float(map_age)) and float(map_age) >= 0):
+            raise MapFileError(f"{path}: --map-age must be a number of seconds >= 0, got {map_age}")
+        T = None if world_from_map is None else np.asarray(world_from_map, dtype=float)
+        leaf = self._config.segmentation.voxel_size
+        saved_leaf = (doc.get("config") or {}).get("segmentation", {}).get("voxel_size", leaf)
+        if isinstance(saved_leaf, bool) or not isinstance(saved_leaf, (int, float)) or not saved_leaf > 0:
+            raise MapFileError(f"{path}: config.segmentation.voxel_size must be a number > 0, got {saved_leaf!r}")
+        lines = []
+        without = sum(o.id not in states for o in objects)
+        if without:
+            lines.append(f"{path}: version-{doc.get('version', 1)} map: {without} of {len(objects)} objects have no "
+                         f"saved persistence filter or evidence; they start with a fresh filter, seeded as confirmed")
+        if float(saved_leaf) != float(leaf) and any(len(s["evidence_keys"]) for s in states.values()):
+            lines.append(f"{path}: saved with segmentation.voxel_size {saved_leaf} m, this run uses {leaf} m: "
+                         f"the objects' voxel evidence is rebuilt at {leaf} m")
+        saved_p = (doc.get("config") or {}).get("persistence")
+        if states and isinstance(saved_p, dict) and saved_p != self._config.persistence.model_dump(mode="json"):
+            lines.append(f"{path}: saved with other persistence settings: loaded objects keep their filters' "
+                         f"P_M, P_F and prior; new objects get this run's")
+        ids = [o.id for o in objects] + [d.object.id for d in deleted]
+        next_id = max([int(doc.get("next_id") or 0)] + [i + 1 for i in ids])
+        self._loaded = _LoadedMap(str(path), objects, states, next_id, map_end_time(doc),
+                                  float(saved_leaf), doc.get("floor"), None if map_age is None else float(map_age), T)
+        for line in lines:
+            log.warning(line)
+        return lines
+
+    def _put_loaded(self, t0: float) -> None:
+        """The loaded map into the map, its times shifted onto this recording's clock (first frame
+        at ``t0``; the rule in ``load_map``)."""
+        m, self._loaded = self._loaded, None
+        end = m.end_time if m.end_time is not None else t0
+        if m.map_age is not None:
+            shift = (t0 - m.map_age) - end
+        else:
+            shift = 0.0 if t0 >= end else t0 - end
+        self.loaded_gap = t0 - (end + shift)
+        self.map.load_saved(m.objects, m.states, next_id=m.next_id, time_shift=shift, world_from_map=m.world_from_map,
+                            voxel_size=m.voxel_size, floor=m.floor, end_time=m.end_time)
+        log.info("%s: %d objects loaded; the map ends %.3f s before this run's first frame", m.path,
+                 len(m.objects), self.loaded_gap)
 
     def export_map(self, path: str | Path, extra: dict | None = None) -> None:
         """Write the current map and every deleted object (atomically, see map_io.write_map)."""
@@ -186,7 +278,8 @@ class Pipeline:
         info = {"map_skipped_frames": len(self.map.skipped)}
         if extra:
             info.update(extra)
-        write_map(path, self.map.objects(), self.deleted, self.frames, self._config, info)
+        write_map(path, self.map.objects(), self.deleted, self.frames, self._config, info,
+                  state=self.map.saved_state())
 
     def close(self) -> None:
         if self.detectors is not None:
