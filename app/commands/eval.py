@@ -26,8 +26,11 @@ KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts
 
 
 def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_frames: int | None = None,
-                       export_map: Path | None = None, progress=None, source_options: dict | None = None) -> dict:
-    """Mapper + evaluator over a ``sim://`` recording; returns the summary (+ per-frame scores)."""
+                       export_map: Path | None = None, progress=None, source_options: dict | None = None,
+                       load_map: Path | None = None, map_age: float | None = None, map_from_world=None) -> dict:
+    """Mapper + evaluator over a ``sim://`` recording; returns the summary (+ per-frame scores).
+    ``load_map`` (+ ``map_age``, ``map_from_world``): start from a saved map (``Pipeline.load_map``;
+    its notes in ``load_map_notes``)."""
     from semmap_core.detectors import build_detectors
     from semmap_core.evaluation import Evaluator
     from semmap_core.pipeline import Pipeline
@@ -36,6 +39,7 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
     src = open_source(uri, **(source_options or {}))
     n = len(src) if max_frames is None else min(len(src), max_frames)
     pipe = Pipeline(config, build_detectors(detectors, config))
+    notes = pipe.load_map(load_map, map_age, map_from_world) if load_map is not None else []
     ev = Evaluator()
     render_ms, total_ms = [], []
     try:
@@ -57,6 +61,8 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
         src.close()
     out = ev.summary()
     out["per_frame"] = ev.per_frame
+    if load_map is not None:
+        out["load_map_notes"] = notes
     out["render_ms_median"] = float(sorted(render_ms)[len(render_ms) // 2]) if render_ms else None
     out["pipeline_ms_median"] = float(sorted(total_ms)[len(total_ms) // 2]) if total_ms else None
     return out
@@ -64,7 +70,8 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
 
 def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth, max_frames: int | None = None,
                         export_map: Path | None = None, progress=None, detections: list | None = None,
-                        source_options: dict | None = None) -> dict:
+                        source_options: dict | None = None, load_map: Path | None = None,
+                        map_age: float | None = None, map_from_world=None) -> dict:
     """Mapper over any recording, its final map and deletions scored against a truth file
     (``semmap_core.truth.RecordingTruth``). ``detections`` (one per-detector dict per frame)
     replaces the detectors, so configuration variants can be compared on the same boxes."""
@@ -78,6 +85,7 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
     if n == 0:
         raise SemmapError(f"{uri}: the recording has no frames to evaluate")
     pipe = Pipeline(config, None if detections is not None else build_detectors(detectors, config))
+    notes = pipe.load_map(load_map, map_age, map_from_world) if load_map is not None else []
     total_ms, skipped, done = [], 0, 0
     try:
         it = iter(src)
@@ -100,6 +108,8 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
         src.close()
     out["frames"] = done
     out["map_skipped_frames"] = skipped
+    if load_map is not None:
+        out["load_map_notes"] = notes
     out["pipeline_ms_median"] = float(sorted(total_ms)[len(total_ms) // 2]) if total_ms else None
     return out
 
@@ -166,6 +176,13 @@ def eval_cmd(
                                                                       "for sim://, else yolox,motion)"),
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Evaluate only the first N frames"),
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Also save the final map (JSON)"),
+    load_map: Optional[Path] = typer.Option(None, "--load-map", help="Start the mapper from this saved map (as "
+                                                                   "semmap run --load-map)"),
+    map_age: Optional[float] = typer.Option(None, "--map-age", min=0.0, metavar="SECONDS",
+                                            help="Time from the loaded map's last frame to this recording's first "
+                                                 "(default: the clocks' difference if this recording starts later, else 0)"),
+    map_from_world: Optional[str] = typer.Option(None, "--map-from-world", metavar="FILE|16 NUMBERS",
+                                                 help="4x4 taking the loaded map's world frame into this recording's"),
     objects: bool = typer.Option(False, "--objects", help="Also list the map's objects at the end: false positives, "
                                                           "duplicates, wrong classes, position errors, missed objects"),
     color_topic: Optional[str] = so.color_topic_option(),
@@ -186,6 +203,17 @@ def eval_cmd(
                           "or a truth file (--truth FILE)")
     console = Console()
     src_opts = so.source_options(color_topic, depth_topic, info_topic, pose_frame)
+    map_transform = None
+    if load_map is None and (map_age is not None or map_from_world is not None):
+        raise SemmapError("--map-age and --map-from-world need --load-map")
+    if load_map is not None:
+        from semmap_core.map_io import read_map, read_transform
+
+        if map_file is not None:
+            raise SemmapError("--load-map continues a map with the mapper; --map scores a saved map without it")
+        read_map(load_map)  # a bad file fails before the run
+        map_transform = read_transform(map_from_world) if map_from_world is not None else None
+    loaded = {"load_map": load_map, "map_age": map_age, "map_from_world": map_transform}
     if map_file is not None:
         summary = score_saved_map_with_truth(map_file, truth) if truth else score_saved_map(recording, map_file)
     else:
@@ -201,9 +229,12 @@ def eval_cmd(
             step = lambda i, n: prog.update(task, completed=i, total=n)  # noqa: E731
             if truth is not None:
                 summary = evaluate_with_truth(recording, cfg, names, truth, frames, export_map, step,
-                                              source_options=src_opts)
+                                              source_options=src_opts, **loaded)
             else:
-                summary = evaluate_recording(recording, cfg, names, frames, export_map, step, source_options=src_opts)
+                summary = evaluate_recording(recording, cfg, names, frames, export_map, step, source_options=src_opts,
+                                             **loaded)
+        for line in summary.get("load_map_notes", []):
+            console.print(line, style="yellow", highlight=False)
     title = f"semmap eval {recording}" + (f" --truth {truth_file}" if truth_file else "") + \
         (f" --map {map_file}" if map_file else "")
     table = Table(title=title)

@@ -47,6 +47,9 @@ class RunOptions:
     export_map: Path | None = None
     export_mesh: Path | None = None
     export_grid: Path | None = None
+    load_map: Path | None = None  # a saved map this run continues (Pipeline.load_map)
+    map_age: float | None = None  # s from the loaded map's last frame to this run's first (None: the rule)
+    map_from_world: str | None = None  # the loaded map's frame -> this world: a file or 16 numbers
     realtime: bool = False
     images: bool = True
     web_port: int = 0
@@ -124,6 +127,19 @@ def check_frames(source: Any, rng: Any, opts: "RunOptions") -> None:
     if span and (rng.start > span[1] or (rng.end is not None and rng.end <= span[0])):
         raise SemmapError(f"{opts.recording}: --frames {opts.frames} selects none of its frames, which are "
                           f"numbered {span[0]} to {span[1]}")
+
+
+def check_load_map(opts: "RunOptions") -> Any:
+    """``--load-map`` read and validated (and ``--map-from-world`` parsed) before the run; returns
+    the transform (None: the two recordings share one world frame)."""
+    from semmap_core.map_io import read_map, read_transform
+
+    if opts.load_map is None:
+        if opts.map_age is not None or opts.map_from_world is not None:
+            raise SemmapError("--map-age and --map-from-world need --load-map")
+        return None
+    read_map(opts.load_map)
+    return read_transform(opts.map_from_world) if opts.map_from_world is not None else None
 
 
 def export_map_safely(pipeline: Any, opts: "RunOptions", extra: dict, frames: int, console: Console) -> str | None:
@@ -227,6 +243,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         check_outputs(opts)
         source = open_source(opts.recording, **opts.source_options)
         check_frames(source, rng, opts)
+        map_transform = check_load_map(opts)  # a bad map file fails here, before the models load
         interrupts.check()
         n_frames = len(source)
         # The .rrd footer costs memory per chunk until the file closes (see Viewer): left out
@@ -244,6 +261,9 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
                 kernels.warm_up()
         interrupts.check()
         pipeline = Pipeline(cfg, build_detectors(names, cfg))
+        if opts.load_map is not None:
+            for line in pipeline.load_map(opts.load_map, map_age=opts.map_age, world_from_map=map_transform):
+                console.print(line, style="yellow", highlight=False)
         interrupts.check()
         if logger is not None:
             viewer.open()  # fails here, before the run, on a path it cannot write
@@ -324,6 +344,9 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
                                               f"{getattr(exc, 'strerror', None) or exc}")
         runner.stats.interrupted |= interrupts.noted
         summary = make_summary(runner)
+        if opts.load_map is not None and pipeline.loaded_gap is not None and not opts.quiet:
+            console.print(f"continued the map of {opts.load_map}: its last frame {pipeline.loaded_gap:.2f} s before this "
+                          f"run's first", highlight=False)
         if not opts.quiet:
             print_summary(console, summary, opts if map_problem is None else replace(opts, export_map=None))
         if map_problem or layer_problems:
@@ -456,6 +479,14 @@ def run(
     model: Optional[Path] = typer.Option(None, "--model", help="YOLOX ONNX model file (default: the model cache)"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="Pipeline config (.toml, .yaml, .json)"),
     frames: Optional[str] = typer.Option(None, "--frames", help="Frame indices START:END (END exclusive), e.g. 0:100"),
+    load_map: Optional[Path] = typer.Option(None, "--load-map", help="Continue this saved map (an --export-map JSON): "
+                                            "its objects, ids, evidence and persistence filters"),
+    map_age: Optional[float] = typer.Option(None, "--map-age", min=0.0, metavar="SECONDS",
+                                            help="Time from the loaded map's last frame to this recording's first "
+                                                 "(default: the clocks' difference if this recording starts later, else 0)"),
+    map_from_world: Optional[str] = typer.Option(None, "--map-from-world", metavar="FILE|16 NUMBERS",
+                                                 help="4x4 taking the loaded map's world frame into this recording's "
+                                                      "(row-major; default: one world frame)"),
     save: Optional[Path] = typer.Option(None, "--save", help="Write the Rerun recording to this .rrd", rich_help_panel=_SINKS),
     serve: bool = typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 (URL printed)", rich_help_panel=_SINKS),
     spawn: bool = typer.Option(False, "--spawn", help="Open the native Rerun viewer", rich_help_panel=_SINKS),
@@ -486,6 +517,7 @@ def run(
     opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
                       export_mesh, export_grid, realtime, images, web_port, quiet=quiet, image_every=image_every,
                       source_options=source_options_.source_options(color_topic, depth_topic, info_topic, pose_frame))
+    opts.load_map, opts.map_age, opts.map_from_world = load_map, map_age, map_from_world
     _sink_default(opts, console, demo=False)
     if not tune:
         outcome = execute(opts, console=console)
