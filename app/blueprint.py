@@ -1,5 +1,10 @@
 """The default Rerun layout: the 3D map, the camera image with its boxes, the depth, and the
-stage timings / counts / text log, on the ``frame`` timeline."""
+stage timings / counts / text log, on the ``frame`` timeline.
+
+The 3D view's origin is the root: the logger puts ``world`` into a level, z-up frame there
+(``rerun_logger.Upright``), so the map opens floor down, seen from behind and above the first
+camera. The debug layer (``world/camera/debug``: segment text) is in the view but hidden; with
+``inspect=ID`` a tab plots that object's inspector series."""
 from __future__ import annotations
 
 import rerun.blueprint as rrb
@@ -7,11 +12,14 @@ import rerun.blueprint as rrb
 from . import rerun_logger as L
 
 
-def default_blueprint() -> rrb.Blueprint:
+def default_blueprint(inspect: int | None = None) -> rrb.Blueprint:
     map_view = rrb.Spatial3DView(
-        origin="world", name="Object map",
+        origin="/", name="Object map",
         # The depth image would be drawn as a wall of points in 3D: the 3D view leaves it out.
-        contents=["+ $origin/**", f"- /{L.DEPTH}"],
+        contents=["+ /world/**", f"- /{L.DEPTH}"],
+        eye_controls=rrb.EyeControls3D(position=L.EYE_POSITION, look_target=L.EYE_TARGET, eye_up=(0.0, 0.0, 1.0)),
+        # Off by default, one click in the blueprint tree turns it on.
+        overrides={L.DEBUG: rrb.EntityBehavior(visible=False)},
     )
     camera_view = rrb.Spatial2DView(
         origin=L.IMAGE, name="Camera: detections, fused, tracked",
@@ -22,12 +30,17 @@ def default_blueprint() -> rrb.Blueprint:
     counts = rrb.TimeSeriesView(origin=L.COUNTS, name="Counts")
     log = rrb.TextLogView(origin="log", name="Log")
     grid = rrb.Spatial2DView(origin=L.LAYER_GRID_IMAGE, name="Semantic grid")  # empty unless layers are on
+    tabs = [timings, counts, log, grid]
+    if inspect is not None:  # the pinned object (semmap run --inspect ID), first tab
+        tabs = [rrb.TimeSeriesView(origin=f"{L.OBJECTS}/{int(inspect)}", name=f"Object #{int(inspect)}"),
+                rrb.TextLogView(origin=f"{L.OBJECTS}/{int(inspect)}", name=f"Object #{int(inspect)} log"),
+                *tabs]
     return rrb.Blueprint(
         rrb.Horizontal(
             map_view,
             rrb.Vertical(
                 camera_view,
-                rrb.Horizontal(depth_view, rrb.Tabs(timings, counts, log, grid)),
+                rrb.Horizontal(depth_view, rrb.Tabs(*tabs)),
                 row_shares=[3, 2],
             ),
             column_shares=[3, 2],

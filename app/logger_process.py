@@ -148,7 +148,8 @@ class LoggerProcess:
 
     def __init__(self, save: str | Path, *, images: bool = True, write_footer: bool = True,
                  depth_encoding: str = "png", series_every: int | None = None, image_every: int = 1,
-                 strict: bool | None = None, close_timeout: float = 120.0):
+                 strict: bool | None = None, close_timeout: float = 120.0, world_up: str | None = None,
+                 inspect: int | None = None):
         import rerun as rr
 
         from semmap_app.rerun_logger import ImageStride
@@ -185,7 +186,8 @@ class LoggerProcess:
         # with the environment (RERUN_STRICT does): pass it on explicitly.
         self._options = {"save": self.path, "images": images, "write_footer": write_footer,
                          "depth_encoding": depth_encoding, "series_every": series_every,
-                         "strict": rr.strict_mode() if strict is None else strict}
+                         "strict": rr.strict_mode() if strict is None else strict,
+                         "world_up": world_up, "inspect": inspect}
         self._opened = False
         self._ready = False
 
@@ -341,9 +343,10 @@ def _child_main(fd: int) -> None:
         cpu0 = time.process_time()  # logging only, without the imports above
         if opts["strict"]:
             rr.set_strict_mode(True)
-        viewer = Viewer(save=opts["save"], write_footer=opts["write_footer"])
+        viewer = Viewer(save=opts["save"], write_footer=opts["write_footer"], inspect=opts.get("inspect"))
         logger = RerunLogger(viewer.rec, images=opts["images"], depth_encoding=opts["depth_encoding"],
-                             series_every=opts["series_every"] or SERIES_EVERY_FILE)
+                             series_every=opts["series_every"] or SERIES_EVERY_FILE,
+                             world_up=opts.get("world_up"), inspect=opts.get("inspect"))
         reply(("ready",))
         while True:
             try:

@@ -7,6 +7,13 @@ runner's logger thread): Rerun's current time is per thread.
 
 Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these paths):
 
+- ``/``                                  ViewCoordinates RIGHT_HAND_Z_UP (static): the 3D view's
+                                         frame ("level"), z up, floor at z = 0 when known
+- ``world``                              Transform3D, level_from_world (``Upright``): the map frame
+                                         turned so that its up direction is +z, the first camera
+                                         above the origin looking along +x; logged once the up
+                                         direction is known (from the start for a recording whose
+                                         up axis is known: ``known_up``) and again when it moves
 - ``world/camera``                       Transform3D, world_from_camera
 - ``world/camera/image``                 Pinhole (RDF = OpenCV optical frame)
 - ``world/camera/image/rgb``             colour, JPEG (the recording's own file when it is one:
@@ -21,9 +28,18 @@ Entity layout (the blueprint in ``blueprint.py`` and the tests rely on these pat
 - ``world/camera/image/tracked``         Boxes2D labelled with SORT track ids
 - ``world/camera/segments/chosen``       Points3D, the chosen cluster of each detection
 - ``world/camera/segments/rejected``     Points3D, the other clusters (dimmer, smaller)
-- ``world/camera/segments/boxes``        Boxes3D around each chosen cluster (camera frame)
-- ``world/map/objects``                  Boxes3D, the object map (static: class colour, dynamic: red)
-- ``world/map/trajectories``             LineStrips3D of the dynamic objects in the map
+- ``world/camera/segments/boxes``        Boxes3D around each chosen cluster (camera frame), no text
+- ``world/camera/debug/segments``        the debug layer (hidden in the default blueprint): each
+                                         segment's text (track, class, clusters, eq. 1 score)
+- ``world/map/objects``                  Boxes3D, the object map (static: class colour, dynamic: red),
+                                         labelled with the class only; per instance (Rerun's
+                                         selection panel) ``object_id``, ``persistence``,
+                                         ``updates``, ``points``, ``top_classes``, ``details``
+- ``world/map/objects/<id>/...``         the object inspector's series (``INSPECT_SERIES``):
+                                         persistence, points, size (x y z), class/<name> (top 3),
+                                         event (1 = updated, 0 = missed), sent as columns with the
+                                         timings; ``log`` TextLog of the pinned object (``inspect``)
+- ``world/map/trajectories``             LineStrips3D of the dynamic objects in the map (no text)
 - ``world/map/departed/<id>``            LineStrips3D of a deleted dynamic object's path (logged once)
 - ``world/camera_path/<k>``              LineStrips3D of the camera, in pieces of CAMERA_PATH_PIECE
 - ``world/layers/obstacles``, ``world/layers/semantic_grid``, ``layers/semantic_grid``
@@ -71,6 +87,8 @@ SEGMENTS = f"{CAMERA}/segments"
 CHOSEN = f"{SEGMENTS}/chosen"
 REJECTED = f"{SEGMENTS}/rejected"
 SEGMENT_BOXES = f"{SEGMENTS}/boxes"
+DEBUG = f"{CAMERA}/debug"  # hidden in the default blueprint (blueprint.py): text for debugging
+SEGMENT_TEXT = f"{DEBUG}/segments"
 OBJECTS = "world/map/objects"
 TRAJECTORIES = "world/map/trajectories"
 DEPARTED = "world/map/departed"
@@ -82,6 +100,12 @@ TIMINGS = "timings"
 COUNTS = "counts"
 WARNINGS = "log/warnings"
 EVENTS = "log/events"
+# The object inspector's series under ``world/map/objects/<id>``.
+INSPECT_SERIES = ("persistence", "points", "size", "class", "event")
+# The 3D view's default eye, in the level frame (see ``Upright``): behind and above the first
+# camera (at the origin, looking along +x), looking at where it looked.
+EYE_POSITION = (-2.5, -1.5, 3.0)
+EYE_TARGET = (2.0, 0.0, 0.5)
 
 DYNAMIC_COLOR = (230, 30, 30)
 UNCONFIRMED_COLOR = (150, 150, 150)
@@ -138,11 +162,12 @@ def annotation_context() -> rr.AnnotationContext:
                                  for i, n in enumerate(CLASS_NAMES)])
 
 
-def _boxes2d(dets: list[Detection], labels: list[str], colors: np.ndarray | None = None) -> rr.Boxes2D:
+def _boxes2d(dets: list[Detection], labels: list[str], colors: np.ndarray | None = None,
+             show_labels: bool = True) -> rr.Boxes2D:
     boxes = np.array([d.box for d in dets], dtype=np.float32).reshape(-1, 4)
     return rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, labels=labels,
                       class_ids=np.array([d.class_id for d in dets], dtype=np.uint16),
-                      colors=colors)
+                      colors=colors, show_labels=show_labels)
 
 
 def _det_label(d: Detection) -> str:
@@ -157,6 +182,12 @@ def object_label(o: ObjectView) -> str:
     if len(top) > 1:
         label += " [" + ", ".join(f"{name} {p:.2f}" for name, p in top) + "]"
     return label
+
+
+def _top_text(o: ObjectView) -> str:
+    if o.class_probs is None:
+        return o.class_name
+    return ", ".join(f"{name} {p:.2f}" for name, p in top_classes(o.class_probs, 3) if p >= 0.01)
 
 
 def depth_mm(depth: np.ndarray) -> np.ndarray:
@@ -174,6 +205,124 @@ def _time_kind(time_s: float) -> str:
     return "timestamp" if time_s > 1e8 else "duration"
 
 
+def known_up(source) -> str | None:
+    """The world axis that points up in a recording whose world frame is gravity-aligned from the
+    start, else None (the up direction then comes from the floor the segmenter finds):
+
+    - the simulator (``sim://``): ``+z`` (its world is z-up, floor at z = 0);
+    - robot logs whose poses are in a ROS ``map`` / ``odom`` / ``world`` frame: ``+z`` (REP 103);
+    - TUM RGB-D with its ground truth (motion-capture frame, z up): ``+z``;
+    - 7-Scenes, manifests, RealSense, and anything with RGB-D odometry poses (the world is the
+      first camera's frame): None."""
+    src = getattr(source, "inner", None) if getattr(source, "pose_source", "") == "odometry" else source
+    if src is not source:
+        return None  # odometry: the world is the first camera
+    kind = getattr(source, "pose_source", "")
+    if kind == "simulator":
+        return "+z"
+    if type(source).__name__ == "TumSource" and kind == "groundtruth":
+        return "+z"
+    frame = str(getattr(source, "pose_frame", "") or "").strip("/").rsplit("/", 1)[-1]
+    if kind in ("tf", "pose topic") and frame in ("map", "odom", "world"):
+        return "+z"
+    return None
+
+
+def _axis(name: str) -> np.ndarray:
+    v = np.zeros(3)
+    v["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
+    return v
+
+
+def _finite_pose(pose) -> bool:
+    return pose is not None and np.all(np.isfinite(np.asarray(pose, dtype=float)[:3, :4]))
+
+
+class Upright:
+    """The level frame of the 3D view: ``level_from_world`` (R, t) turning the map frame so
+    that its up direction is +z, with the first camera's foot at the origin and its view
+    direction along +x (so the blueprint's default eye, ``EYE_POSITION``, looks at the scene).
+
+    Up is the recording's known axis (``known_up``) from the first pose on, or else the mean
+    of the floor normals the segmenter found (``FrameResult.floor``, camera frame, n pointing
+    down) turned into the map frame; the floor's offset along it puts the floor at z = 0. A
+    known axis that the floor contradicts by more than ``DISAGREE_DEG`` over ``MIN_FLOORS``
+    fits gives way to the floor. ``update`` returns a new (R, t) when it should be logged:
+    the first time, then when up turns by ``TURN_DEG`` or the floor moves by ``SHIFT_M``."""
+
+    TURN_DEG = 2.0
+    SHIFT_M = 0.05
+    DISAGREE_DEG = 20.0
+    MIN_FLOORS = 5
+
+    def __init__(self, known: str | None = None):
+        self.known = None if known is None else _axis(known)
+        self._origin: np.ndarray | None = None  # first camera position, map frame
+        self._forward: np.ndarray | None = None  # its optical axis, map frame
+        self._normal_sum = np.zeros(3)  # sum of unit floor normals (pointing up), map frame
+        self._floors = 0
+        self._offsets: list[float] = []  # recent c_w: a point's height above the floor is up . p + c_w
+        self.logged: tuple[np.ndarray, float] | None = None  # (up, floor offset) last returned
+        self.up: np.ndarray | None = None
+        self.offset: float | None = None
+
+    def _floor_up(self) -> np.ndarray | None:
+        if self._floors == 0:
+            return None
+        return self._normal_sum / np.linalg.norm(self._normal_sum)
+
+    def update(self, result: FrameResult) -> tuple[np.ndarray, np.ndarray] | None:
+        pose = result.frame.world_from_camera
+        if not _finite_pose(pose):
+            return None
+        pose = np.asarray(pose, dtype=float)
+        if self._origin is None:
+            self._origin, self._forward = pose[:3, 3].copy(), pose[:3, 2].copy()
+        floor = result.floor
+        if floor is not None:
+            n_w = pose[:3, :3] @ np.asarray(floor[0], dtype=float)
+            if np.all(np.isfinite(n_w)) and np.linalg.norm(n_w) > 0.5:
+                n_w /= np.linalg.norm(n_w)
+                self._normal_sum += -n_w  # up = minus the downward normal
+                self._floors += 1
+                # n_w . p = c_w on the floor, c_w = c + n_w . t; height above it = -n_w . p + c_w
+                self._offsets = (self._offsets + [float(floor[1]) + float(n_w @ pose[:3, 3])])[-30:]
+        up = self.known
+        measured = self._floor_up()
+        if up is not None and measured is not None and self._floors >= self.MIN_FLOORS:
+            if np.degrees(np.arccos(np.clip(up @ measured, -1, 1))) > self.DISAGREE_DEG:
+                up = None  # the recording's axis is not what its floor says
+        if up is None:
+            up = measured
+        if up is None:
+            return None
+        offset = float(np.median(self._offsets)) if self._offsets else None
+        if self.logged is not None:
+            old_up, old_off = self.logged
+            turned = np.degrees(np.arccos(np.clip(old_up @ up, -1, 1)))
+            moved = (offset is not None and (old_off is None or abs(offset - old_off) > self.SHIFT_M))
+            if turned < self.TURN_DEG and not moved:
+                return None
+        self.logged = (up.copy(), offset)
+        self.up, self.offset = up, offset
+        return self.transform(up, offset)
+
+    def transform(self, up: np.ndarray, offset: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """(R, t), level = R @ world + t: rows of R are the level frame's x (the first camera's
+        view direction along the floor), y, z (= up) in the map frame."""
+        z = up / np.linalg.norm(up)
+        f = self._forward - (self._forward @ z) * z
+        if np.linalg.norm(f) < 1e-3:  # looking straight down: its image-up axis instead
+            f = np.cross(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+        x = f / np.linalg.norm(f)
+        R = np.stack([x, np.cross(z, x), z])
+        o = R @ self._origin
+        # Height above the floor = up . p + offset (offset = c_w of n_w . p = c_w, n_w = -up): the
+        # floor at z = 0. Without a floor the world's own height stays.
+        t = np.array([-o[0], -o[1], 0.0 if offset is None else offset])
+        return R, t
+
+
 class _SeriesBuffer:
     """Scalars per entity, sent with ``send_columns`` every ``every`` frames.
 
@@ -189,6 +338,16 @@ class _SeriesBuffer:
         self._frame = 0
         self._time: float | None = None
         self._frames = 0
+        self._styled: set[str] = set()
+
+    @staticmethod
+    def style(entity: str):
+        """Static styling of the inspector's series: events as points, a size's three lines named."""
+        if entity.endswith("/event"):
+            return rr.SeriesPoints(names="event (1 updated, 0 missed)", marker_sizes=3.0)
+        if entity.startswith(OBJECTS + "/") and entity.endswith("/size"):
+            return rr.SeriesLines(names=["x", "y", "z"])
+        return None
 
     def at(self, frame: int, time_s: float | None) -> None:
         self._frame, self._time = int(frame), time_s
@@ -198,6 +357,13 @@ class _SeriesBuffer:
         frames.append(self._frame)
         times.append(self._time)
         values.append(float(value))
+
+    def add_vector(self, entity: str, value) -> None:
+        """Several scalars in one row (one entity, one line each: a size's x, y, z)."""
+        frames, times, values = self._rows.setdefault(entity, ([], [], []))
+        frames.append(self._frame)
+        times.append(self._time)
+        values.append(tuple(float(v) for v in value))
 
     def frame_done(self) -> None:
         self._frames += 1
@@ -216,7 +382,13 @@ class _SeriesBuffer:
                 if kind is not None:
                     indexes.append(rr.TimeColumn("time", **{kind: [times[i] for i in idx]}))
                 self.rec.send_columns(entity, indexes=indexes,
-                                      columns=rr.Scalars.columns(scalars=[values[i] for i in idx]))
+                                      columns=rr.Scalars.columns(scalars=np.array([values[i] for i in idx],
+                                                                                  dtype=np.float64)))
+            if entity not in self._styled:
+                self._styled.add(entity)
+                style = self.style(entity)
+                if style is not None:
+                    self.rec.log(entity, style, static=True)
 
 
 class RerunLogger:
@@ -235,11 +407,15 @@ class RerunLogger:
     ``series_every``: timings and counts are buffered and sent with ``send_columns`` every this
     many frames (1: every frame). Call ``flush()`` at the end of the run (before the recording
     stream is closed) so the last buffered frames are written.
+
+    ``world_up``: the recording's up axis when known from the start (``known_up``), else the
+    floor gives it (``Upright``). ``inspect``: a map object id whose update/miss events are also
+    written as text (``world/map/objects/<id>/log``); every object's inspector series are logged.
     """
 
     def __init__(self, rec: rr.RecordingStream, *, images: bool = True, jpeg_quality: int = 80,
                  depth: bool = True, depth_encoding: str = "png", series_every: int = SERIES_EVERY_FILE,
-                 image_every: int = 1):
+                 image_every: int = 1, world_up: str | None = None, inspect: int | None = None):
         if depth_encoding not in ("raw", "png"):
             raise ValueError(f"depth_encoding must be 'raw' or 'png', not {depth_encoding!r}")
         self.rec = rec
@@ -255,11 +431,17 @@ class RerunLogger:
         self._last_cam: np.ndarray | None = None
         self._skipped_total = 0
         self._static_done = False
+        self._upright = Upright(world_up)
+        self._first: tuple[int, float | None] | None = None  # the first frame logged (index, time)
+        self.inspect = None if inspect is None else int(inspect)
+        self._level_logged = False
 
     # ---- static ----------------------------------------------------------------------------
     def log_static(self) -> None:
         """The class annotation context (COCO + semmap classes): once, as static data."""
         self.rec.log("world", annotation_context(), static=True)
+        # The 3D view's frame: z up; ``world`` is turned into it by ``_log_upright``.
+        self.rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._static_done = True
 
     # ---- time ------------------------------------------------------------------------------
@@ -286,6 +468,9 @@ class RerunLogger:
         if not self._static_done:
             self.log_static()
         f = result.frame
+        if self._first is None:
+            self._first = (int(f.index), f.timestamp)
+        self._log_upright(result)
         self.set_time(f.index, f.timestamp)
         self._series.at(f.index, f.timestamp)
         self._log_camera(result)
@@ -299,6 +484,23 @@ class RerunLogger:
         if result.layers:
             self._log_layers(result.layers)
         self._series.frame_done()
+
+    def _log_upright(self, result: FrameResult) -> None:
+        got = self._upright.update(result)
+        if got is None:
+            return
+        R, t = got
+        level = rr.Transform3D(translation=t, mat3x3=R)
+        if not self._level_logged:
+            # The first estimate also at the first frame: the whole recording opens level, not
+            # only from the frame where the floor was first seen.
+            self._level_logged = True
+            index, time_s = self._first
+            if index != result.frame.index:
+                self.set_time(index, time_s)
+                self.rec.log("world", level)
+        self.set_time(result.frame.index, result.frame.timestamp)
+        self.rec.log("world", level)
 
     def _log_layers(self, layers: dict) -> None:
         """Optional map layers (semmap_core.layers): logged on the frames that carry them;
@@ -376,8 +578,11 @@ class RerunLogger:
         # Every list is logged every frame, also when empty: latest-at would otherwise keep
         # showing the previous frame's boxes.
         for name, dets in result.detections.items():
-            rec.log(f"{DETECTIONS}/{_entity_part(name)}", _boxes2d(dets, [_det_label(d) for d in dets]))
-        rec.log(FUSED, _boxes2d(result.fused, [_det_label(d) for d in result.fused]))
+            # The raw and fused boxes lie on the tracked ones: their text is there on hover and
+            # selection, only the tracked boxes draw theirs (one label per object in the image).
+            rec.log(f"{DETECTIONS}/{_entity_part(name)}", _boxes2d(dets, [_det_label(d) for d in dets],
+                                                                   show_labels=False))
+        rec.log(FUSED, _boxes2d(result.fused, [_det_label(d) for d in result.fused], show_labels=False))
         tracked = result.tracked
         labels, colors = [], np.zeros((len(tracked), 3), dtype=np.uint8)
         for i, d in enumerate(tracked):
@@ -393,7 +598,7 @@ class RerunLogger:
         segs = result.segments
         pal = _palette(max(1, len(segs)))
         chosen_pts, chosen_col, rej_pts, rej_col = [], [], [], []
-        bmin, bmax, blabels, bcol = [], [], [], []
+        bmin, bmax, blabels, bcol, centers = [], [], [], [], []
         for i, s in enumerate(segs):
             col = pal[i]
             dim = (0.45 * col + 0.55 * 110).astype(np.uint8)  # same hue, washed out
@@ -414,13 +619,17 @@ class RerunLogger:
             track = f"#{s.detection.track_id} " if s.detection.track_id != NO_TRACK else ""
             blabels.append(f"{track}{s.detection.class_name} ({len(clusters)} clusters, score {score:.2f})")
             bcol.append(col)
+            centers.append(s.center)
         self.rec.log(CHOSEN, self._points(chosen_pts, chosen_col, 0.012))
         self.rec.log(REJECTED, self._points(rej_pts, rej_col, 0.006))
         bmin_a = np.array(bmin, dtype=np.float32).reshape(-1, 3)
         bmax_a = np.array(bmax, dtype=np.float32).reshape(-1, 3)
+        colors = np.array(bcol, dtype=np.uint8).reshape(-1, 3)
         self.rec.log(SEGMENT_BOXES, rr.Boxes3D(centers=(bmin_a + bmax_a) / 2, sizes=bmax_a - bmin_a,
-                                               labels=blabels,
-                                               colors=np.array(bcol, dtype=np.uint8).reshape(-1, 3)))
+                                               colors=colors))
+        # The segments' text beside the map's labels made a heap of strings: a debug layer.
+        self.rec.log(SEGMENT_TEXT, rr.Points3D(np.array(centers, dtype=np.float32).reshape(-1, 3),
+                                               labels=blabels, colors=colors, radii=0.01))
 
     @staticmethod
     def _points(pts: list[np.ndarray], cols: list[np.ndarray], radius: float) -> rr.Points3D:
@@ -439,16 +648,29 @@ class RerunLogger:
         sizes = np.array([o.size for o in objs], dtype=np.float32).reshape(-1, 3)
         colors = np.array([DYNAMIC_COLOR if o.dynamic else class_color(o.class_id) for o in objs],
                           dtype=np.uint8).reshape(-1, 3)
-        self.rec.log(OBJECTS, rr.Boxes3D(centers=centers, sizes=sizes, colors=colors,
-                                         labels=[object_label(o) for o in objs],
-                                         class_ids=np.array([o.class_id for o in objs], dtype=np.uint16)))
+        # The class only in 3D; the rest per instance in components (Rerun's selection panel).
+        boxes = rr.Boxes3D(centers=centers, sizes=sizes, colors=colors,
+                           labels=[o.class_name for o in objs], show_labels=True,
+                           class_ids=np.array([o.class_id for o in objs], dtype=np.uint16))
+        if not objs:  # AnyValues refuses empty batches
+            self.rec.log(OBJECTS, boxes)
+        else:
+            self.rec.log(OBJECTS, boxes, rr.AnyValues(
+                object_id=np.array([o.id for o in objs], dtype=np.int64),
+                persistence=np.array([o.persistence for o in objs], dtype=np.float64),
+                updates=np.array([o.updates for o in objs], dtype=np.int64),
+                points=np.array([o.n_points for o in objs], dtype=np.int64),
+                dynamic=np.array([o.dynamic for o in objs], dtype=bool),
+                top_classes=[_top_text(o) for o in objs],
+                details=[object_label(o) for o in objs]))
+        self._log_inspector(result)
         strips, labels = [], []
         for o in objs:
             if o.dynamic and o.trajectory is not None and len(o.trajectory) >= 2:
                 strips.append(np.asarray(o.trajectory, dtype=np.float32)[-TRAJECTORY_MAX_POINTS:, 1:4])
                 labels.append(f"#{o.id}")
         self.rec.log(TRAJECTORIES, rr.LineStrips3D(strips, labels=labels, colors=[DYNAMIC_COLOR],
-                                                   radii=[0.01]))
+                                                   radii=[0.01], show_labels=False))
         for d in result.deleted:
             o = d.object
             self.rec.log(EVENTS, rr.TextLog(
@@ -458,7 +680,30 @@ class RerunLogger:
                 # The path of someone who left stays visible (dimmed) from here on; logged once.
                 self.rec.log(f"{DEPARTED}/{o.id}", rr.LineStrips3D(
                     [np.asarray(o.trajectory, dtype=np.float32)[:, 1:4]], labels=[f"#{o.id} (left)"],
-                    colors=[(160, 90, 90)], radii=[0.005]))
+                    colors=[(160, 90, 90)], radii=[0.005], show_labels=False))
+            if self.inspect == o.id:
+                self.rec.log(f"{OBJECTS}/{o.id}/log", rr.TextLog(f"deleted at frame {d.frame}", level="WARN"))
+
+    def _log_inspector(self, result: FrameResult) -> None:
+        """Per object, its series under ``world/map/objects/<id>`` (buffered, sent as columns:
+        a few list appends per object and frame here); events only on frames where the map
+        expected or associated it. The pinned object (``inspect``) also gets a text line."""
+        add = self._series.add
+        for o in result.objects:
+            base = f"{OBJECTS}/{o.id}"
+            add(f"{base}/persistence", o.persistence)
+            add(f"{base}/points", o.n_points)
+            self._series.add_vector(f"{base}/size", o.size)
+            for name, p in top_classes(o.class_probs, 3) if o.class_probs is not None else []:
+                add(f"{base}/class/{_entity_part(name)}", p)
+            if o.associated or o.expected:
+                add(f"{base}/event", 1.0 if o.associated else 0.0)
+            if o.id == self.inspect and (o.associated or o.expected):
+                what = "updated" if o.associated else "missed"
+                self.rec.log(f"{base}/log", rr.TextLog(
+                    f"{what}: {object_label(o)}, {o.updates} updates, {o.n_points} points, "
+                    f"size {o.size[0]:.2f} x {o.size[1]:.2f} x {o.size[2]:.2f} m",
+                    level="INFO" if o.associated else "WARN"))
 
     def _log_series(self, result: FrameResult, extra: dict[str, float]) -> None:
         for key, ms in result.timings_ms.items():
@@ -570,7 +815,7 @@ class Viewer:
     def __init__(self, *, save: str | None = None, serve: bool = False, spawn: bool = False,
                  connect: str | None = None, web_port: int = 0, grpc_port: int = 0,
                  server_memory_limit: str = "1GiB", recording_id: str | None = None,
-                 application_id: str = "semmap", write_footer: bool = True):
+                 application_id: str = "semmap", write_footer: bool = True, inspect: int | None = None):
         import os
         import uuid
 
@@ -588,6 +833,7 @@ class Viewer:
         # (live cameras, very long recordings) makes it flat. The byte limit is per entity: raw
         # 640x480 depth (600 KB a frame) reaches it in ~27 frames (9 depth chunks in 240 frames).
         batcher = None if live else rr.ChunkBatcherConfig(flush_tick=2.0, flush_num_bytes=16 << 20)
+        self.inspect = inspect
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()),
                                       batcher_config=batcher)
         self.url: str | None = None
@@ -630,7 +876,7 @@ class Viewer:
             sinks.append(rr.GrpcSink(connect_url))
         self.enabled = bool(sinks)
         if sinks:
-            self.rec.set_sinks(*sinks, default_blueprint=default_blueprint())
+            self.rec.set_sinks(*sinks, default_blueprint=default_blueprint(self.inspect))
 
     def _start_web_viewer(self, port: int) -> None:
         import subprocess

@@ -1309,7 +1309,7 @@ class ObjectMap:
                           persistence=float(o.persistence), first_seen=o.first_seen, last_seen=o.last_seen,
                           trajectory=o.trajectory.array(),
                           class_probs=None if o.class_probs is None else np.array(o.class_probs, copy=True),
-                          expected=o.expected, associated=o.associated)
+                          expected=o.expected, associated=o.associated, n_points=len(o.points))
 
     def _remove(self, oid: int) -> ObjectView | None:
         o = self._objects.pop(oid)

@@ -171,7 +171,7 @@ class Pipeline:
         self.frames += 1
         result = FrameResult(frame=frame, detections=detections, fused=fused, tracked=tracked,
                              segments=segments, objects=objects, deleted=deleted, timings_ms=timings,
-                             skipped=list(self.map.skipped[n_skip:]))
+                             skipped=list(self.map.skipped[n_skip:]), floor=getattr(self.segmenter, "ground", None))
         if self.layers is not None:
             t5 = time.perf_counter()
             result.layers = self.layers.update(result) or {}

@@ -34,6 +34,7 @@ class ObjectView:
     class_probs: np.ndarray | None = None  # distribution over the class registry, if kept
     expected: bool = False  # expected to be seen in this frame
     associated: bool = False  # associated with a detection in this frame
+    n_points: int = 0  # points the map keeps for it (map frame)
 
     @property
     def class_name(self) -> str:
@@ -61,3 +62,6 @@ class FrameResult:
     timings_ms: dict[str, float]  # per stage: "detect.<name>", "fusion", "tracking", "segmentation", "map", ...
     skipped: list[SkipRecord] = field(default_factory=list)  # frames skipped since the previous result
     layers: dict[str, Any] = field(default_factory=dict)  # optional map layers (obstacles, semantic grid)
+    # The segmenter's floor plane this frame (``Segmenter.ground``): camera frame (n, c), unit n
+    # pointing down, n . p = c on the floor; None when it fitted none (no detections, no floor seen).
+    floor: tuple[np.ndarray, float] | None = None

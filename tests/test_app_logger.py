@@ -158,9 +158,12 @@ def test_counts_labels_and_colours(logged):
     rejected = at_frame(rows, L.REJECTED, "Points3D:positions", 0)
     assert (len(chosen), len(rejected)) == (10, 6)
     assert at_frame(rows, L.CHOSEN, "Points3D:colors", 0)[0] != at_frame(rows, L.REJECTED, "Points3D:colors", 0)[0]
-    # Map: one box per object, labels with class, id, persistence; dynamic red, static class colour.
-    labels = at_frame(rows, L.OBJECTS, "Boxes3D:labels", 1)
-    assert labels == ["chair #1 p=0.88", "tv #2 p=0.88", "dynamic person #3 p=0.88"]
+    # Map: one box per object labelled with its class only; id, persistence and the full text per
+    # instance in components (the selection panel); dynamic red, static class colour.
+    assert at_frame(rows, L.OBJECTS, "Boxes3D:labels", 1) == ["chair", "tv", "person"]
+    assert at_frame(rows, L.OBJECTS, "details", 1) == ["chair #1 p=0.88", "tv #2 p=0.88", "dynamic person #3 p=0.88"]
+    assert at_frame(rows, L.OBJECTS, "object_id", 1) == [1, 2, 3]
+    assert at_frame(rows, L.OBJECTS, "persistence", 1) == pytest.approx([0.875] * 3)
     assert len(at_frame(rows, L.OBJECTS, "Boxes3D:centers", 0)) == 2
     colors = at_frame(rows, L.OBJECTS, "Boxes3D:colors", 1)
     rgba = lambda c: ((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255)  # noqa: E731
@@ -274,7 +277,7 @@ def _views(container):
 def test_blueprint_has_map_camera_depth_and_timings():
     bp = default_blueprint()
     views = {type(v).__name__ + ":" + str(v.origin): v for v in _views(bp.root_container)}
-    map_view = views["Spatial3DView:world"]
+    map_view = views["Spatial3DView:/"]
     assert f"- /{L.DEPTH}" in map_view.contents  # no wall of depth points in 3D
     assert "Spatial2DView:" + L.IMAGE in views and "TimeSeriesView:" + L.TIMINGS in views
     depth = [v for v in views.values() if v.name == "Depth"][0]

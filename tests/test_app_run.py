@@ -79,11 +79,14 @@ def check_stages(rows: dict, frames: list[int], detectors: list[str], map_json: 
     # The 3D boxes at the last frame are the exported map's objects: same count, ids, classes.
     last = frames[-1]
     labels = at_frame(rows, L.OBJECTS, "Boxes3D:labels", last)
-    assert len(labels) == len(map_json["objects"])
+    details = at_frame(rows, L.OBJECTS, "details", last) or []  # the full text, per instance
+    assert len(labels) == len(details) == len(map_json["objects"])
+    assert sorted(at_frame(rows, L.OBJECTS, "object_id", last) or []) == sorted(o["id"] for o in map_json["objects"])
     for o in map_json["objects"]:
         want = f"{'dynamic ' if o['dynamic'] else ''}{o['class_name']} #{o['id']} p={o['persistence']:.2f}"
-        # the label may go on with the object's top classes: "chair #6 p=1.00 [chair 0.66, bench 0.20]"
-        assert any(lbl == want or lbl.startswith(want + " [") for lbl in labels), (want, labels)
+        # the text may go on with the object's top classes: "chair #6 p=1.00 [chair 0.66, bench 0.20]"
+        assert any(lbl == want or lbl.startswith(want + " [") for lbl in details), (want, details)
+        assert o["class_name"] in labels  # the drawn label: the class only
     centers = np.array(at_frame(rows, L.OBJECTS, "Boxes3D:centers", last)).reshape(-1, 3)
     exported = np.array([o["position"] for o in map_json["objects"]]).reshape(-1, 3)
     assert np.allclose(np.sort(centers, axis=0), np.sort(exported, axis=0), atol=1e-4)
@@ -248,7 +251,7 @@ def test_run_ist_lab_dynamic_persons_have_trajectories(shared, tmp_path):
     moving = [o for o in m["objects"] if o["dynamic"] and len(o["trajectory"]) >= 2]
     assert len(strips) == len(moving) >= 1
     assert at_frame(rows, "counts/dynamic", "Scalars:scalars", 37) == [sum(o["dynamic"] for o in m["objects"])]
-    assert "dynamic person" in " ".join(at_frame(rows, L.OBJECTS, "Boxes3D:labels", 37))
+    assert "dynamic person" in " ".join(at_frame(rows, L.OBJECTS, "details", 37))
 
 
 # ---- bad frames --------------------------------------------------------------------------

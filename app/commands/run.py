@@ -61,6 +61,7 @@ class RunOptions:
     logger_process: bool | None = None
     image_every: int = IMAGE_EVERY  # colour and depth logged every N frames (1: every frame)
     source_options: dict = field(default_factory=dict)  # reader options passed to open_source (robot-log topics)
+    inspect: int | None = None  # map object id pinned in the viewer (its series tab and text log)
 
 
 @dataclass
@@ -233,7 +234,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
 
         from semmap_app import logger_process
         from semmap_app.param_store import ParamStore
-        from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer
+        from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer, known_up
         from semmap_app.runner import FrameRange, Runner
 
         rng = FrameRange.parse(opts.frames)
@@ -255,7 +256,8 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         # panel's runs log in-process.
         if opts.save and not live and playback is None and logger_process.enabled(opts.logger_process):
             viewer = logger = logger_process.LoggerProcess(opts.save, images=opts.images, write_footer=footer,
-                                                           image_every=opts.image_every)
+                                                           image_every=opts.image_every, world_up=known_up(source),
+                                                           inspect=opts.inspect)
         if not opts.quiet:
             with console.status("loading the compiled kernels (the first run after installing compiles them, ~1 min)"):
                 kernels.warm_up()
@@ -270,7 +272,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         else:
             viewer = Viewer(save=str(opts.save) if opts.save else None, serve=opts.serve, spawn=opts.spawn,
                             connect=opts.connect, web_port=opts.web_port, grpc_port=opts.grpc_port,
-                            write_footer=footer)
+                            write_footer=footer, inspect=opts.inspect)
         if opts.save and not footer and not opts.quiet:
             console.print(f"{opts.save}: written without a footer (live or > {FOOTER_MAX_FRAMES} frames) to keep "
                           f"memory flat; `rerun rrd optimize` adds one", style="dim", highlight=False)
@@ -281,7 +283,8 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         every = 1 if playback is not None and live else SERIES_EVERY_LIVE if live else SERIES_EVERY_FILE
         if logger is None:
             logger = (RerunLogger(viewer.rec, images=opts.images, image_every=opts.image_every,
-                                  series_every=every) if viewer.enabled else None)
+                                  series_every=every, world_up=known_up(source), inspect=opts.inspect)
+                      if viewer.enabled else None)
         if viewer.url:
             console.print(f"[bold]web viewer:[/] {viewer.url}", highlight=False, soft_wrap=True)
         elif not viewer.enabled and not opts.quiet:
@@ -501,6 +504,9 @@ def run(
     image_every: int = typer.Option(IMAGE_EVERY, "--image-every", min=1,
                                     help="Log colour and depth every N frames (boxes, segments and the map every frame)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and summary"),
+    inspect: Optional[int] = typer.Option(None, "--inspect", min=0, metavar="ID",
+                                          help="Pin map object ID in the viewer: a tab with its persistence, class "
+                                               "probabilities, size, points and update/miss events, and its text log"),
     tune: bool = typer.Option(False, "--tune", help="Serve the viser tuning panel on 127.0.0.1 (URL printed); "
                               "the run then waits at the end for replays until Ctrl-C", rich_help_panel=_TUNING),
     port: int = typer.Option(8080, "--port", min=0, max=65535, help="Port of the tuning panel (0: a free one)",
@@ -516,7 +522,8 @@ def run(
     console = Console()
     opts = RunOptions(recording, detectors, model, config, frames, save, serve, spawn, connect, export_map,
                       export_mesh, export_grid, realtime, images, web_port, quiet=quiet, image_every=image_every,
-                      source_options=source_options_.source_options(color_topic, depth_topic, info_topic, pose_frame))
+                      source_options=source_options_.source_options(color_topic, depth_topic, info_topic, pose_frame),
+                      inspect=inspect)
     opts.load_map, opts.map_age, opts.map_from_world = load_map, map_age, map_from_world
     _sink_default(opts, console, demo=False)
     if not tune:
