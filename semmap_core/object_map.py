@@ -696,11 +696,11 @@ class ObjectMap:
             n, c = R @ np.asarray(floor[:3], float), float(floor[3])
             self._floor_w = (n, c + float(n @ tr))
         if self.cfg.association.box_rule == "evidence":
-            for o in rebuilt:  # the box from the rebuilt evidence, as after a detection
+            # The box from the rebuilt evidence, as after a detection; the points stay the saved
+            # ones moved (exact, where the new grid's voxel centres would be off by up to a voxel).
+            for o in rebuilt:
                 if not o.dynamic:
-                    centres = self._fit_evidence_box(o)
-                    if centres is not None:
-                        o.points = self._cap_points(centres)
+                    self._fit_evidence_box(o)
                     self._grid.move(o.id, o.position)
                     self._views[o.id] = self._view(o)
         ids = [o.id for o in self._objects.values()]
