@@ -222,6 +222,7 @@ class Pipeline:
         make every saved map unusable after retuning one parameter."""
         import numpy as np
 
+        from .geometry import is_rigid
         from .map_io import MapFileError, map_end_time, objects_from_map, read_map, saved_states
 
         if self.frames:
@@ -232,8 +233,12 @@ class Pipeline:
         if map_age is not None and not (math.isfinite(float(map_age)) and float(map_age) >= 0):
             raise MapFileError(f"{path}: --map-age must be a number of seconds >= 0, got {map_age}")
         T = None if world_from_map is None else np.asarray(world_from_map, dtype=float)
+        if T is not None and not is_rigid(T):
+            raise ValueError(f"world_from_map must be a 4x4 rigid transform, got {world_from_map!r}")
         leaf = self._config.segmentation.voxel_size
-        saved_leaf = (doc.get("config") or {}).get("segmentation", {}).get("voxel_size", leaf)
+        saved_cfg = doc.get("config") if isinstance(doc.get("config"), dict) else {}
+        seg = saved_cfg.get("segmentation") if isinstance(saved_cfg.get("segmentation"), dict) else {}
+        saved_leaf = seg.get("voxel_size", leaf)
         if isinstance(saved_leaf, bool) or not isinstance(saved_leaf, (int, float)) or not saved_leaf > 0:
             raise MapFileError(f"{path}: config.segmentation.voxel_size must be a number > 0, got {saved_leaf!r}")
         lines = []
@@ -244,8 +249,11 @@ class Pipeline:
         if float(saved_leaf) != float(leaf) and any(len(s["evidence_keys"]) for s in states.values()):
             lines.append(f"{path}: saved with segmentation.voxel_size {saved_leaf} m, this run uses {leaf} m: "
                          f"the objects' voxel evidence is rebuilt at {leaf} m")
-        saved_p = (doc.get("config") or {}).get("persistence")
-        if states and isinstance(saved_p, dict) and saved_p != self._config.persistence.model_dump(mode="json"):
+        # only the settings a filter is made with (make_filter): the others apply to loaded objects too
+        saved_p = saved_cfg.get("persistence")
+        now_p = self._config.persistence.model_dump(mode="json")
+        made = ("static_rate", "dynamic_rate", "prior", "p_miss", "p_false_alarm", "log_uniform_span")
+        if states and isinstance(saved_p, dict) and any(saved_p.get(k, now_p[k]) != now_p[k] for k in made):
             lines.append(f"{path}: saved with other persistence settings: loaded objects keep their filters' "
                          f"P_M, P_F and prior; new objects get this run's")
         ids = [o.id for o in objects] + [d.object.id for d in deleted]

@@ -254,6 +254,16 @@ def test_other_voxel_size_warns_and_rebuilds_the_evidence(live):
             assert np.linalg.norm(m.get(o["id"]).position - np.asarray(o["position"])) < 0.15
 
 
+def test_other_filter_settings_are_a_note(live):
+    _, path, _ = live
+    notes = Pipeline(PipelineConfig().with_value("persistence.p_miss", 0.7), None).load_map(path)
+    assert len(notes) == 1 and "keep their filters' P_M, P_F and prior" in notes[0]
+    # a setting that loaded objects follow anyway (the deletion threshold) is no mismatch
+    assert Pipeline(PipelineConfig().with_value("persistence.delete_below", 0.4), None).load_map(path) == []
+    with pytest.raises(ValueError, match="rigid"):
+        Pipeline(PipelineConfig(), None).load_map(path, world_from_map=np.full((4, 4), 2.0))
+
+
 def test_map_from_world_moves_every_object(live, tmp_path):
     pipe, path, _ = live
     c, s = math.cos(0.5), math.sin(0.5)
