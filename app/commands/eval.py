@@ -27,8 +27,10 @@ KEYS = ("precision", "recall", "f1", "position_error_m", "size_error_m", "ghosts
 
 def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_frames: int | None = None,
                        export_map: Path | None = None, progress=None, source_options: dict | None = None,
-                       load_map: Path | None = None, map_age: float | None = None, map_from_world=None) -> dict:
+                       load_map: Path | None = None, map_age: float | None = None, map_from_world=None,
+                       on_frame=None) -> dict:
     """Mapper + evaluator over a ``sim://`` recording; returns the summary (+ per-frame scores).
+    ``on_frame(result)``: called with every FrameResult (``--report``'s collector).
     ``load_map`` (+ ``map_age``, ``map_from_world``): start from a saved map (``Pipeline.load_map``;
     its notes in ``load_map_notes``)."""
     from semmap_core.detectors import build_detectors
@@ -50,6 +52,8 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
             t1 = time.perf_counter()
             result = pipe.process(frame)
             ev.add(result)
+            if on_frame is not None:
+                on_frame(result)
             render_ms.append((t1 - t0) * 1e3)
             total_ms.append(result.timings_ms.get("total", 0.0))
             if progress is not None:
@@ -71,7 +75,7 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
 def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth, max_frames: int | None = None,
                         export_map: Path | None = None, progress=None, detections: list | None = None,
                         source_options: dict | None = None, load_map: Path | None = None,
-                        map_age: float | None = None, map_from_world=None) -> dict:
+                        map_age: float | None = None, map_from_world=None, on_frame=None) -> dict:
     """Mapper over any recording, its final map and deletions scored against a truth file
     (``semmap_core.truth.RecordingTruth``). ``detections`` (one per-detector dict per frame)
     replaces the detectors, so configuration variants can be compared on the same boxes."""
@@ -95,6 +99,8 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
             except StopIteration:
                 break
             result = pipe.process(frame, None if detections is None else detections[i])
+            if on_frame is not None:
+                on_frame(result)
             skipped += len(result.skipped)
             done += 1
             total_ms.append(result.timings_ms.get("total", 0.0))
@@ -185,6 +191,11 @@ def eval_cmd(
                                                  help="4x4 taking the loaded map's world frame into this recording's"),
     objects: bool = typer.Option(False, "--objects", help="Also list the map's objects at the end: false positives, "
                                                           "duplicates, wrong classes, position errors, missed objects"),
+    report: Optional[Path] = typer.Option(None, "--report", metavar="DIR",
+                                          help="Write DIR/index.html: summary, precision/recall/F1 over time, per-class "
+                                               "table, top-down map vs truth, stage timings (self-contained)"),
+    report_every: int = typer.Option(10, "--report-every", min=1, metavar="N",
+                                     help="With --truth: score the map every N frames for --report's curves"),
     color_topic: Optional[str] = so.color_topic_option(),
     depth_topic: Optional[str] = so.depth_topic_option(),
     info_topic: Optional[str] = so.info_topic_option(),
@@ -214,6 +225,18 @@ def eval_cmd(
         read_map(load_map)  # a bad file fails before the run
         map_transform = read_transform(map_from_world) if map_from_world is not None else None
     loaded = {"load_map": load_map, "map_age": map_age, "map_from_world": map_transform}
+    if report is not None and map_file is not None:
+        raise SemmapError("--report plots the run frame by frame: it needs the mapper (not --map)")
+    collector = None
+    if report is not None:
+        from semmap_app.report import ReportCollector
+
+        if report.exists() and not report.is_dir():  # found before the run, not after it
+            raise SemmapError(f"--report {report}: is a file (give a folder for index.html)")
+
+        collector = ReportCollector(truth, every=report_every,
+                                    known_up="+z" if recording.startswith("sim://") else None)
+        loaded["on_frame"] = collector.on_frame
     if map_file is not None:
         summary = score_saved_map_with_truth(map_file, truth) if truth else score_saved_map(recording, map_file)
     else:
@@ -248,6 +271,11 @@ def eval_cmd(
     console.print(table)
     if objects:
         console.print(object_table(summary))
+    if collector is not None:
+        from semmap_app.report import write_report
+
+        page = write_report(report, summary, collector, title=title, keys=TRUTH_KEYS if truth is not None else KEYS)
+        console.print(f"report written to {page}")
     if json_out is not None:
         from semmap_core.io_utils import atomic_write_text
 
