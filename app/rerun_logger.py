@@ -104,8 +104,8 @@ EVENTS = "log/events"
 INSPECT_SERIES = ("persistence", "points", "size", "class", "event")
 # The 3D view's default eye, in the level frame (see ``Upright``): behind and above the first
 # camera (at the origin, looking along +x), looking at where it looked.
-EYE_POSITION = (-2.5, -1.5, 3.0)
-EYE_TARGET = (2.0, 0.0, 0.5)
+EYE_POSITION = (-1.2, -1.6, 2.4)
+EYE_TARGET = (1.8, 0.0, 0.4)
 
 DYNAMIC_COLOR = (230, 30, 30)
 UNCONFIRMED_COLOR = (150, 150, 150)
