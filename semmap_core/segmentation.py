@@ -23,6 +23,8 @@ voxel centroids, with neighbours searched on a grid of edge = the tolerance.
 """
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 
 from . import kernels
@@ -100,6 +102,12 @@ def _axis_vector(name: str) -> np.ndarray:
     v = np.zeros(3)
     v["xyz".index(name[1])] = 1.0 if name[0] == "+" else -1.0
     return v
+
+
+def _content_seed(points: np.ndarray) -> int:
+    """A RANSAC seed from the sampled points themselves: the same images give the same planes
+    whatever their frame numbers (a log renumbered from 0 maps as the original folder)."""
+    return zlib.crc32(np.ascontiguousarray(points).tobytes()) & 0xFFFF
 
 
 def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, distance: float,
@@ -425,7 +433,7 @@ class Segmenter:
             hgt = off - pts @ n
             up = hgt > cfg.ground_distance
             fits = fit_walls(pts[up], n, hgt[up], cfg.wall_distance, cfg.wall_min_fraction, cfg.wall_min_width,
-                             cfg.wall_min_height, seed=int(frame.index) & 0xFFFF)
+                             cfg.wall_min_height, seed=_content_seed(pts))
         return self._wall_tracker.update(fits, frame.world_from_camera, pts)
 
     def ground_plane(self, frame: Frame, samples: np.ndarray | None = None) -> tuple[np.ndarray, float] | None:
@@ -459,7 +467,7 @@ class Segmenter:
         if pts is None:
             return None
         plane = fit_ground_plane(pts, down, cfg.ground_max_tilt, cfg.ground_distance, cfg.ground_min_fraction,
-                                 seed=int(frame.index) & 0xFFFF)
+                                 seed=_content_seed(pts))
         return self._track_floor(plane, frame.world_from_camera)
 
     def _track_floor(self, plane: tuple[np.ndarray, float] | None,
