@@ -51,9 +51,9 @@ def _map(frames, shared) -> list[tuple[str, np.ndarray]]:
 def test_shared_log_gives_the_7scenes_frames_and_map(shared, log, first):
     from semmap_core.sources.sevenscenes import SevenScenesSource
 
-    # The log keeps no frame numbers; the segmentation seeds its plane fits with them, so the
-    # ROS1 log (7-Scenes frames 30-59) is numbered from 30 to map exactly as those frames do.
-    src = open_source(shared / "data" / "robot-logs" / log, first_frame=first)
+    # The log keeps no frame numbers: the ROS1 log (7-Scenes frames 30-59) is numbered from 0 and
+    # still maps exactly as those frames do (nothing in the mapping depends on the numbering).
+    src = open_source(shared / "data" / "robot-logs" / log)
     assert isinstance(src, RosbagSource) and src.pose_source == "tf"
     assert src.picked["color"].startswith("/camera/color/image_raw/compressed ")
     assert src.picked["depth"].startswith("/camera/aligned_depth_to_color/image_raw ")
@@ -64,7 +64,7 @@ def test_shared_log_gives_the_7scenes_frames_and_map(shared, log, first):
     frames = list(src)
     assert len(frames) == 30 and not src.skipped and src.intrinsics == ref[0].intrinsics
     for f, r in zip(frames, ref):
-        assert f.index == r.index and f.timestamp == pytest.approx(r.timestamp - first / 30, abs=1e-6)
+        assert f.index == r.index - first and f.timestamp == pytest.approx(r.timestamp - first / 30, abs=1e-6)
         assert f.rgb_jpeg == r.rgb_jpeg and np.array_equal(f.rgb, r.rgb)  # the original JPEG, passed on
         assert np.array_equal(f.depth, r.depth)
         assert np.abs(f.world_from_camera - r.world_from_camera).max() < 1e-4  # the quaternion round trip
