@@ -31,9 +31,13 @@ def default_blueprint(inspect: int | None = None) -> rrb.Blueprint:
     log = rrb.TextLogView(origin="log", name="Log")
     grid = rrb.Spatial2DView(origin=L.LAYER_GRID_IMAGE, name="Semantic grid")  # empty unless layers are on
     tabs = [timings, counts, log, grid]
-    if inspect is not None:  # the pinned object (semmap run --inspect ID), first tab
-        tabs = [rrb.TimeSeriesView(origin=f"{L.OBJECTS}/{int(inspect)}", name=f"Object #{int(inspect)}"),
-                rrb.TextLogView(origin=f"{L.OBJECTS}/{int(inspect)}", name=f"Object #{int(inspect)} log"),
+    if inspect is not None:  # the pinned object (semmap run --inspect ID), first tabs; one scale a plot
+        base, n = f"{L.OBJECTS}/{int(inspect)}", int(inspect)
+        tabs = [rrb.TimeSeriesView(origin=base, name=f"#{n} persistence, classes, events",
+                                   contents=["+ $origin/persistence", "+ $origin/class/**", "+ $origin/event"]),
+                rrb.TimeSeriesView(origin=base, name=f"#{n} size (m)", contents=["+ $origin/size"]),
+                rrb.TimeSeriesView(origin=base, name=f"#{n} points", contents=["+ $origin/points"]),
+                rrb.TextLogView(origin=base, name=f"#{n} log"),
                 *tabs]
     return rrb.Blueprint(
         rrb.Horizontal(

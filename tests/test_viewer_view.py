@@ -230,3 +230,16 @@ def test_each_object_has_its_inspector_series_under_its_path(kitchen_rrd):
     # --inspect 1: that object's update/miss lines as text under its path.
     lines = [t for _, c in rows.get(f"{L.OBJECTS}/1/log", []) for t in c.get("TextLog:text", [])]
     assert lines and all(t.startswith(("updated", "missed", "deleted")) for t in lines)
+
+
+def test_inspect_pins_the_object_in_a_tab_of_the_default_blueprint():
+    from test_app_logger import _views
+
+    plain = [v.name for v in _views(default_blueprint().root_container)]
+    pinned = {v.name: v for v in _views(default_blueprint(7).root_container) if v.name not in plain}
+    assert {str(v.origin) for v in pinned.values()} == {f"{L.OBJECTS}/7"}
+    series = {type(v).__name__ == "TimeSeriesView" for v in pinned.values()}
+    assert series == {True, False}  # the series (probabilities, size and points apart: one scale each) and the log
+    contents = [c for v in pinned.values() if type(v).__name__ == "TimeSeriesView" for c in v.contents]
+    for part in ("persistence", "class/**", "event", "size", "points"):
+        assert f"+ $origin/{part}" in contents
