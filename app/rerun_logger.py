@@ -243,10 +243,12 @@ class Upright:
     that its up direction is +z, with the first camera's foot at the origin and its view
     direction along +x (so the blueprint's default eye, ``EYE_POSITION``, looks at the scene).
 
-    Up is the recording's known axis (``known_up``) from the first pose on, or else the mean
-    of the floor normals the segmenter found (``FrameResult.floor``, camera frame, n pointing
-    down) turned into the map frame; the floor's offset along it puts the floor at z = 0. A
-    known axis that the floor contradicts by more than ``DISAGREE_DEG`` over ``MIN_FLOORS``
+    Up is the recording's known axis (``known_up``) from the first pose on, or else the
+    segmenter's latest floor (``FrameResult.floor``, camera frame, n pointing down; the
+    segmenter tracks it in the map frame and replaces a wrong plane when it finds a lower one:
+    on the kitchen its first 16 frames' plane is 33 deg off the floor, so an average over the
+    frames would stay tilted) turned into the map frame; the floor's offset puts it at z = 0.
+    A known axis that the floor contradicts by more than ``DISAGREE_DEG`` after ``MIN_FLOORS``
     fits gives way to the floor. ``update`` returns a new (R, t) when it should be logged:
     the first time, then when up turns by ``TURN_DEG`` or the floor moves by ``SHIFT_M``."""
 
@@ -259,20 +261,17 @@ class Upright:
         self.known = None if known is None else _axis(known)
         self._origin: np.ndarray | None = None  # first camera position, map frame
         self._forward: np.ndarray | None = None  # its optical axis, map frame
-        self._normal_sum = np.zeros(3)  # sum of unit floor normals (pointing up), map frame
+        self._floor_up: np.ndarray | None = None  # the latest floor's normal, pointing up, map frame
         self._floors = 0
-        self._offsets: list[float] = []  # recent c_w: a point's height above the floor is up . p + c_w
+        self._offset: float | None = None  # its c_w: a point's height above the floor is up . p + c_w
         self.logged: tuple[np.ndarray, float] | None = None  # (up, floor offset) last returned
         self.up: np.ndarray | None = None
         self.offset: float | None = None
 
-    def _floor_up(self) -> np.ndarray | None:
-        if self._floors == 0:
-            return None
-        return self._normal_sum / np.linalg.norm(self._normal_sum)
-
     def update(self, result: FrameResult) -> tuple[np.ndarray, np.ndarray] | None:
         pose = result.frame.world_from_camera
+        if pose is None:
+            pose = np.eye(4)  # no poses at all: the map frame is the camera's (floor still known)
         if not _finite_pose(pose):
             return None
         pose = np.asarray(pose, dtype=float)
@@ -283,12 +282,12 @@ class Upright:
             n_w = pose[:3, :3] @ np.asarray(floor[0], dtype=float)
             if np.all(np.isfinite(n_w)) and np.linalg.norm(n_w) > 0.5:
                 n_w /= np.linalg.norm(n_w)
-                self._normal_sum += -n_w  # up = minus the downward normal
+                self._floor_up = -n_w  # up = minus the downward normal
                 self._floors += 1
                 # n_w . p = c_w on the floor, c_w = c + n_w . t; height above it = -n_w . p + c_w
-                self._offsets = (self._offsets + [float(floor[1]) + float(n_w @ pose[:3, 3])])[-30:]
+                self._offset = float(floor[1]) + float(n_w @ pose[:3, 3])
         up = self.known
-        measured = self._floor_up()
+        measured = self._floor_up
         if up is not None and measured is not None and self._floors >= self.MIN_FLOORS:
             if np.degrees(np.arccos(np.clip(up @ measured, -1, 1))) > self.DISAGREE_DEG:
                 up = None  # the recording's axis is not what its floor says
@@ -296,7 +295,7 @@ class Upright:
             up = measured
         if up is None:
             return None
-        offset = float(np.median(self._offsets)) if self._offsets else None
+        offset = self._offset
         if self.logged is not None:
             old_up, old_off = self.logged
             turned = np.degrees(np.arccos(np.clip(old_up @ up, -1, 1)))
@@ -434,7 +433,6 @@ class RerunLogger:
         self._upright = Upright(world_up)
         self._first: tuple[int, float | None] | None = None  # the first frame logged (index, time)
         self.inspect = None if inspect is None else int(inspect)
-        self._level_logged = False
 
     # ---- static ----------------------------------------------------------------------------
     def log_static(self) -> None:
@@ -491,14 +489,12 @@ class RerunLogger:
             return
         R, t = got
         level = rr.Transform3D(translation=t, mat3x3=R)
-        if not self._level_logged:
-            # The first estimate also at the first frame: the whole recording opens level, not
-            # only from the frame where the floor was first seen.
-            self._level_logged = True
-            index, time_s = self._first
-            if index != result.frame.index:
-                self.set_time(index, time_s)
-                self.rec.log("world", level)
+        # Every new estimate also at the first frame (latest-at takes the newest row there): the
+        # recording opens level with the best floor known, also on the frames before it was seen.
+        index, time_s = self._first
+        if index != result.frame.index:
+            self.set_time(index, time_s)
+            self.rec.log("world", level)
         self.set_time(result.frame.index, result.frame.timestamp)
         self.rec.log("world", level)
 

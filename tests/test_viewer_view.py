@@ -30,11 +30,17 @@ def _rotation(axis, deg) -> np.ndarray:
 
 
 def _level(rows: dict, frame: int) -> tuple[np.ndarray, np.ndarray]:
-    """The logged level_from_world (R, t) at ``frame``; Rerun stores a Mat3x3 column-major."""
-    mat = latest(rows, "world", "Transform3D:mat3x3", frame)
-    t = latest(rows, "world", "Transform3D:translation", frame)
-    assert mat is not None and t is not None, "no level transform logged on world"
-    return np.asarray(mat[0], float).reshape(3, 3, order="F"), np.asarray(t[0], float)
+    """The level_from_world (R, t) Rerun shows at ``frame``: the row of the latest frame at or
+    before it, of those the last logged (the logger rewrites the first frame's); a Mat3x3 is
+    stored column-major."""
+    best = None
+    for k, (f, c) in enumerate(rows.get("world", [])):
+        if f is not None and f <= frame and "Transform3D:mat3x3" in c and (best is None or (f, k) >= best[0]):
+            best = ((f, k), c)
+    assert best is not None, "no level transform logged on world"
+    c = best[1]
+    return (np.asarray(c["Transform3D:mat3x3"][0], float).reshape(3, 3, order="F"),
+            np.asarray(c["Transform3D:translation"][0], float))
 
 
 def _view_up(rows: dict) -> np.ndarray:
@@ -135,6 +141,7 @@ def kitchen_rrd(tmp_path_factory, shared):
 
     seg = Segmenter(PipelineConfig().segmentation)
     floors = []  # (frame, normal pointing up in the map frame, plane inliers in the map frame)
+    # (its first 16 frames' plane is 33 deg off the floor; from frame 16 on it tracks the floor)
     with open_source(shared / KITCHEN) as src:
         for frame in src:
             if frame.index >= 40:
@@ -149,19 +156,25 @@ def kitchen_rrd(tmp_path_factory, shared):
     return read_rrd(out), floors
 
 
-def test_the_kitchen_opens_with_its_floor_normal_on_the_view_up_axis(kitchen_rrd):
+def test_the_kitchen_opens_with_its_floor_normal_on_the_view_up_axis(kitchen_rrd, shared):
+    from semmap_core.truth import load_truth
+
     rows, floors = kitchen_rrd
     assert len(floors) >= 20
     up = _view_up(rows)
     last = max(f for f, _ in rows[L.CAMERA] if f is not None)
-    for frame in (0, last):
+    _, floor_up, floor_pts = floors[-1]  # the segmenter's floor at the end (it tracks and corrects it)
+    chairs = [t.position for t in load_truth(shared / KITCHEN / "truth.json").objects if t.class_name == "chair"]
+    for frame in (0, last):  # the view opens level, and stays so
         R, t = _level(rows, frame)
-        angles = [_angle(R @ n, up) for _, n, _ in floors]
-        print(f"frame {frame}: floor normal vs view up: median {np.median(angles):.2f} deg, max {max(angles):.2f} deg")
-        assert max(angles) < 10.0
-        # The floor's points lie level, at z = 0 of the view.
-        z = np.concatenate([(pts @ R.T + t)[:, 2] for _, _, pts in floors[::8]])
+        angle = _angle(R @ floor_up, up)
+        print(f"frame {frame}: the segmenter's floor normal vs the view's up axis: {angle:.2f} deg")
+        assert angle < 10.0
+        # The floor's points lie level at z = 0 of the view, and the four true chairs at one height.
+        z = (floor_pts @ R.T + t)[:, 2]
         assert abs(float(np.median(z))) < 0.05 and float(np.std(z)) < 0.05
+        heights = [(R @ p + t)[2] for p in chairs]
+        assert len(heights) == 4 and max(heights) - min(heights) < 0.2 and 0.1 < np.mean(heights) < 1.0
 
 
 # ---- labels and the inspector ---------------------------------------------------------------
