@@ -111,7 +111,7 @@ def _content_seed(points: np.ndarray) -> int:
 
 
 def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, distance: float,
-                     min_fraction: float, iterations: int = 96, seed: int = 0) -> tuple[np.ndarray, float] | None:
+                     min_fraction: float, iterations: int = 256, seed: int = 0) -> tuple[np.ndarray, float] | None:
     """The supporting (ground) plane among ``points`` (N, 3), camera frame: ``(n, c)`` with unit
     normal ``n`` pointing *down* (n . down > 0) and offset c, so that n . p - c is a point's height
     *below* the plane (points above it have n . p < c), or None when no such plane has the support.
@@ -122,7 +122,9 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
     nothing under it: among the hypotheses with at least a quarter of the best support (and
     ``min_fraction`` of the points) the one with the fewest points more than ``distance`` below it
     gives the level, the best-supported hypothesis at that level the plane, which is then refitted
-    to its inliers by least squares."""
+    to its inliers by least squares. 256 draws: a floor holding 15 % of the samples is drawn clean
+    (all three points on it) with a probability of 0.58 (96 draws: 0.28), and a wrong first floor
+    stays tracked for a while (docs/decisions.md)."""
     n_pts = len(points)
     if n_pts < 20:
         return None
