@@ -129,5 +129,6 @@ def figures(report: dict) -> list[Figure]:
 
 def run(quick: bool, frames: int | None = None) -> list[Figure]:
     if quick:
-        return figures(soak(frames or QUICK_FRAMES, size="80x60", period=0.2))
+        # sampled often: the quick run lasts about a second, and a slope needs 3 samples after warm-up
+        return figures(soak(frames or QUICK_FRAMES, size="80x60", period=0.02))
     return figures(soak(frames or DEFAULT_FRAMES))
