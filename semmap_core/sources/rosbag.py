@@ -351,7 +351,7 @@ class RosbagSource(Source):
         self.file = str(path)
         self.sync_tolerance = float(sync_tolerance)
         # The frame number of the log's first frame: a log cut from a longer recording keeps its
-        # numbering (the segmentation seeds its plane fits with the frame number).
+        # numbering (what --frames selects and skips name; the map does not depend on it).
         self.first_frame = int(first_frame)
         self.picked: dict[str, str] = {}
         self.warnings: list[str] = []
