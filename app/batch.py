@@ -127,9 +127,10 @@ def _map_only(spec: RunSpec, map_path: Path) -> dict:
     from semmap_core.sources import open_source
 
     src = open_source(spec.recording, **spec.source_options)
-    pipe = Pipeline(spec.config, build_detectors(spec.detectors, spec.config))
+    pipe = None
     done = 0
     try:
+        pipe = Pipeline(spec.config, build_detectors(spec.detectors, spec.config))
         for frame in src:
             if spec.frames is not None and done >= spec.frames:
                 break
@@ -137,7 +138,8 @@ def _map_only(spec: RunSpec, map_path: Path) -> dict:
             done += 1
         pipe.export_map(map_path, {"recording": spec.recording})
     finally:
-        pipe.close()
+        if pipe is not None:
+            pipe.close()
         src.close()
     return {"frames": done}
 

@@ -39,12 +39,13 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
     from semmap_core.sources import open_source
 
     src = open_source(uri, **(source_options or {}))
-    n = len(src) if max_frames is None else min(len(src), max_frames)
-    pipe = Pipeline(config, build_detectors(detectors, config))
-    notes = pipe.load_map(load_map, map_age, map_from_world) if load_map is not None else []
+    pipe = None
     ev = Evaluator()
     render_ms, total_ms = [], []
     try:
+        n = len(src) if max_frames is None else min(len(src), max_frames)
+        pipe = Pipeline(config, build_detectors(detectors, config))
+        notes = pipe.load_map(load_map, map_age, map_from_world) if load_map is not None else []
         it = iter(src)
         for i in range(n):
             t0 = time.perf_counter()
@@ -61,7 +62,8 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
         if export_map is not None:
             pipe.export_map(export_map, {"recording": uri})
     finally:
-        pipe.close()
+        if pipe is not None:
+            pipe.close()
         src.close()
     out = ev.summary()
     out["per_frame"] = ev.per_frame
@@ -85,13 +87,14 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
     from semmap_core.truth import score_against_truth
 
     src = open_source(uri, **(source_options or {}))
-    n = len(src) if max_frames is None else min(len(src), max_frames)
-    if n == 0:
-        raise SemmapError(f"{uri}: the recording has no frames to evaluate")
-    pipe = Pipeline(config, None if detections is not None else build_detectors(detectors, config))
-    notes = pipe.load_map(load_map, map_age, map_from_world) if load_map is not None else []
+    pipe = None
     total_ms, skipped, done = [], 0, 0
     try:
+        n = len(src) if max_frames is None else min(len(src), max_frames)
+        if n == 0:
+            raise SemmapError(f"{uri}: the recording has no frames to evaluate")
+        pipe = Pipeline(config, None if detections is not None else build_detectors(detectors, config))
+        notes = pipe.load_map(load_map, map_age, map_from_world) if load_map is not None else []
         it = iter(src)
         for i in range(n):
             try:
@@ -110,7 +113,8 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
             pipe.export_map(export_map, {"recording": uri})
         out = score_against_truth(pipe.map.objects(), pipe.deleted, truth)
     finally:
-        pipe.close()
+        if pipe is not None:
+            pipe.close()
         src.close()
     out["frames"] = done
     out["map_skipped_frames"] = skipped
