@@ -214,10 +214,9 @@ def known_up(source) -> str | None:
     - TUM RGB-D with its ground truth (motion-capture frame, z up): ``+z``;
     - 7-Scenes, manifests, RealSense, and anything with RGB-D odometry poses (the world is the
       first camera's frame): None."""
-    src = getattr(source, "inner", None) if getattr(source, "pose_source", "") == "odometry" else source
-    if src is not source:
-        return None  # odometry: the world is the first camera
     kind = getattr(source, "pose_source", "")
+    if kind == "odometry":
+        return None  # the world is the first camera
     if kind == "simulator":
         return "+z"
     if type(source).__name__ == "TumSource" and kind == "groundtruth":
@@ -245,9 +244,9 @@ class Upright:
 
     Up is the recording's known axis (``known_up``) from the first pose on, or else the
     segmenter's latest floor (``FrameResult.floor``, camera frame, n pointing down; the
-    segmenter tracks it in the map frame and replaces a wrong plane when it finds a lower one:
-    on the kitchen its first 16 frames' plane is 33 deg off the floor, so an average over the
-    frames would stay tilted) turned into the map frame; the floor's offset puts it at z = 0.
+    segmenter tracks it in the map frame and replaces a wrong plane when it finds a lower one,
+    so an average over the frames would keep a wrong early plane's tilt) turned into the map
+    frame; the floor's offset puts it at z = 0.
     A known axis that the floor contradicts by more than ``DISAGREE_DEG`` after ``MIN_FLOORS``
     fits gives way to the floor. ``update`` returns a new (R, t) when it should be logged:
     the first time, then when up turns by ``TURN_DEG`` or the floor moves by ``SHIFT_M``."""
