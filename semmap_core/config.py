@@ -210,7 +210,7 @@ class SimDetectorConfig(Section):
                     "second, as 'true->reported' pairs")
     seed: int = param(0, "Seed of the simulated detectors' randomness", ge=0, le=2**31 - 1, step=1, rebuild=True)
     min_area: float = param(0.0005, "Smallest visible area (fraction of the image) of an object that can be "
-                                    "detected (0.0005 = 154 px at 640x480; the old model used 0.0015)", ge=0, le=1,
+                                    "detected (0.0005 = 154 px at 640x480)", ge=0, le=1,
                             step=0.0005)
     max_range: float = param(8.0, "Objects whose centre is farther than this are not detected", ge=0.1, le=100,
                              unit="m", step=0.1)
@@ -241,8 +241,7 @@ class SimMotionConfig(Section):
                              unit="m/s", step=0.05)
     jitter: float = param(0.08, "Box corner noise as a fraction of the box size", ge=0, le=1, step=0.01)
     turn_threshold: float = param(1.0, "Camera turn rate above which false motion boxes appear (the real motion "
-                                       "detector gives almost none up to the 0.85 rad/s of the shared kitchen "
-                                       "recording; the old model used 0.6)", ge=0, le=20, unit="rad/s", step=0.05)
+                                       "detector gives almost none below it)", ge=0, le=20, unit="rad/s", step=0.05)
     false_alarms: float = param(1.0, "Mean false motion boxes per frame per rad/s of turn above the threshold "
                                      "(Poisson)", ge=0, le=50, step=0.1)
     min_area: float = param(0.003, "Smallest visible area (fraction of the image) of a moving object that "

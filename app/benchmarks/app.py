@@ -194,8 +194,8 @@ def _memory_figures(quick: bool) -> list[Figure]:
 def _size_figures(quick: bool) -> list[Figure]:
     """Bytes per frame of the .rrd of ``semmap run --save`` on each kind of source, with the
     default image stride and with colour and depth every frame, and what the logging cost
-    (logger process CPU per frame: the depth PNG encoding is there). The robot logs (issue 36)
-    are not measured: /work/shared/data/robot-logs holds no recording."""
+    (logger process CPU per frame: the depth PNG encoding is there). The robot logs are not
+    measured here."""
     from semmap_app.commands.run import DEMO_RECORDING, IMAGE_EVERY, RunOptions, execute
 
     model = _model()

@@ -22,9 +22,9 @@ from semmap_core.errors import SemmapError
 log = logging.getLogger("semmap.run")
 DEMO_RECORDING = "sim://office"
 FOOTER_MAX_FRAMES = 30_000  # about 17 min at 30 Hz: ~300 MB of .rrd-footer bookkeeping at most
-# Colour and depth every N frames by default: the simulator's noisy depth is ~370 KB a frame even
-# as PNG; N = 4 makes the 900-frame demo ~120 MB (N = 3: 145 MB, every frame: 370 MB) with the
-# images still updating 7.5 times a second.
+# Colour and depth every N frames by default: they are most of an .rrd's size (the simulator's noisy
+# depth does not compress), and at 30 Hz the images still update 7.5 times a second
+# (`semmap bench app` measures the size per frame).
 IMAGE_EVERY = 4
 
 
