@@ -144,13 +144,18 @@ def _map_only(spec: RunSpec, map_path: Path) -> dict:
     return {"frames": done}
 
 
+def _row_head(spec: RunSpec) -> dict[str, Any]:
+    """The columns naming a run: its id, recording and parameters (as JSON and one column each)."""
+    return {"run_id": spec.run_id, "recording": spec.recording,
+            "params": json.dumps(spec.params, sort_keys=True, default=str),
+            **{PARAM_PREFIX + k: v for k, v in spec.params.items()}}
+
+
 def run_one(spec: RunSpec) -> dict:
     """Map and score one run; never raises: a failure is the row's ``error``."""
     from semmap_app.commands.eval import evaluate_recording, evaluate_with_truth
 
-    row: dict[str, Any] = {"run_id": spec.run_id, "recording": spec.recording,
-                           "params": json.dumps(spec.params, sort_keys=True, default=str),
-                           **{PARAM_PREFIX + k: v for k, v in spec.params.items()},
+    row: dict[str, Any] = {**_row_head(spec),
                            "truth": spec.truth_file or ("simulator" if spec.recording.startswith("sim://") else None),
                            "host": socket.gethostname(), "status": "ok", "error": None}
     t0 = time.perf_counter()
@@ -246,9 +251,7 @@ def run_batch(specs: list[RunSpec], out: Path, *, on_row: Callable[[dict, int, i
         try:
             row = ray.get(ref)
         except Exception as exc:  # noqa: BLE001 - the worker died or the task could not run
-            row = {"run_id": s.run_id, "recording": s.recording, "params": json.dumps(s.params, sort_keys=True,
-                                                                                        default=str),
-                   **{PARAM_PREFIX + k: v for k, v in s.params.items()}, "status": "error",
+            row = {**_row_head(s), "status": "error",
                    "error": f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}",
                    "host": None, "wall_s": None, "fps": None, "frames": 0}
         map_text = row.pop("_map", None)
