@@ -116,6 +116,13 @@ def held_draw(seed: int, kind: int, key: int, frame: int, hold: float) -> float:
         block, last = block - 1, RENEW_BLOCK - 1
 
 
+@lru_cache(maxsize=8192)
+def _object_normal(seed: int, scene_seed: int, oid: int) -> float:
+    """The standard normal draw of an object's log-odds offset (fixed per seed, scene and object:
+    drawn once, not every frame)."""
+    return float(np.random.default_rng([seed, scene_seed, oid, 505]).standard_normal())
+
+
 def size_factor(size_px: np.ndarray | float, half: float, slope: float) -> np.ndarray:
     s = np.maximum(np.asarray(size_px, dtype=float), 1e-9)
     return 1.0 / (1.0 + (half / s) ** slope)
@@ -285,7 +292,7 @@ class SimDetector(Detector):
         oid = int(truth.ids[r])
         base = self._class_value(cfg.class_rates, int(truth.class_ids[r]), 0.6)
         scene_seed = truth.scene.seed if truth.scene is not None else 0
-        offset = cfg.object_spread * float(np.random.default_rng([cfg.seed, scene_seed, oid, 505]).standard_normal())
+        offset = cfg.object_spread * _object_normal(cfg.seed, scene_seed, oid)
         rate = 1.0 / (1.0 + np.exp(-(_logit(base) + offset)))
         return float(rate * size_factor(size_px, cfg.size_half, cfg.size_slope)
                      * visibility_factor(visible, cfg.visible_min, cfg.visible_full)
