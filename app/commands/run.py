@@ -366,10 +366,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         stats = runner.stats if runner is not None else RunStats()
         stats.interrupted = True
         stats.finished = stats.finished or time.perf_counter()
-        summary = make_summary(runner) if runner is not None else {
-            "frames": 0, "seconds": 0.0, "fps": 0.0, "objects": 0, "static": 0, "dynamic": 0, "deleted": 0,
-            "skipped": 0, "dropped": 0, "interrupted": True, "stage_ms": {}}
-        summary["interrupted"] = True
+        summary = make_summary(runner, stats)
         if not opts.quiet:
             print_summary(console, summary, opts if map_problem is None else replace(opts, export_map=None))
         return RunOutcome(stats, runner, viewer, summary)
@@ -410,9 +407,10 @@ def _wait_for_interrupt() -> None:
         signal.signal(signal.SIGTERM, old)
 
 
-def make_summary(runner: Any) -> dict:
-    s = runner.stats
-    res = runner.last_result
+def make_summary(runner: Any, stats: Any = None) -> dict:
+    """The run's summary line and stage table; ``stats`` instead of the runner's (no runner yet)."""
+    s = stats if stats is not None else runner.stats
+    res = runner.last_result if runner is not None else None
     objs = res.objects if res is not None else []
     dyn = sum(1 for o in objs if o.dynamic)
     return {"frames": s.frames, "seconds": s.elapsed, "fps": s.fps, "objects": len(objs),
