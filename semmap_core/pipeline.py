@@ -261,7 +261,7 @@ class Pipeline:
         self._loaded = _LoadedMap(str(path), objects, states, next_id, map_end_time(doc),
                                   float(saved_leaf), doc.get("floor"), None if map_age is None else float(map_age), T)
         for line in lines:
-            log.warning(line)
+            log.info(line)  # the caller tells the user (semmap run / eval print them): not twice
         return lines
 
     def _put_loaded(self, t0: float) -> None:
