@@ -8,6 +8,7 @@ missing shared folder fails the run instead of silently skipping half the suite.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -35,3 +36,17 @@ def _rerun_strict(monkeypatch):
     monkeypatch.setenv("RERUN_STRICT", "1")
     monkeypatch.setenv("SEMMAP_NO_VIEWER", "1")
     yield
+
+
+def run_main(monkeypatch, capsys, args, columns: int = 500) -> tuple[int, str, str]:
+    """``semmap ARGS`` in-process through its console entry point, as a user runs it:
+    (exit code, stdout, stderr); ``COLUMNS`` sets rich's wrapping width."""
+    from semmap_app.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["semmap", *map(str, args)])
+    monkeypatch.setenv("COLUMNS", str(columns))
+    with pytest.raises(SystemExit) as exc:
+        main()
+    out, err = capsys.readouterr()
+    code = exc.value.code
+    return (0 if code is None else code), out, err

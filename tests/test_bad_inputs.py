@@ -6,7 +6,6 @@ a traceback, and never an empty map written over a good one."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import cv2
@@ -14,7 +13,7 @@ import numpy as np
 import pytest
 
 import gen_recordings as g
-from semmap_app.cli import main
+from conftest import run_main
 from semmap_core.sources import open_source
 
 READERS = ("7scenes", "tum", "manifest")
@@ -59,14 +58,10 @@ FILE_FAULTS = {
 
 
 def semmap(monkeypatch, capsys, *args) -> tuple[int, str]:
-    monkeypatch.setattr(sys, "argv", ["semmap", *map(str, args)])
-    monkeypatch.setenv("COLUMNS", "500")
-    with pytest.raises(SystemExit) as exc:
-        main()
-    out, err = capsys.readouterr()
+    code, out, err = run_main(monkeypatch, capsys, args, columns=500)
     text = " ".join((out + err).split())
     assert "Traceback" not in text, text
-    return (exc.value.code or 0), text
+    return code, text
 
 
 def assert_exit_2_naming(monkeypatch, capsys, path: Path, *args) -> str:

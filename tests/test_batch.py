@@ -4,7 +4,6 @@ finished rows; Ray Tune finds the better of two values. Short sim:// recordings 
 from __future__ import annotations
 
 import json
-import sys
 
 import pandas as pd
 import pytest
@@ -12,7 +11,7 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from semmap_app import batch as b  # noqa: E402
-from semmap_app.cli import main  # noqa: E402
+from conftest import run_main  # noqa: E402
 
 SIM = "sim://office?seed=1&frames=20&size=160x120"
 
@@ -25,12 +24,8 @@ def local_ray():
 
 
 def semmap(monkeypatch, capsys, *args) -> tuple[int, str]:
-    monkeypatch.setattr(sys, "argv", ["semmap", *map(str, args)])
-    monkeypatch.setenv("COLUMNS", "300")
-    with pytest.raises(SystemExit) as exc:
-        main()
-    out, err = capsys.readouterr()
-    return (exc.value.code or 0), " ".join((out + err).split())
+    code, out, err = run_main(monkeypatch, capsys, args, columns=300)
+    return code, " ".join((out + err).split())
 
 
 def test_batch_writes_a_row_per_run_survives_a_bad_recording_and_resumes(tmp_path, monkeypatch, capsys):

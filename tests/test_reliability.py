@@ -16,20 +16,14 @@ from pathlib import Path
 import pytest
 
 import gen_recordings as g
-from semmap_app.cli import main
+from conftest import run_main
 from semmap_core.errors import RecordingError, SemmapError
 from semmap_core.sources import open_source
 
 
 def semmap(monkeypatch, capsys, *args) -> tuple[int, str, str]:
     """The CLI in-process through its real entry point (exit codes as a user sees them)."""
-    monkeypatch.setattr(sys, "argv", ["semmap", *map(str, args)])
-    monkeypatch.setenv("COLUMNS", "400")  # rich wraps at the terminal width
-    with pytest.raises(SystemExit) as exc:
-        main()
-    out, err = capsys.readouterr()
-    code = exc.value.code
-    return (0 if code is None else code), out, err
+    return run_main(monkeypatch, capsys, args, columns=400)
 
 
 def one_line(text: str) -> str:

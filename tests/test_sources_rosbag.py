@@ -4,7 +4,6 @@ the containers, encodings, pose sources and topic choice (bad logs: tests/test_b
 from __future__ import annotations
 
 import json
-import sys
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ pytest.importorskip("rosbags")
 
 import gen_recordings as g  # noqa: E402
 import gen_rosbags as gr  # noqa: E402
-from semmap_app.cli import main  # noqa: E402
+from conftest import run_main  # noqa: E402
 from semmap_core.errors import RecordingError  # noqa: E402
 from semmap_core.sources import open_source  # noqa: E402
 from semmap_core.sources.rosbag import RosbagSource, is_realsense_log  # noqa: E402
@@ -22,12 +21,8 @@ MODEL = "models/yolox-nano/yolox_nano.onnx"
 
 
 def semmap(monkeypatch, capsys, *args) -> tuple[int, str]:
-    monkeypatch.setattr(sys, "argv", ["semmap", *map(str, args)])
-    monkeypatch.setenv("COLUMNS", "500")
-    with pytest.raises(SystemExit) as exc:
-        main()
-    out, err = capsys.readouterr()
-    return (exc.value.code or 0), out + err
+    code, out, err = run_main(monkeypatch, capsys, args, columns=500)
+    return code, out + err
 
 
 # ---- the shared kitchen logs -------------------------------------------------------------------
