@@ -15,6 +15,7 @@ from rich.table import Table
 
 from semmap_app import source_options as so
 from semmap_app.cli import cli
+from semmap_app.commands.run import map_age_option, map_from_world_option
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
 
@@ -188,11 +189,8 @@ def eval_cmd(
     export_map: Optional[Path] = typer.Option(None, "--export-map", help="Also save the final map (JSON)"),
     load_map: Optional[Path] = typer.Option(None, "--load-map", help="Start the mapper from this saved map (as "
                                                                    "semmap run --load-map)"),
-    map_age: Optional[float] = typer.Option(None, "--map-age", min=0.0, metavar="SECONDS",
-                                            help="Time from the loaded map's last frame to this recording's first "
-                                                 "(default: the clocks' difference if this recording starts later, else 0)"),
-    map_from_world: Optional[str] = typer.Option(None, "--map-from-world", metavar="FILE|16 NUMBERS",
-                                                 help="4x4 taking the loaded map's world frame into this recording's"),
+    map_age: Optional[float] = map_age_option(),
+    map_from_world: Optional[str] = map_from_world_option(),
     objects: bool = typer.Option(False, "--objects", help="Also list the map's objects at the end: false positives, "
                                                           "duplicates, wrong classes, position errors, missed objects"),
     report: Optional[Path] = typer.Option(None, "--report", metavar="DIR",

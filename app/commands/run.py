@@ -472,6 +472,20 @@ _SINKS = "Viewer sinks"
 _TUNING = "Live tuning"
 
 
+def map_age_option() -> Optional[float]:
+    """``--map-age`` of ``semmap run`` and ``eval`` (with ``--load-map``)."""
+    return typer.Option(None, "--map-age", min=0.0, metavar="SECONDS",
+                        help="Time from the loaded map's last frame to this recording's first "
+                             "(default: the clocks' difference if this recording starts later, else 0)")
+
+
+def map_from_world_option() -> Optional[str]:
+    """``--map-from-world`` of ``semmap run`` and ``eval`` (with ``--load-map``)."""
+    return typer.Option(None, "--map-from-world", metavar="FILE|16 NUMBERS",
+                        help="4x4 taking the loaded map's world frame into this recording's "
+                             "(row-major; default: one world frame)")
+
+
 @cli.command(rich_help_panel="Map")
 def run(
     recording: str = typer.Argument(..., help="A .bag/.db3, a TUM / 7-Scenes / manifest folder, sim://..., or realsense:// (live)"),
@@ -482,12 +496,8 @@ def run(
     frames: Optional[str] = typer.Option(None, "--frames", help="Frame indices START:END (END exclusive), e.g. 0:100"),
     load_map: Optional[Path] = typer.Option(None, "--load-map", help="Continue this saved map (an --export-map JSON): "
                                             "its objects, ids, evidence and persistence filters"),
-    map_age: Optional[float] = typer.Option(None, "--map-age", min=0.0, metavar="SECONDS",
-                                            help="Time from the loaded map's last frame to this recording's first "
-                                                 "(default: the clocks' difference if this recording starts later, else 0)"),
-    map_from_world: Optional[str] = typer.Option(None, "--map-from-world", metavar="FILE|16 NUMBERS",
-                                                 help="4x4 taking the loaded map's world frame into this recording's "
-                                                      "(row-major; default: one world frame)"),
+    map_age: Optional[float] = map_age_option(),
+    map_from_world: Optional[str] = map_from_world_option(),
     save: Optional[Path] = typer.Option(None, "--save", help="Write the Rerun recording to this .rrd", rich_help_panel=_SINKS),
     serve: bool = typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 (URL printed)", rich_help_panel=_SINKS),
     spawn: bool = typer.Option(False, "--spawn", help="Open the native Rerun viewer", rich_help_panel=_SINKS),
