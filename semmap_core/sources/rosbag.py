@@ -670,6 +670,7 @@ class RosbagSource(Source):
             if t.msgtype not in (ODOMETRY, POSE_STAMPED):
                 raise RecordingError(self.file, f"pose topic {t.name} is a {t.msgtype}, not Odometry or PoseStamped")
             track, child = _Track(), ""
+            self.pose_frame = None  # the messages' header frame; stays None when none of them reads
             for conn, _, raw in self._messages(t.connections):
                 try:
                     msg = r.deserialize(raw, conn.msgtype)
