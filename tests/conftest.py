@@ -8,6 +8,7 @@ missing shared folder fails the run instead of silently skipping half the suite.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -16,6 +17,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("SEMMAP_SHARED", ROOT.parent / "shared"))
 IN_CI = os.environ.get("CI", "").lower() == "true"
+# Headless Chromium for the browser tests (Debian's package; None: those tests skip) and its flags
+# (software rendering, no network of its own).
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+                 "--enable-unsafe-swiftshader", "--disable-background-networking"]
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:

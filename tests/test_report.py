@@ -7,18 +7,17 @@ from __future__ import annotations
 import base64
 import dataclasses
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import CHROMIUM, CHROMIUM_ARGS
 from semmap_app.cli import cli
 
 KITCHEN = "data/7scenes-redkitchen"
 MODEL = "models/yolox-nano/yolox_nano.onnx"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 PLOTS = ("scores", "top_down", "timings")
 
 
@@ -111,9 +110,7 @@ def test_a_truth_file_run_is_scored_every_n_frames_and_drawn_in_the_level_frame(
 def test_the_report_opens_in_headless_chromium_with_every_plot_loaded(reports, which):
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
-            "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-            "--enable-unsafe-swiftshader", "--disable-background-networking"])
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page()
             page.goto(reports[which].as_uri())  # file://: no server

@@ -1,13 +1,13 @@
 """Live tuning while frames run: atomic config snapshots, replay, saved configs, a real browser."""
 from __future__ import annotations
 
-import shutil
 import threading
 import time
 
 import numpy as np
 import pytest
 
+from conftest import CHROMIUM, CHROMIUM_ARGS
 from semmap_app.param_store import ParamStore
 from semmap_app.playback import PlaybackControl
 from semmap_app.runner import FrameRange, Runner
@@ -179,9 +179,6 @@ def test_saved_config_reproduces_the_map(tmp_path):
     assert tuned[-1] != default[-1], "the tuned parameters should change the map"
 
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (apt-get install chromium)")
 def test_browser_moves_voxel_slider_and_the_output_changes():
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -203,9 +200,7 @@ def test_browser_moves_voxel_slider_and_the_output_changes():
         assert wait_for(lambda: len(results) == 6)
         before = points_per_segment(results)
         with sync_api.sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
-                "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-                "--enable-unsafe-swiftshader", "--disable-background-networking"])
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             try:
                 page = browser.new_page()
                 page.goto(panel.url)
