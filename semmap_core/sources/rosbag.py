@@ -77,8 +77,9 @@ def _log_path(uri: str) -> Path | None:
     return None
 
 
-def _manifest_bag(uri: str) -> tuple[Path, dict] | None:
-    """(log path, options) of a manifest whose ``bag`` key names a robot log, else None."""
+def _manifest_bag(uri: str, warn: bool = False) -> tuple[Path, dict] | None:
+    """(log path, options) of a manifest whose ``bag`` key names a robot log, else None; ``warn``:
+    log its unknown keys (when the reader opens it, not each time ``matches`` asks)."""
     if "://" in uri:
         return None
     p = Path(uri)
@@ -95,7 +96,8 @@ def _manifest_bag(uri: str) -> tuple[Path, dict] | None:
     opts = {}
     for key, value in doc.items():
         if key not in MANIFEST_KEYS:
-            log.warning("%s: unknown key %r ignored (a bag manifest takes %s)", p, key, ", ".join(MANIFEST_KEYS))
+            if warn:
+                log.warning("%s: unknown key %r ignored (a bag manifest takes %s)", p, key, ", ".join(MANIFEST_KEYS))
             continue
         want = MANIFEST_KEYS[key]
         if not isinstance(value, want) or isinstance(value, bool):
@@ -331,7 +333,7 @@ class RosbagSource(Source):
         except ImportError:
             raise RecordingError(uri, "reading ROS logs needs the rosbags package: pip install rosbags") from None
         self.uri = uri
-        found = _manifest_bag(uri)
+        found = _manifest_bag(uri, warn=True)
         if found is not None:
             self.manifest = str(Path(uri) / "manifest.toml" if Path(uri).is_dir() else uri)
             path, mopts = found
