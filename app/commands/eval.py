@@ -15,7 +15,7 @@ from rich.table import Table
 
 from semmap_app import source_options as so
 from semmap_app.cli import cli
-from semmap_app.commands.run import map_age_option, map_from_world_option
+from semmap_app.commands.map_options import map_age_option, map_from_world_option
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
 

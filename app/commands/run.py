@@ -16,6 +16,7 @@ from rich.table import Table
 
 from semmap_app import source_options as source_options_
 from semmap_app.cli import cli
+from semmap_app.commands.map_options import map_age_option, map_from_world_option
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
 
@@ -470,20 +471,6 @@ def _finish(outcome: RunOutcome) -> None:
 
 _SINKS = "Viewer sinks"
 _TUNING = "Live tuning"
-
-
-def map_age_option() -> Optional[float]:
-    """``--map-age`` of ``semmap run`` and ``eval`` (with ``--load-map``)."""
-    return typer.Option(None, "--map-age", min=0.0, metavar="SECONDS",
-                        help="Time from the loaded map's last frame to this recording's first "
-                             "(default: the clocks' difference if this recording starts later, else 0)")
-
-
-def map_from_world_option() -> Optional[str]:
-    """``--map-from-world`` of ``semmap run`` and ``eval`` (with ``--load-map``)."""
-    return typer.Option(None, "--map-from-world", metavar="FILE|16 NUMBERS",
-                        help="4x4 taking the loaded map's world frame into this recording's "
-                             "(row-major; default: one world frame)")
 
 
 @cli.command(rich_help_panel="Map")
