@@ -28,7 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kernels, semantics
+from . import semantics
+from .kernels import common as kc
+from .kernels import mapping as mk
 from .classes import MOVING_OBJECT, SUPPORT_CLASSES, class_id
 from .config import PipelineConfig
 from .frame import NO_TRACK, Detection, Frame, Segment, SkipRecord
@@ -96,12 +98,12 @@ class _Evidence:
     def add(self, pts: np.ndarray, leaf: float, cap: int) -> None:
         if not len(pts):
             return
-        new = kernels.unique_voxel_keys(np.ascontiguousarray(pts), float(leaf))  # np.unique(geometry.voxel_keys(pts, leaf))
+        new = kc.unique_voxel_keys(np.ascontiguousarray(pts), float(leaf))  # np.unique(geometry.voxel_keys(pts, leaf))
         self.merge(new, np.ones(len(new), np.int64), cap)
 
     def merge(self, keys: np.ndarray, counts: np.ndarray, cap: int) -> None:
         """Add ``counts`` at sorted unique ``keys`` (a merge of two sorted lists, no re-sort)."""
-        self.keys, self.counts = kernels.merge_counts(self.keys, self.counts, np.asarray(keys, np.int64),
+        self.keys, self.counts = mk.merge_counts(self.keys, self.counts, np.asarray(keys, np.int64),
                                                       np.asarray(counts, np.int64))
         if cap and len(self.keys) > cap:
             keep = np.sort(np.argsort(-self.counts, kind="stable")[:cap])
@@ -121,8 +123,8 @@ class _Evidence:
         ``keep``: a mask of the voxels to consider (``ObjectMap._owned``), all when None."""
         keys, counts = (self.keys, self.counts) if keep is None else (self.keys[keep], self.counts[keep])
         if link <= 0 or up is None:
-            return kernels.supported_voxels(keys, counts, float(frac), float(leaf))
-        return kernels.supported_footprint(keys, counts, float(frac), float(leaf),
+            return mk.supported_voxels(keys, counts, float(frac), float(leaf))
+        return mk.supported_footprint(keys, counts, float(frac), float(leaf),
                                            np.ascontiguousarray(up, dtype=np.float64), float(link))
 
     def shares(self, keys: np.ndarray, updates: int) -> np.ndarray:
@@ -130,7 +132,7 @@ class _Evidence:
         it (0 where none did)."""
         if not len(self.keys) or not len(keys):
             return np.zeros(len(keys))
-        return kernels.counts_at(self.keys, self.counts, np.asarray(keys, np.int64)) / max(1, updates)
+        return mk.counts_at(self.keys, self.counts, np.asarray(keys, np.int64)) / max(1, updates)
 
     def seen_fraction(self, keys: np.ndarray) -> float:
         """The share of ``keys`` (sorted unique voxel keys) that some detection of this object hit."""
@@ -718,7 +720,7 @@ class ObjectMap:
             pts = pts[finite.all(axis=1)]
         if len(pts):
             pm = transform_points(T, pts)
-            lo, hi = kernels.aabb(pm)
+            lo, hi = kc.aabb(pm)
         else:
             corners = np.asarray(seg.box_min) + (np.asarray(seg.box_max) - np.asarray(seg.box_min)) * (_CORNERS + 0.5)
             pm = np.empty((0, 3))
@@ -846,7 +848,7 @@ class ObjectMap:
         # left out of the count. Points hidden by the object's own surface (a laptop's keyboard
         # behind its screen) still count.
         corners = transform_points(cam_from_world, o.position + o.size * _CORNERS)
-        n, behind, in_place = kernels.seen_behind(pc, frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
+        n, behind, in_place = mk.seen_behind(pc, frame.depth, float(intr.fx), float(intr.fy), float(intr.cx),
                                                   float(intr.cy), int(intr.width), int(intr.height),
                                                   float(corners[:, 2].min()), _EMPTY_MARGIN)
         if n < _EMPTY_MIN:
@@ -1023,7 +1025,7 @@ class ObjectMap:
             if inside.mean() < a.explained_by_map:
                 continue
             if keys is None:  # only for a detection inside some object's box
-                keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), leaf)
+                keys = kc.unique_voxel_keys(np.ascontiguousarray(d.points), leaf)
             if o.evidence.seen_fraction(keys) >= 0.5:
                 return o
         return None
@@ -1146,7 +1148,7 @@ class ObjectMap:
         (320x240 issue-8 run, seed 1, frame 113)."""
         if not len(o.evidence) or not len(d.points):
             return False
-        keys = kernels.unique_voxel_keys(np.ascontiguousarray(d.points), float(self.cfg.segmentation.voxel_size))
+        keys = kc.unique_voxel_keys(np.ascontiguousarray(d.points), float(self.cfg.segmentation.voxel_size))
         return o.evidence.seen_fraction(keys) >= 0.5
 
     def _evidence_update(self, o: MapObject, d: _Det) -> None:
@@ -1324,7 +1326,7 @@ class ObjectMap:
 
 def _iou_sizes(sizes: np.ndarray, size: np.ndarray) -> np.ndarray:
     """IoU of sizes of each row of ``sizes`` with ``size`` (geometry.iou_of_sizes, compiled)."""
-    return kernels.iou_sizes(np.ascontiguousarray(sizes, dtype=np.float64), np.asarray(size, dtype=np.float64))
+    return mk.iou_sizes(np.ascontiguousarray(sizes, dtype=np.float64), np.asarray(size, dtype=np.float64))
 
 
 def _voxel_centroids(pts: np.ndarray, leaf: float) -> np.ndarray:
@@ -1345,7 +1347,7 @@ def _projected_boxes(P: np.ndarray, S: np.ndarray, R: np.ndarray, cam: np.ndarra
 def _depth_at(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Median of the valid depth in the (2 _DEPTH_WINDOW + 1)^2 window at each pixel (u, v), and
     whether the window had any."""
-    return kernels.window_medians(np.asarray(depth), np.asarray(u).astype(np.int64), np.asarray(v).astype(np.int64),
+    return mk.window_medians(np.asarray(depth), np.asarray(u).astype(np.int64), np.asarray(v).astype(np.int64),
                                   _DEPTH_WINDOW)
 
 

@@ -28,6 +28,8 @@ import zlib
 import numpy as np
 
 from . import kernels
+from .kernels import common as kc
+from .kernels import segmentation as ks
 from .classes import SUPPORT_CLASSES
 from .frame import Detection, Frame, Segment
 from .geometry import finite_pose, iou_pair, iou_xyxy
@@ -45,11 +47,11 @@ def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarra
 
     Returns ``(centroids (M, 3) float32 in PCL order, counts (M,), point_voxel (N,))``: each
     point's voxel (an index into the centroids)."""
-    keys = kernels.pcl_voxel_keys(cols, leaf)
+    keys = kc.pcl_voxel_keys(cols, leaf)
     if len(keys) < cols.shape[1]:  # absurd extents for the leaf: rank the (k, j, i) rows instead
         floors = np.floor(cols * (np.float32(1.0) / np.float32(leaf))).astype(np.float64)
         keys = np.unique(floors[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
-    return kernels.voxels_of_keys(keys, cols)
+    return kc.voxels_of_keys(keys, cols)
 
 
 def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
@@ -69,14 +71,14 @@ def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
 # ---- euclidean clusters -------------------------------------------------------------------------
 def _cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
     """Component label (the smallest member index) of each point, single linkage at ``tolerance``."""
-    return kernels.components(np.ascontiguousarray(points, dtype=np.float64), float(tolerance))
+    return kc.components(np.ascontiguousarray(points, dtype=np.float64), float(tolerance))
 
 
 def _order_clusters(labels: np.ndarray, min_size: int, max_size: int) -> list[np.ndarray]:
     """Index arrays (ascending) of the clusters within [min_size, max_size], largest first, ties by
     their smallest index (PCL leaves tie order unspecified)."""
     n = len(labels)
-    _, members, offsets, *_ = kernels.cluster_table(labels, np.zeros((n, 3)), np.zeros(n), min_size, max_size)
+    _, members, offsets, *_ = ks.cluster_table(labels, np.zeros((n, 3)), np.zeros(n), min_size, max_size)
     return [members[offsets[c]:offsets[c + 1]] for c in range(len(offsets) - 1)]
 
 
@@ -131,7 +133,7 @@ def fit_ground_plane(points: np.ndarray, down: np.ndarray, max_tilt_deg: float, 
     rng = np.random.default_rng(seed)
     P = np.ascontiguousarray(points, dtype=np.float64)
     cos_tilt = float(np.cos(np.radians(max_tilt_deg)))
-    found, n, off = kernels.ground_hypothesis(P, rng.integers(0, n_pts, size=(iterations, 3)),
+    found, n, off = ks.ground_hypothesis(P, rng.integers(0, n_pts, size=(iterations, 3)),
                                               np.asarray(down, dtype=np.float64), cos_tilt, float(distance),
                                               float(min_fraction))
     if not found:
@@ -248,7 +250,7 @@ class Segmenter:
       shrink the box by up to a voxel on every side); ``points`` are its voxel centroids.
     - "Beyond max_range": the paper uses only segmented detections within a 5 m *radius* of the
       camera (the sensor is noisy farther away). A detection is dropped when the object at its
-      box centre is beyond that radius (``kernels.box_center``), and its points are taken up to the radius
+      box centre is beyond that radius (``kernels.segmentation.box_center``), and its points are taken up to the radius
       plus ``range_margin`` (0.5 m), before the voxel grid. Taking every point of the box would
       let a far background win eq. 1 over a near object, and cluster thousands of far voxels for
       nothing. The cut at the radius itself shortens a couch or a bench whose near end is within
@@ -312,7 +314,7 @@ class Segmenter:
         beside a couch were mapped 0.2-0.3 m off). For two detections whose boxes overlap
         (IoU <= 0.7: two objects), a segment's points that project into the other box are
         contested, the rest is its own core; each contested point goes to the segment whose
-        core reaches it first along the two segments' points (``kernels.geodesic_owner``, links
+        core reaches it first along the two segments' points (``kernels.segmentation.geodesic_owner``, links
         under the cluster tolerance) and is removed from the other. Skipped when a segment lies
         wholly in the other's box (a cup on a table: no core to grow from; ``explained`` and
         ``_exclusive`` handle those). Centres and boxes follow the points that are left."""
@@ -326,7 +328,7 @@ class Segmenter:
         pts = [np.asarray(s.points, dtype=np.float64).reshape(-1, 3) for s in segs]
         offsets = np.cumsum([0] + [len(p) for p in pts])
         intr = frame.intrinsics
-        keep_all = kernels.split_touching(np.concatenate(pts), offsets, boxes, float(intr.fx), float(intr.fy),
+        keep_all = ks.split_touching(np.concatenate(pts), offsets, boxes, float(intr.fx), float(intr.fy),
                                           float(intr.cx), float(intr.cy), pairs, float(self.cfg.cluster_tolerance))
         for k, s in enumerate(segs):
             keep = keep_all[offsets[k]:offsets[k + 1]]
@@ -371,7 +373,7 @@ class Segmenter:
         leaf = self.cfg.voxel_size
 
         def voxels(seg: Segment) -> np.ndarray:  # sorted unique voxel keys of the segment's points
-            return kernels.unique_voxel_keys(np.ascontiguousarray(seg.points), float(leaf))
+            return kc.unique_voxel_keys(np.ascontiguousarray(seg.points), float(leaf))
 
         boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
         iou = iou_xyxy(boxes, boxes)
@@ -382,7 +384,7 @@ class Segmenter:
             # other objects' boxes that overlap
             rivals = [(j, kv) for j, kv in kept if 0.0 < iou[i, j] <= _SAME_BOX_IOU]
             vox = voxels(segs[i]) if rivals else None
-            if rivals and any(kernels.common_count(vox, kv) > 0.5 * min(len(vox), len(kv))
+            if rivals and any(ks.common_count(vox, kv) > 0.5 * min(len(vox), len(kv))
                               for _, kv in rivals):
                 self.dropped.append((segs[i].detection, "its cluster belongs to a better-fitting detection"))
                 keep[i] = False
@@ -394,7 +396,7 @@ class Segmenter:
     def _fit(frame: Frame, seg: Segment) -> float:
         """IoU of the detection's box with the image bounds of the segment's points."""
         intr = frame.intrinsics
-        uv, n = kernels.projected_bounds(np.asarray(seg.points), float(intr.fx), float(intr.fy), float(intr.cx),
+        uv, n = ks.projected_bounds(np.asarray(seg.points), float(intr.fx), float(intr.fy), float(intr.cx),
                                          float(intr.cy))
         return iou_pair(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
 
@@ -536,7 +538,7 @@ class Segmenter:
         box and the points use the points inside the box only, as the paper does.
 
         The cloud, the drop tests, the 3D centre and the first clustering are one compiled call
-        (``kernels.segment_box``); a box that is nearly all wall keeps the wall's points (a clock or
+        (``kernels.segmentation.segment_box``); a box that is nearly all wall keeps the wall's points (a clock or
         a picture hangs on it and has no points without them)."""
         cfg = self.cfg
         box = np.asarray(det.box, dtype=float)
@@ -553,7 +555,7 @@ class Segmenter:
         stride = 1 if cfg.max_box_pixels <= 0 else max(1, int(np.ceil(np.sqrt(area / cfg.max_box_pixels))))
         walls = np.zeros((0, 4)) if walls is None else np.ascontiguousarray(walls, dtype=np.float64).reshape(-1, 4)
         r, margin = cfg.max_range, cfg.range_margin
-        status, cols, inside, center3d, scored = kernels.segment_box(
+        status, cols, inside, center3d, scored = ks.segment_box(
             frame.depth, float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy), box, outer, stride,
             float(r + margin), np.zeros(3) if ground is None else np.asarray(ground[0], dtype=float),
             0.0 if ground is None else float(ground[1]) - cfg.ground_distance, walls, float(cfg.wall_distance),
@@ -612,7 +614,7 @@ class Segmenter:
         half = self.cfg.voxel_size / 2.0
         seg.points = np.asarray(seg.points)[keep]
         seg.center = kept.mean(axis=0)
-        lo, hi = kernels.aabb(kept)
+        lo, hi = kc.aabb(kept)
         seg.box_min = np.maximum(seg.box_min, lo - half)
         seg.box_max = np.minimum(seg.box_max, hi + half)
         return seg
@@ -671,7 +673,7 @@ class Segmenter:
 
     def _split_support(self, det: Detection, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray,
                        ground: tuple[np.ndarray, float] | None, explain: tuple | None, scored: tuple) -> Segment | str:
-        """``scored``: ``kernels.score_clusters`` of ``cols`` (the first clustering, done with the cloud)."""
+        """``scored``: ``kernels.segmentation.score_clusters`` of ``cols`` (the first clustering, done with the cloud)."""
         cfg = self.cfg
         chosen = self._choose(det, scored, explain)
         if isinstance(chosen, str):
@@ -699,7 +701,7 @@ class Segmenter:
         # with a ring, the plane itself must carry on past the box (a table's own top ends at its
         # box even when the chairs pushed under it, linked to it, stick out); and some box point
         # must lie off the plane: above it (a cup) or below it (a chair)
-        split, off_cols, off_inside, n_box = kernels.support_plane(
+        split, off_cols, off_inside, n_box = ks.support_plane(
             hgt, _BAND, float(cfg.support_min_fraction), cols, inside, np.asarray(n, dtype=np.float64),
             float(cfg.ground_distance), float(limit))
         if not split:
@@ -708,17 +710,17 @@ class Segmenter:
         return self._segment_of(det, scored, best, scores) if isinstance(again, str) else again
 
     def _score(self, cols: np.ndarray, inside: np.ndarray, center3d: np.ndarray, n_box: int) -> tuple:
-        """``kernels.score_clusters`` of the box's points (``cols`` (3, N) where ``inside``; the
+        """``kernels.segmentation.score_clusters`` of the box's points (``cols`` (3, N) where ``inside``; the
         rest is the context ring) with q_P = ``n_box``."""
         cfg = self.cfg
-        return kernels.score_clusters(cols, inside, float(cfg.voxel_size), float(cfg.cluster_tolerance),
+        return ks.score_clusters(cols, inside, float(cfg.voxel_size), float(cfg.cluster_tolerance),
                                       int(cfg.min_cluster_size), int(cfg.max_cluster_size),
                                       np.asarray(center3d, dtype=np.float64), float(cfg.score_weight),
                                       float(cfg.continuation_penalty), float(n_box))
 
     def _pick(self, det: Detection, scored: tuple, explain: tuple | None = None) -> Segment | str:
         """The segment of the best-scoring cluster of the box's points (``scored``: their
-        ``kernels.score_clusters``). q_P is the box's point count. Clusters are found on the box's
+        ``kernels.segmentation.score_clusters``). q_P is the box's point count. Clusters are found on the box's
         points alone (the paper's clusters: ring points would bridge a cup to the table top beside
         it); a ring point counts for the cluster of the nearest box voxel within the tolerance of
         its voxel.
@@ -752,7 +754,7 @@ class Segmenter:
                 scores = np.where(fits, scores, scores - 2.0)  # below every plausible cluster
         if explain is not None and k > 1:
             boxes, (fx, fy, cx, cy) = explain
-            mine = ~kernels.explained_clusters(cent, members, offsets, k,
+            mine = ~ks.explained_clusters(cent, members, offsets, k,
                                                np.ascontiguousarray(boxes, dtype=np.float64), fx, fy, cx, cy,
                                                float(cfg.explained))
             if mine.any() and not mine.all():
@@ -765,7 +767,7 @@ class Segmenter:
         box_cols, cent, point_voxel, cluster_of, members, offsets, centres, _, continuation = scored
         grouped = cent[members]  # cluster c's voxel centroids are grouped[offsets[c]:offsets[c + 1]]
         clusters = [grouped[offsets[c]:offsets[c + 1]] for c in range(len(scores))]
-        lo, hi = kernels.cluster_bounds(box_cols, point_voxel, cluster_of, best)
+        lo, hi = ks.cluster_bounds(box_cols, point_voxel, cluster_of, best)
         return Segment(detection=det, center=centres[best], box_min=lo, box_max=hi, points=clusters[best].copy(),
                        clusters=clusters, scores=scores.tolist(), chosen=best, continuation=float(continuation[best]))
 

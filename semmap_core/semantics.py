@@ -302,12 +302,12 @@ class OverSegmentationMerger:
                 # Thin by a coarser voxel grid (one point per occupied coarse cell, splatted at the
                 # coarse cell's size): unlike an even stride it keeps the footprint gap-free, and
                 # eq. 6 is a ratio of pixel counts that a uniform coarsening barely moves.
-                from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
+                from .kernels import mapping as mk  # here: the Rerun logger's process imports this module (labels) without numba
 
                 pw = np.ascontiguousarray(pw)
                 for factor in (2, 3, 4, 6, 8):
                     leaf = factor * self.voxel_size
-                    first = kernels.first_in_voxels(pw, float(leaf))
+                    first = mk.first_in_voxels(pw, float(leaf))
                     if len(first) <= RENDER_MAX_POINTS:
                         break
                 pw = pw[first]
@@ -359,10 +359,10 @@ class OverSegmentationMerger:
             return labels.reshape(h, w), k
         # Splats (at this resolution nearly all half-widths are 0 or 1) into a z-buffer: the nearest
         # splat of each label pixel wins (ties between objects are rare and either answer is
-        # right); compiled (kernels.splat_labels)
-        from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
+        # right); compiled (kernels.mapping.splat_labels)
+        from .kernels import mapping as mk  # here: the Rerun logger's process imports this module (labels) without numba
 
-        labels, zbuf = kernels.splat_labels(u, v, np.ascontiguousarray(z, dtype=np.float64), half, owner, w, h)
+        labels, zbuf = mk.splat_labels(u, v, np.ascontiguousarray(z, dtype=np.float64), half, owner, w, h)
         # Hidden behind something the map does not hold (the measured depth at the label pixel's
         # centre is nearer than the object by more than 3 voxels).
         px_idx = np.flatnonzero(labels >= 0)
@@ -566,9 +566,9 @@ class OverSegmentationMerger:
             gap = np.maximum(0.0, np.maximum(pa.min(0) - pb.max(0), pb.min(0) - pa.max(0)))
             if np.linalg.norm(gap) >= d:
                 return False
-            from . import kernels  # here: the Rerun logger's process imports this module (labels) without numba
+            from .kernels import common as kc  # here: the Rerun logger's process imports this module (labels) without numba
 
-            return bool((kernels.nearest_within(pa, pb, float(d)) >= 0).any())
+            return bool((kc.nearest_within(pa, pb, float(d)) >= 0).any())
         lo_a = np.asarray(a.position) - np.asarray(a.size) / 2
         hi_a = np.asarray(a.position) + np.asarray(a.size) / 2
         lo_b = np.asarray(b.position) - np.asarray(b.size) / 2

@@ -10,7 +10,7 @@ not finite dropped, the "unique overlap" shortcut before the assignment solver, 
 rule (updated this frame and hit_streak >= min_hits, or still within the first min_hits frames).
 
 Unlike the reference all tracks live in stacked numpy arrays, predicted, compared and updated by
-compiled loops (``kernels.sort_*``: a frame is some 30 tiny matrix operations per track, whose
+compiled loops (``kernels.sort``: a frame is some 30 tiny matrix operations per track, whose
 numpy call overhead was most of the time), which makes this several times faster (see
 ``semmap bench core_stages``).
 
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from . import kernels
+from .kernels import sort as ksort
 from .errors import RecordingError
 from .frame import NO_TRACK, Detection
 
@@ -73,8 +73,8 @@ class Sort:
         matches = np.zeros((0, 2), dtype=np.int64)
         if n_det and n_trk:
             # zero-area boxes give 0 / 0 (the reference would crash there): IoU 0
-            iou = kernels.sort_iou(np.ascontiguousarray(dets[:, :4]), self._pred)
-            matches, unique = kernels.unique_matches(iou, self.iou_threshold)
+            iou = ksort.sort_iou(np.ascontiguousarray(dets[:, :4]), self._pred)
+            matches, unique = ksort.unique_matches(iou, self.iou_threshold)
             rejected = matches[:0, 0]
             if not unique:
                 rows, cols = linear_sum_assignment(-iou)
@@ -115,7 +115,7 @@ class Sort:
         self._m = self._m[idx]
 
     def _predict(self) -> None:
-        pred = kernels.sort_predict(self._x, self._P, _Q_DIAG, self._m, _TSU, _STREAK)
+        pred = ksort.sort_predict(self._x, self._P, _Q_DIAG, self._m, _TSU, _STREAK)
         ok = np.isfinite(pred).all(axis=1)
         if not ok.all():
             keep = np.nonzero(ok)[0]
@@ -125,7 +125,7 @@ class Sort:
 
     def _kalman_update(self, trk: np.ndarray, boxes: np.ndarray) -> None:
         """Update tracks ``trk`` with their matched xyxy ``boxes``."""
-        kernels.sort_update(self._x, self._P, _R_DIAG, np.ascontiguousarray(trk, dtype=np.int64),
+        ksort.sort_update(self._x, self._P, _R_DIAG, np.ascontiguousarray(trk, dtype=np.int64),
                             np.ascontiguousarray(boxes[:, :4], dtype=np.float64))
         self._m[trk, _TSU] = 0
         self._m[trk, _STREAK] += 1
@@ -133,7 +133,7 @@ class Sort:
     def _birth(self, boxes: np.ndarray) -> np.ndarray:
         n = len(boxes)
         first = len(self._m)
-        self._x = np.concatenate([self._x, kernels.states_of_boxes(np.ascontiguousarray(boxes, dtype=np.float64))])
+        self._x = np.concatenate([self._x, ksort.states_of_boxes(np.ascontiguousarray(boxes, dtype=np.float64))])
         self._P = np.concatenate([self._P, np.broadcast_to(_P0, (n, 7, 7))])
         m = np.zeros((n, 3), dtype=np.int64)
         m[:, _ID] = np.arange(self._next_id, self._next_id + n)
@@ -155,7 +155,7 @@ class Sort:
         out_idx = np.nonzero(self._confirmed_trk)[0][::-1]
         out = np.empty((len(out_idx), 5))
         if len(out_idx):
-            out[:, :4] = kernels.boxes_of_states(self._x[out_idx])
+            out[:, :4] = ksort.boxes_of_states(self._x[out_idx])
             out[:, 4] = self._m[out_idx, _ID]
         self._cull()
         return out

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernels
+from .kernels import segmentation as ks
 from .geometry import finite_pose, transform_points
 
 
@@ -53,7 +53,7 @@ def fit_walls(points: np.ndarray, down: np.ndarray, heights: np.ndarray, distanc
             break
         nrm = nrm[ok] / ln[ok, None]
         c = (nrm * P[pair[ok, 0]]).sum(axis=1)
-        _, support = kernels.plane_counts(P, np.ascontiguousarray(nrm), np.ascontiguousarray(c), float(distance))
+        _, support = ks.plane_counts(P, np.ascontiguousarray(nrm), np.ascontiguousarray(c), float(distance))
         k = int(np.argmax(support))
         if support[k] < min_fraction * n_all:
             break

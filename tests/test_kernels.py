@@ -1,10 +1,12 @@
-"""The compiled segmentation loops (semmap_core/kernels.py) against plain numpy references."""
+"""The compiled loops (semmap_core/kernels/) against plain numpy references."""
 import numpy as np
 import pytest
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial.distance import cdist
 
-from semmap_core import kernels
+from semmap_core.kernels import common as kc
+from semmap_core.kernels import mapping as mk
+from semmap_core.kernels import segmentation as ks
 from semmap_core.frame import Intrinsics
 from semmap_core.geometry import backproject, pixel_bounds
 
@@ -24,25 +26,25 @@ def test_components_equal_brute_force(spread):
     rng = np.random.default_rng(3)
     pts = rng.uniform(0, 1.0, size=(500, 3))
     pts[250:] += spread
-    np.testing.assert_array_equal(kernels.components(pts, 0.12), _reference_labels(pts, 0.12))
+    np.testing.assert_array_equal(kc.components(pts, 0.12), _reference_labels(pts, 0.12))
 
 
 def test_components_single_and_empty():
-    assert kernels.components(np.zeros((0, 3)), 0.1).tolist() == []
-    assert kernels.components(np.ones((1, 3)), 0.1).tolist() == [0]
-    assert kernels.components(np.zeros((3, 3)), 0.1).tolist() == [0, 0, 0]  # coincident points link
+    assert kc.components(np.zeros((0, 3)), 0.1).tolist() == []
+    assert kc.components(np.ones((1, 3)), 0.1).tolist() == [0]
+    assert kc.components(np.zeros((3, 3)), 0.1).tolist() == [0, 0, 0]  # coincident points link
 
 
 def test_nearest_within_equals_brute_force():
     rng = np.random.default_rng(5)
     pts = rng.uniform(0, 2.0, size=(600, 3))
     queries = rng.uniform(-0.6, 2.6, size=(400, 3))  # some outside the points' grid
-    got = kernels.nearest_within(pts, queries, 0.25)
+    got = kc.nearest_within(pts, queries, 0.25)
     d = cdist(queries, pts)
     ref = np.where(d.min(axis=1) < 0.25, d.argmin(axis=1), -1)
     np.testing.assert_array_equal(got, ref)
     assert (got >= 0).sum() > 50 and (got < 0).sum() > 50
-    assert kernels.nearest_within(np.zeros((0, 3)), queries, 0.1).tolist() == [-1] * len(queries)
+    assert kc.nearest_within(np.zeros((0, 3)), queries, 0.1).tolist() == [-1] * len(queries)
 
 
 def test_geodesic_owner_equals_dijkstra_on_the_link_graph():
@@ -52,7 +54,7 @@ def test_geodesic_owner_equals_dijkstra_on_the_link_graph():
     for _ in range(25):
         pts = rng.random((90, 3))
         owner = np.where(rng.random(90) < 0.3, rng.integers(0, 2, 90), -1)
-        got = kernels.geodesic_owner(pts, owner, 0.25)
+        got = ks.geodesic_owner(pts, owner, 0.25)
         d = cdist(pts, pts)
         w = np.where(d < 0.25, d, 0.0)
         w[:, owner >= 0] = 0.0  # a seed is never passed through: it is a start of its own
@@ -61,7 +63,7 @@ def test_geodesic_owner_equals_dijkstra_on_the_link_graph():
         want = np.where(np.isfinite(dist.min(0)), owner[seeds][dist.argmin(0)], -1)
         want[seeds] = owner[seeds]
         assert np.array_equal(got, want)
-    assert np.array_equal(kernels.geodesic_owner(pts, np.full(90, -1), 0.25), np.full(90, -1))  # no seed
+    assert np.array_equal(ks.geodesic_owner(pts, np.full(90, -1), 0.25), np.full(90, -1))  # no seed
 
 
 def test_box_cloud_equals_backprojection():
@@ -72,7 +74,7 @@ def test_box_cloud_equals_backprojection():
     n, off = np.array([0.0, 0.6, 0.8]), 2.0
     walls = np.array([[0.8, 0.0, 0.6, 2.5], [0.0, 0.0, 1.0, 4.0]])  # two slabs, 0.1 m half-width
     for stride in (1, 3):
-        cols, inside, n_far, n_valid, n_wall = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
+        cols, inside, n_far, n_valid, n_wall = ks.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
                                                          r, box, n, off, walls, 0.1)
         pts, pix = backproject(depth, INTR, outer.astype(float), max_range=r, stride=stride)
         on_wall = (np.abs(pts @ walls[:, :3].T - walls[:, 3]) < 0.1).any(axis=1)
@@ -86,7 +88,7 @@ def test_box_cloud_equals_backprojection():
         np.testing.assert_array_equal(inside, (u >= 120) & (u < 380) & (v >= 100) & (v < 280))
         sub = depth[100:280:stride, 120:380:stride]
         assert (n_far, n_valid) == (np.count_nonzero(sub > r), np.count_nonzero(sub > 0))
-    cols, _, _, _, _ = kernels.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, _, _, _ = ks.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
     pts = backproject(depth, INTR, outer.astype(float), max_range=r)[0]
     assert cols.shape[1] == np.count_nonzero((pts * pts).sum(axis=1) <= r * r)  # no plane: only the radius
 
@@ -95,24 +97,24 @@ def test_window_mean():
     depth = np.zeros((480, 640), dtype=np.float32)
     depth[200:210, 300:310] = 2.0
     depth[205:210, 300:310] = 9.0  # half the window beyond the range: the median decides
-    status, mean = kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 200, 310, 205]), 5.0)
+    status, mean = ks.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 200, 310, 205]), 5.0)
     pts, _ = backproject(depth, INTR, np.array([300.0, 200.0, 310.0, 205.0]))
     assert status == 0 and np.allclose(mean, pts.astype(np.float64).mean(axis=0))
-    assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 204, 310, 210]), 5.0)[0] == 2
-    assert kernels.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([0, 0, 10, 10]), 5.0)[0] == 1
+    assert ks.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([300, 204, 310, 210]), 5.0)[0] == 2
+    assert ks.window_mean(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, np.array([0, 0, 10, 10]), 5.0)[0] == 1
 
 
 
 
 def test_compiled_pixel_bounds_equal_geometry_pixel_bounds():
-    # kernels._pixel_bounds is the compiled twin of geometry.pixel_bounds (the boxes' and the centre
+    # ks._pixel_bounds is the compiled twin of geometry.pixel_bounds (the boxes' and the centre
     # window's bounds inside segment_box): same rounding, clipping and "no pixels" for non-finite
     rng = np.random.default_rng(4)
     boxes = rng.uniform(-100, 800, size=(500, 4))
     boxes[:5] = [[np.nan, 0, 10, 10], [0, 0, np.inf, 10], [1e30, -1e30, 2e30, 1e30], [3.0, 4.0, 3.0, 4.0],
                  [639.5, 479.5, 640.2, 480.7]]
     for b in boxes:
-        np.testing.assert_array_equal(kernels._pixel_bounds(*b, 640, 480), pixel_bounds(b, 640, 480))
+        np.testing.assert_array_equal(ks._pixel_bounds(*b, 640, 480), pixel_bounds(b, 640, 480))
 
 def test_box_center_doubles_its_window_until_it_holds_depth():
     # box 100..300 x 100..300: the 10 % window around (200, 200) is 190..210; it has no depth, the
@@ -120,12 +122,12 @@ def test_box_center_doubles_its_window_until_it_holds_depth():
     depth = np.zeros((480, 640), dtype=np.float32)
     depth[215:220, 215:220] = 2.0
     box = np.array([100.0, 100.0, 300.0, 300.0])
-    ok, mean = kernels.box_center(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)
+    ok, mean = ks.box_center(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)
     pts, _ = backproject(depth, INTR, np.array([215.0, 215.0, 220.0, 220.0]))
     assert ok and np.allclose(mean, pts.astype(np.float64).mean(axis=0))
     depth[215:220, 215:220] = 9.0  # beyond the range there: no centre
-    assert not kernels.box_center(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)[0]
-    assert not kernels.box_center(np.zeros_like(depth), INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)[0]
+    assert not ks.box_center(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)[0]
+    assert not ks.box_center(np.zeros_like(depth), INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, 0.1, 5.0)[0]
 
 
 @pytest.mark.parametrize("depth_m, status", [(2.0, 0), (9.0, 1), (0.0, 2)])
@@ -135,7 +137,7 @@ def test_segment_box_status(depth_m, status):
     depth[100:200, 100:200] = depth_m
     box = np.array([110.0, 110.0, 190.0, 190.0])
     outer = np.array([102.0, 102.0, 198.0, 198.0])
-    got, cols, inside, center, scored = kernels.segment_box(
+    got, cols, inside, center, scored = ks.segment_box(
         depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, outer, 1, 5.5, np.zeros(3), 0.0, np.zeros((0, 4)), 0.04,
         0.9, 0.5, 0.1, 5.0, 0.05, 0.1, 3, 100000, 0.75, 0.3)
     assert got == status
@@ -156,9 +158,9 @@ def test_explained_clusters_equal_the_array_code():
     inb = (u >= boxes[:, :1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4])  # (M, V)
     for need in (0.0, 0.3, 0.8, 1.0):
         want = [bool((inb[:, members[a:b]].mean(axis=1) >= need).any()) for a, b in zip(offsets[:-1], offsets[1:])]
-        got = kernels.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy, need)
+        got = ks.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy, need)
         assert got.tolist() == want
-    assert 0 < sum(kernels.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy,
+    assert 0 < sum(ks.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy,
                                               0.3)) < 5  # the case mixes explained and not
 
 def test_non_finite_points_are_refused_or_ignored():
@@ -174,8 +176,8 @@ def test_links_just_under_the_tolerance_survive_grid_rounding():
     # rounding of (p - lo) / edge once put these two points, 0.2 - 1e-15 apart, two cells apart
     pts = np.array([[-6.884430510559356, 0, 0], [3.7155694894406444, 0, 0], [3.915569489440644, 0, 0]])
     assert ((pts[1] - pts[2]) ** 2).sum() < 0.2 ** 2
-    assert kernels.components(pts, 0.2).tolist() == [0, 1, 1]
-    assert kernels.nearest_within(pts[:2], pts[2:], 0.2).tolist() == [1]
+    assert kc.components(pts, 0.2).tolist() == [0, 1, 1]
+    assert kc.nearest_within(pts[:2], pts[2:], 0.2).tolist() == [1]
 
 
 def test_range_limit_is_float32_as_before():
@@ -184,7 +186,7 @@ def test_range_limit_is_float32_as_before():
     depth = np.zeros((5, 5), dtype=np.float32)
     depth[2, 2] = 3.4  # on the optical axis: x = y = 0
     px = np.array([0, 0, 5, 5])
-    cols, _, n_far, n_valid, _ = kernels.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, n_far, n_valid, _ = ks.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
     z = depth[2:3, 2]
     assert (n_far, n_valid) == (np.count_nonzero(z > 3.4), 1) == (0, 1)
     assert cols.shape[1] == np.count_nonzero(z * z <= 3.4 * 3.4)
@@ -196,7 +198,7 @@ def test_plane_counts_equal_the_distance_matrix():
     nrm = rng.normal(size=(40, 3))
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     c = rng.uniform(-1, 1, 40)
-    below, support = kernels.plane_counts(pts, nrm, c, 0.05)
+    below, support = ks.plane_counts(pts, nrm, c, 0.05)
     dist = pts @ nrm.T - c
     assert below.tolist() == np.count_nonzero(dist > 0.05, axis=0).tolist()
     assert support.tolist() == np.count_nonzero(np.abs(dist) < 0.05, axis=0).tolist()
@@ -221,16 +223,16 @@ def test_ground_hypothesis_equals_the_array_code():
     ok = nrm @ down >= cos_tilt
     nrm, tri = nrm[ok], tri[ok]
     c = (nrm * tri[:, 0]).sum(axis=1)
-    below, support = kernels.plane_counts(pts, np.ascontiguousarray(nrm), c, dist)
+    below, support = ks.plane_counts(pts, np.ascontiguousarray(nrm), c, dist)
     good = (support >= 0.25 * support.max()) & (support >= frac * len(pts))
     i = np.flatnonzero(good)
     k = i[np.lexsort((-support[i], below[i]))[0]]
     same = good & (np.abs(c - c[k]) < 3 * dist) & (nrm @ nrm[k] > np.cos(np.radians(10.0)))
     k = np.flatnonzero(same)[np.argmax(support[same])]
-    found, n, off = kernels.ground_hypothesis(pts, idx, down, cos_tilt, dist, frac)
+    found, n, off = ks.ground_hypothesis(pts, idx, down, cos_tilt, dist, frac)
     assert found and np.allclose(n, nrm[k], atol=1e-12) and abs(off - c[k]) < 1e-12
     assert abs(off - 1.2) < 0.05  # the floor, not the better-supported table top
-    assert not kernels.ground_hypothesis(pts, idx, np.array([1.0, 0.0, 0.0]), cos_tilt, dist, frac)[0]
+    assert not ks.ground_hypothesis(pts, idx, np.array([1.0, 0.0, 0.0]), cos_tilt, dist, frac)[0]
 
 def test_evidence_voxel_kernels_equal_the_array_code():
     from semmap_core.geometry import voxel_indices, voxel_keys
@@ -238,10 +240,10 @@ def test_evidence_voxel_kernels_equal_the_array_code():
     for dtype in (np.float32, np.float64):
         pts = rng.uniform(-40, 40, (3000, 3)).astype(dtype)
         pts[:500] = pts[500:1000]  # repeated voxels
-        assert kernels.unique_voxel_keys(pts, 0.05).tolist() == np.unique(voxel_keys(pts, 0.05)).tolist()
+        assert kc.unique_voxel_keys(pts, 0.05).tolist() == np.unique(voxel_keys(pts, 0.05)).tolist()
     keys = np.unique(voxel_keys(rng.uniform(-3, 3, (400, 3)), 0.05))
     counts = rng.integers(1, 30, len(keys))
-    lo, hi, cent = kernels.supported_voxels(keys, counts, 0.4, 0.05)
+    lo, hi, cent = mk.supported_voxels(keys, counts, 0.4, 0.05)
     v = voxel_indices(keys[counts >= max(1.0, 0.4 * counts.max())])
     assert 0 < len(v) < len(keys)
     np.testing.assert_array_equal(cent, ((v + 0.5) * 0.05).astype(np.float32))
@@ -253,11 +255,11 @@ def test_aabb_equals_numpy_min_max_and_keeps_nan():
     rng = np.random.default_rng(11)
     for dtype in (np.float32, np.float64):
         pts = rng.normal(size=(257, 3)).astype(dtype)
-        lo, hi = kernels.aabb(pts)
+        lo, hi = kc.aabb(pts)
         np.testing.assert_array_equal(lo, pts.min(axis=0))
         np.testing.assert_array_equal(hi, pts.max(axis=0))
     pts = np.array([[1.0, 2.0, 3.0], [np.nan, 0.0, 5.0], [0.0, -1.0, 9.0]])
-    lo, hi = kernels.aabb(pts)
+    lo, hi = kc.aabb(pts)
     np.testing.assert_array_equal(lo, pts.min(axis=0))  # NaN in x, as numpy
     np.testing.assert_array_equal(hi, pts.max(axis=0))
 
@@ -280,7 +282,7 @@ def test_window_medians_equal_the_array_code():
     win[~(win > 0)] = np.inf
     win.sort(axis=1)
     want = win[np.arange(len(u)), np.maximum(nvalid - 1, 0) // 2]
-    med, has = kernels.window_medians(depth, u.astype(np.int64), v.astype(np.int64), half)
+    med, has = mk.window_medians(depth, u.astype(np.int64), v.astype(np.int64), half)
     np.testing.assert_array_equal(has, nvalid > 0)
     assert not has[:5].any() and has.sum() > 250
     np.testing.assert_array_equal(med[has], want[has])
@@ -304,7 +306,7 @@ def test_seen_behind_equals_the_array_code():
         z = q[ok, 2][valid]
         want = (int(valid.sum()), int(np.count_nonzero(d[valid] > z + 0.15)),
                 int(np.count_nonzero(np.abs(d[valid] - z) <= 0.15)))
-        assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, 64, 48, near_z, 0.15) == want
+        assert mk.seen_behind(pc, depth, fx, fy, cx, cy, 64, 48, near_z, 0.15) == want
         assert want[0] > 20 and 0 < want[1] < want[0] and 0 < want[2] < want[0]
     # an image narrower than the depth array (the intrinsics') counts only its own pixels
     q = pc[pc[:, 2] > 0.1]
@@ -315,7 +317,7 @@ def test_seen_behind_equals_the_array_code():
     valid = d > 0
     z = q[ok, 2][valid]
     want = (int(valid.sum()), int(np.count_nonzero(d[valid] > z + 0.15)), int(np.count_nonzero(np.abs(d[valid] - z) <= 0.15)))
-    assert kernels.seen_behind(pc, depth, fx, fy, cx, cy, 32, 48, 0.0, 0.15) == want
+    assert mk.seen_behind(pc, depth, fx, fy, cx, cy, 32, 48, 0.0, 0.15) == want
 
 
 def test_counts_at_equals_a_binary_search():
@@ -325,7 +327,7 @@ def test_counts_at_equals_a_binary_search():
     queries = np.unique(rng.integers(-10, 5100, 600))
     idx = np.minimum(np.searchsorted(keys, queries), len(keys) - 1)
     want = np.where(keys[idx] == queries, counts[idx], 0)
-    np.testing.assert_array_equal(kernels.counts_at(keys, counts, queries), want)
+    np.testing.assert_array_equal(mk.counts_at(keys, counts, queries), want)
     assert (want > 0).sum() > 50
 
 
@@ -336,7 +338,7 @@ def test_first_in_voxels_equals_numpy_unique():
     pts = rng.uniform(-3, 3, (900, 3))
     for leaf in (0.1, 0.3, 1.0):
         want = np.sort(np.unique(voxel_keys(pts, leaf), return_index=True)[1])
-        np.testing.assert_array_equal(kernels.first_in_voxels(pts, leaf), want)
+        np.testing.assert_array_equal(mk.first_in_voxels(pts, leaf), want)
 
 
 def test_iou_sizes_equals_geometry_iou_of_sizes():
@@ -346,11 +348,11 @@ def test_iou_sizes_equals_geometry_iou_of_sizes():
     sizes = rng.uniform(0.0, 2.0, (500, 3))
     sizes[:20, 1] = 0.0  # empty boxes: union 0 against an empty size
     for size in (rng.uniform(0.1, 2.0, 3), np.array([0.5, 0.0, 0.3])):
-        np.testing.assert_array_equal(kernels.iou_sizes(sizes, size), iou_of_sizes(sizes, size[None, :]))
+        np.testing.assert_array_equal(mk.iou_sizes(sizes, size), iou_of_sizes(sizes, size[None, :]))
 
 
 def test_common_count_equals_intersect1d():
     rng = np.random.default_rng(17)
     for n, m in ((0, 5), (40, 0), (300, 500), (1000, 30)):
         a, b = np.unique(rng.integers(0, 900, n)), np.unique(rng.integers(0, 900, m))
-        assert kernels.common_count(a, b) == len(np.intersect1d(a, b, assume_unique=True))
+        assert ks.common_count(a, b) == len(np.intersect1d(a, b, assume_unique=True))

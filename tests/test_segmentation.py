@@ -816,7 +816,7 @@ def _support_plane_array(hgt, band, min_fraction, cols, inside, n, distance, lim
 
 
 def test_support_plane_kernel_equals_array_code():
-    from semmap_core import kernels
+    from semmap_core.kernels import segmentation as ks
 
     rng = np.random.default_rng(21)
     splits = refusals = 0
@@ -834,7 +834,7 @@ def test_support_plane_kernel_equals_array_code():
         hgt = pts @ n
         args = (hgt, 0.02, rng.uniform(0.0, 0.6), cols, inside, n, 0.04, rng.uniform(0.0, 0.6))
         want = _support_plane_array(*args)
-        split, off_cols, off_inside, n_box = kernels.support_plane(*args)
+        split, off_cols, off_inside, n_box = ks.support_plane(*args)
         assert split == (want is not None)
         if want is None:
             refusals += 1
