@@ -124,7 +124,7 @@ def _map_only(spec: RunSpec, map_path: Path) -> dict:
     """A recording without truth: map it, no scores."""
     from semmap_core.detectors import build_detectors
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     src = open_source(spec.recording, **spec.source_options)
     pipe = None

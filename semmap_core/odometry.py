@@ -12,7 +12,7 @@ frames 3.3 cm at interval 1, 2.4 cm at 5). A failed step (Open3D error or too fe
 motion" rather than letting one bad estimate fling the rest of the trajectory away.
 
 ``OdometrySource`` wraps a reader without poses so that it yields posed frames
-(``pose_source = "odometry"``); ``open_source(..., poses="auto")`` applies it.
+(``pose_source = "odometry"``); ``recording.open_source(..., poses="auto")`` applies it.
 """
 from __future__ import annotations
 

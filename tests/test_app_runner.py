@@ -226,7 +226,7 @@ def test_detector_config_change_applies_from_the_logged_frame():
     from semmap_core.config import PipelineConfig
     from semmap_core.detectors import build_detectors
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     from semmap_core.detectors.simulated import with_old_models
 

@@ -14,7 +14,7 @@ import pytest
 
 import gen_recordings as g
 from conftest import run_main
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 READERS = ("7scenes", "tum", "manifest")
 BAD = 2  # the frame broken in the frame-level cases

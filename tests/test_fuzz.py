@@ -256,7 +256,7 @@ def recorded():
     frame's result."""
     from semmap_core.detectors import build_detectors
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     cfg = PipelineConfig()
     frames = list(open_source(f"sim://office?size=80x60&frames={N_FRAMES}&persons=1"))

@@ -18,7 +18,7 @@ from semmap_core.detectors import build_detectors
 from semmap_core.evaluation import Evaluator
 from semmap_core.map_io import read_map
 from semmap_core.pipeline import Pipeline
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 SEED, SPLIT, FRAMES = 1, 200, 900
 URI = f"sim://office?seed={SEED}&frames={FRAMES}&size=320x240"

@@ -18,7 +18,7 @@ import rerun as rr
 
 from semmap_app import logger_process as LP
 from semmap_app import rerun_logger as L
-from semmap_app.commands.run import RunOptions, execute
+from semmap_app.session import RunOptions, execute
 from semmap_core.errors import SemmapError
 from test_app_logger import at_frame, read_rrd, texts, verify
 
@@ -138,7 +138,7 @@ def test_interrupted_run_leaves_a_verifiable_rrd(tmp_path, how):
 
 def test_a_failing_child_is_reported_with_the_file(tmp_path, monkeypatch):
     from semmap_core.results import FrameResult
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     results = [FrameResult(f, {}, [], [], [], [], [], {"total": 1.0}) for f in open_source(SIM.format(n=3))]
     # An exception inside the child, raised in the parent: 2D points for a 3D layer, an error only
@@ -173,7 +173,7 @@ def test_a_failing_child_is_reported_with_the_file(tmp_path, monkeypatch):
     for bad in (tmp_path / "missing" / "x.rrd", Path("/dev/full")):
         with pytest.raises(SemmapError, match=str(bad)) as err:
             execute(RunOptions(SIM.format(n=3), save=bad, quiet=True, logger_process=True))
-        # a missing folder is refused before the logger process opens it (commands.run.check_outputs)
+        # a missing folder is refused before the logger process opens it (session.check_outputs)
         assert "does not exist" in str(err.value) or "No space left" in str(err.value)
     assert not _children(os.getpid())
 
@@ -186,7 +186,7 @@ def test_switch(monkeypatch):
 
 
 def test_slim_without_images_sends_no_colour_or_depth():
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     frame = next(iter(open_source(SIM.format(n=1))))
     frame.rgb_jpeg, frame.depth_png = b"jpeg bytes", b"png bytes"

@@ -22,7 +22,7 @@ from semmap_core.map_io import MapFileError, objects_from_map, read_map, read_tr
 from semmap_core.object_map import ObjectMap
 from semmap_core.persistence import ExponentialPrior, LogUniformPrior, PersistenceFilter
 from semmap_core.pipeline import Pipeline
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 URI = "sim://office?seed=1&frames=120&size=320x240"
 SPLIT = 90  # frames mapped before the save

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from semmap_core.config import OdometryConfig
 from semmap_core.odometry import OdometrySource, RGBDOdometry, absolute_trajectory_error
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 from semmap_core.sources.sevenscenes import SevenScenesSource
 
 

@@ -21,7 +21,7 @@ from semmap_core.detectors import build_detectors
 from semmap_core.detectors.simulated import with_old_models
 from semmap_core.evaluation import Evaluator
 from semmap_core.pipeline import Pipeline
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 # Pinned to the original office, the old simulated detectors and the mapping steps that were on
 # by default then (the real-quality audit switched them off, docs/steps.md): what these bars

@@ -15,7 +15,7 @@ from semmap_core.config import PipelineConfig
 from semmap_core.detectors import build_detectors
 from semmap_core.evaluation import Evaluator
 from semmap_core.pipeline import Pipeline
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 SEEDS = (7, 8)
 # Reached on these runs with the default config: precision 1.00 / 1.00, recall 0.875 / 0.69,

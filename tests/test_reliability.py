@@ -18,7 +18,7 @@ import pytest
 import gen_recordings as g
 from conftest import run_main
 from semmap_core.errors import RecordingError, SemmapError
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 
 def semmap(monkeypatch, capsys, *args) -> tuple[int, str, str]:

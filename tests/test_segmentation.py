@@ -537,7 +537,7 @@ def test_pixel_grid_sampling_keeps_the_segments_quality():
     from semmap_core.config import PipelineConfig
     from semmap_core.detectors import build_detectors
     from semmap_core.geometry import iou_xyxy
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     from semmap_core.detectors.simulated import with_old_models
 

@@ -26,7 +26,7 @@ def test_semantic_rule_removes_confusion_duplicates():
     from semmap_core.detectors import build_detectors
     from semmap_core.evaluation import Evaluator
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     rules = ("equal", "semantic")
     pipes = {r: Pipeline(_cfg(r), build_detectors("sim,sim-motion", _cfg(r))) for r in rules}

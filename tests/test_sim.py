@@ -9,7 +9,7 @@ from semmap_core.errors import RecordingError
 from semmap_core.geometry import backproject, is_rigid, transform_points
 from semmap_core.sim import FPS, Simulator
 from semmap_core.sim.render import NOISE_A, NOISE_B
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 SMALL = dict(width=160, height=120)
 

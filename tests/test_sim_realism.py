@@ -15,7 +15,7 @@ from semmap_core.detectors.simulated_motion import parallax_residual
 from semmap_core.frame import Intrinsics
 from semmap_core.sim import Simulator
 from semmap_core.sim.scenes import office
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 SMALL = dict(width=160, height=120)
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from semmap_core.errors import RecordingError
 from semmap_core.frame import Intrinsics
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 from semmap_core.sources.manifest import ManifestSource
 from semmap_core.sources.sevenscenes import SevenScenesSource
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from semmap_core.errors import RecordingError
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 from semmap_core.sources.sevenscenes import SevenScenesSource
 
 rs = pytest.importorskip("pyrealsense2")

@@ -14,7 +14,7 @@ import gen_recordings as g  # noqa: E402
 import gen_rosbags as gr  # noqa: E402
 from conftest import run_main  # noqa: E402
 from semmap_core.errors import RecordingError  # noqa: E402
-from semmap_core.sources import open_source  # noqa: E402
+from semmap_core.recording import open_source  # noqa: E402
 from semmap_core.sources.rosbag import RosbagSource, is_realsense_log  # noqa: E402
 
 MODEL = "models/yolox-nano/yolox_nano.onnx"
@@ -225,3 +225,16 @@ def test_eval_of_the_ros2_log_scores_as_the_7scenes_frames(shared, tmp_path, mon
     for k in ("precision", "recall", "f1", "matched", "map_objects"):
         assert got[k] == pytest.approx(ref[k], abs=1e-9), k
     assert got["position_error_m"] == pytest.approx(ref["position_error_m"], abs=0.01)
+
+
+def test_info_reads_frames_without_counting_their_skips(tmp_path):
+    """info() decodes the first frames for its depth statistics; a bad one among them is a skip
+    only when the frames are read, not a side effect of asking for the info."""
+    log = gr.write(tmp_path / "log.bag", "ros1", gr.Log(n=8, chunk_bytes=2000))
+    gr.break_chunk(log, 2)
+    src = open_source(log, poses="recording")
+    info = src.info()
+    assert info["frames"] == 8 and info["depth_sampled_frames"] == 7  # read past the broken part
+    assert not src.skipped
+    assert [f.index for f in src] == [0, 1, 3, 4, 5, 6, 7]
+    assert [s.frame for s in src.skipped] == [2]

@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from semmap_core.errors import RecordingError
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 from semmap_core.sources.tum import PUBLISHED_INTRINSICS, TumSource, associate
 from semmap_core.sources.sevenscenes import SevenScenesSource
 

@@ -15,7 +15,7 @@ from semmap_app.tuning_panel import TuningPanel
 from semmap_core.config import PipelineConfig
 from semmap_core.detectors import build_detectors
 from semmap_core.pipeline import Pipeline
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 # A small, fast simulated recording: the sim detectors are deterministic per frame, so two
 # passes over the same frames with the same parameters must give the same map.

@@ -101,7 +101,7 @@ def test_a_tilted_map_frame_opens_level_with_the_first_camera_at_the_origin(tmp_
 
 
 def test_a_known_up_axis_is_used_from_the_first_frame_without_a_floor(tmp_path):
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     results = [_result(i) for i in range(3)]
     for r in results:
@@ -119,7 +119,7 @@ def test_a_known_up_axis_is_used_from_the_first_frame_without_a_floor(tmp_path):
 
 
 def test_known_up_per_reader(shared):
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     with open_source(shared / KITCHEN) as kitchen:
         assert L.known_up(kitchen) is None  # 7-Scenes: the world is a camera's frame
@@ -137,7 +137,7 @@ def kitchen_rrd(tmp_path_factory, shared):
     from semmap_core.config import PipelineConfig
     from semmap_core.geometry import backproject
     from semmap_core.segmentation import Segmenter
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     seg = Segmenter(PipelineConfig().segmentation)
     floors = []  # (frame, normal pointing up in the map frame, plane inliers in the map frame)

@@ -55,7 +55,7 @@ def config_of(changes: dict, base: PipelineConfig | None = None) -> PipelineConf
 def load_real(path: str, frames: int | None, detectors: str = "yolox,motion"):
     """Frames and raw per-detector boxes of a real recording (computed once)."""
     from semmap_core.detectors import build_detectors
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     cfg = PipelineConfig().with_value("detectors.yolox.model", str(MODEL))
     dets = build_detectors(detectors, cfg)
@@ -73,7 +73,7 @@ def load_real(path: str, frames: int | None, detectors: str = "yolox,motion"):
 
 def load_sim(seed: int, frames: int, extra: str = "", detectors: str = "sim,sim-motion"):
     from semmap_core.detectors import build_detectors
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     cfg = PipelineConfig()
     dets = build_detectors(detectors, cfg)

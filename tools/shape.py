@@ -26,13 +26,14 @@ FLOORS = [
      "semmap_core.io_utils"],
     ["semmap_core.config", "semmap_core.persistence", "semmap_core.results", "semmap_core.truth",
      "semmap_core.map_io"],
-    ["semmap_core.sources", "semmap_core.sim", "semmap_core.odometry", "semmap_core.detectors", "semmap_core.fusion",
-     "semmap_core.tracking", "semmap_core.segmentation", "semmap_core.semantics", "semmap_core.mapping",
+    ["semmap_core.sources", "semmap_core.sim", "semmap_core.odometry", "semmap_core.recording", "semmap_core.detectors",
+     "semmap_core.fusion", "semmap_core.tracking", "semmap_core.segmentation", "semmap_core.semantics", "semmap_core.mapping",
      "semmap_core.layers", "semmap_core.realism", "semmap_core.evaluation", "semmap_core.models"],
     ["semmap_core.pipeline"],
 ]
 # Inside floor 2 the stages may use each other only in this order (a reader never imports a mapper).
-STAGE_ORDER = ["semmap_core.sim", "semmap_core.sources", "semmap_core.odometry", "semmap_core.models",
+STAGE_ORDER = ["semmap_core.sim", "semmap_core.sources", "semmap_core.odometry", "semmap_core.recording",
+               "semmap_core.models",
                "semmap_core.detectors", "semmap_core.fusion", "semmap_core.tracking", "semmap_core.segmentation",
                "semmap_core.semantics", "semmap_core.mapping", "semmap_core.layers", "semmap_core.realism",
                "semmap_core.evaluation"]

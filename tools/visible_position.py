@@ -15,7 +15,7 @@ from semmap_core.config import PipelineConfig
 from semmap_core.detectors import build_detectors
 from semmap_core.evaluation import Evaluator
 from semmap_core.pipeline import Pipeline
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 
 def main(seed: int, frames: int = 900) -> None:

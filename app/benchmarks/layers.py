@@ -25,7 +25,7 @@ AREA = "layers"
 
 
 def _frames(seed: int, frames: int):
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     return open_source(f"sim://warehouse?seed={seed}&frames={frames}")
 

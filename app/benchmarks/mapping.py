@@ -20,7 +20,7 @@ AREA = "mapping"
 
 
 def _frames(uri: str, n: int):
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     src = open_source(uri)
     out = []

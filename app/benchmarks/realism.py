@@ -47,7 +47,7 @@ def sim_visible_parts(uri: str, frames: int | None) -> dict:
     ``PART_EVERY``-th frame), relative to its own box centre: the sim's truth then means what a real
     truth file's does (``semmap_core.realism.visible_parts``). Reads the instance image."""
     from semmap_core.realism import visible_parts
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     src = open_source(uri, poses="recording")
     n = len(src) if frames is None else min(frames, len(src))
@@ -103,7 +103,7 @@ def measure(uri: str, detector_names: Sequence[str], truth_of, evaluated, frames
     from semmap_core.errors import RecordingError
     from semmap_core.geometry import finite_pose
     from semmap_core.realism import RealismConfig, observe_frame
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     rcfg = rcfg or RealismConfig(max_range=cfg.segmentation.max_range)
     src = open_source(uri, poses="recording")

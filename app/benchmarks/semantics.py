@@ -52,7 +52,7 @@ def measure(uri: str) -> dict:
     from semmap_core.config import PipelineConfig
     from semmap_core.detectors import build_detectors
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     cfg = PipelineConfig()
     voxel, rng = cfg.segmentation.voxel_size, cfg.segmentation.max_range
@@ -93,7 +93,7 @@ def merge_step_ms(uri: str) -> tuple[list[float], int]:
     from semmap_core.fusion import fuse
     from semmap_core.object_map import ObjectMap
     from semmap_core.segmentation import Segmenter
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
     from semmap_core.tracking import Sort
 
     cfg = PipelineConfig()
@@ -153,7 +153,7 @@ def compare(frames: int = 300, seeds: tuple[int, ...] = (1, 2, 3), confusion: fl
     from semmap_core.detectors.simulated import with_old_models
     from semmap_core.evaluation import Evaluator
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     rows = []
     for seed in seeds:

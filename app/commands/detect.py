@@ -35,7 +35,7 @@ def _frames(target: str, limit: int):
     if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES:
         yield _image_frame(p)
         return
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     with open_source(target, poses="recording") as src:
         for n, frame in enumerate(src):

@@ -37,7 +37,7 @@ def evaluate_recording(uri: str, config: PipelineConfig, detectors: str, max_fra
     from semmap_core.detectors import build_detectors
     from semmap_core.evaluation import Evaluator
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
 
     src = open_source(uri, **(source_options or {}))
     pipe = None
@@ -84,7 +84,7 @@ def evaluate_with_truth(uri: str, config: PipelineConfig, detectors: str, truth,
     replaces the detectors, so configuration variants can be compared on the same boxes."""
     from semmap_core.detectors import build_detectors
     from semmap_core.pipeline import Pipeline
-    from semmap_core.sources import open_source
+    from semmap_core.recording import open_source
     from semmap_core.truth import score_against_truth
 
     src = open_source(uri, **(source_options or {}))

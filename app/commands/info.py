@@ -10,7 +10,7 @@ from rich.table import Table
 
 from semmap_app import source_options as so
 from semmap_app.cli import cli
-from semmap_core.sources import open_source
+from semmap_core.recording import open_source
 
 
 def _fmt(value: object) -> str:

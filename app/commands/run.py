@@ -231,7 +231,7 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
         from semmap_core import kernels
         from semmap_core.detectors import build_detectors
         from semmap_core.pipeline import Pipeline
-        from semmap_core.sources import open_source
+        from semmap_core.recording import open_source
 
         from semmap_app import logger_process
         from semmap_app.param_store import ParamStore

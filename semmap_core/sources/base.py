@@ -1,6 +1,7 @@
 """The contract every recording reader fulfils, and the registry that picks one for a path."""
 from __future__ import annotations
 
+import importlib
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
@@ -102,28 +103,42 @@ def readers() -> list[tuple[str, str]]:
     return [(e.name, e.help) for e in _REGISTRY]
 
 
-def open_source(uri: str | Path, poses: str = "auto", odometry=None, **options) -> Source:
-    """Open a recording by path or URI (``sim://office?seed=3``, ``realsense://``, a folder, a file).
+# Modules that call register() at import. A module whose optional dependency is missing is
+# still imported: it registers and raises a clear error only when a matching recording is opened.
+_BUILTIN = ("sevenscenes", "tum", "realsense", "rosbag", "manifest", "simulated")
+_loaded = False
 
-    ``poses``: "auto" (default) = the recording's poses, or RGB-D odometry when it has none
-    (``odometry`` is an ``OdometryConfig``); "recording" = only what the recording holds (maybe
-    none); "odometry" = odometry even when the recording has poses (to compare against them).
+
+def _load_builtin_readers() -> None:
+    """Import the built-in readers once, lazily, so importing semmap_core pulls in neither
+    pyrealsense2 nor the simulator."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for name in _BUILTIN:
+        try:
+            importlib.import_module(f"{__package__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith(__package__):
+                continue  # reader not written yet
+            raise
+        except Exception:  # pragma: no cover - a broken reader must not hide the others
+            log.exception("reader %s failed to load", name)
+
+
+def open_reader(uri: str | Path, **options) -> Source:
+    """The registered reader for a path or URI, with only the poses the recording holds.
+
+    Callers open recordings with ``semmap_core.recording.open_source``, which adds odometry
+    poses to a reader without them.
     """
-    from . import _load_builtin_readers
-
-    if poses not in ("auto", "recording", "odometry"):
-        raise ValueError(f"poses must be 'auto', 'recording' or 'odometry', got {poses!r}")
     _load_builtin_readers()
     text = str(uri)
     if "://" not in text and not Path(text).exists():
         raise RecordingError(text, "no such file or folder")
     for entry in _REGISTRY:
         if entry.matches(text):
-            src = entry.open(text, **options)
-            if poses == "odometry" or (poses == "auto" and not src.has_poses):
-                from ..odometry import OdometrySource
-
-                src = OdometrySource(src, odometry)
-            return src
+            return entry.open(text, **options)
     raise RecordingError(text, "not a recording semmap can read; readers: "
                          + ", ".join(f"{e.name} ({e.help})" for e in _REGISTRY))
