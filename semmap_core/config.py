@@ -56,8 +56,12 @@ class YoloxConfig(Section):
 class MotionConfig(Section):
     """Moving-object detector (Yi et al. 2013); defaults are the reference fastMCD code's."""
 
-    min_area: float = param(1000.0, "Smallest motion box passed on, as box area w*h (paper 1000 px)",
-                            ge=0, le=1e6, unit="px", step=50)
+    working_width: int = param(640, "Width the detector works at: a wider image is shrunk to it (INTER_AREA) and the "
+                                    "boxes scaled back, so its cost and its pixel parameters (min_area, open_px, "
+                                    "close_px, the grid, klt_window, block_size) do not depend on the camera; 0 = "
+                                    "the camera's width", ge=0, le=8192, unit="px", step=32, rebuild=True)
+    min_area: float = param(1000.0, "Smallest motion box passed on, as box area w*h at the working resolution "
+                                    "(paper 1000 px)", ge=0, le=1e6, unit="px", step=50)
     median_ksize: int = param(5, "Median blur aperture before tracking and modelling (odd; 1 = off)",
                               ge=1, le=15, unit="px", step=2)
     exposure_compensation: bool = Field(
@@ -483,8 +487,7 @@ class AssociationConfig(Section):
                                     step=0.05)
     class_rule: Literal["equal", "semantic"] = Field(
         "semantic", description="Class compatibility: 'equal' (main paper) or 'semantic' (cosine similarity of class "
-                                "distributions >= semantics.min_similarity; default: with 20 % detector confusion it "
-                                "halves duplicate objects on sim://office, see issue 8)")
+                                "distributions >= semantics.min_similarity)")
     min_visible_fraction: float = param(0.5, "An object is not expected when less than this fraction of its "
                                              "projected 3D box lies inside the image (not in the paper)",
                                         ge=0.0, le=1.0, step=0.05)
@@ -495,8 +498,7 @@ class AssociationConfig(Section):
                                                       "compatible too (paper: id and distance only; SORT's ids "
                                                       "jump between overlapping boxes of different classes)")
     distance_weight: float = param(0.5, "Association score = IoU of sizes - weight * distance / max_distance "
-                                        "(paper 0: IoU only; 0.5 separates neighbouring chairs of equal size: "
-                                        "office position error 0.19 -> 0.17 m, recall 0.91 -> 0.96)",
+                                        "(paper 0: IoU only; separates neighbouring objects of one class and size)",
                                    ge=0.0, le=10.0, step=0.05)
     explained_by_map: float = param(0.8, "A static detection that associates with nothing starts no new object when "
                                          "this share of its points lies inside the box of a confirmed object of "
@@ -506,33 +508,20 @@ class AssociationConfig(Section):
     overlap_margin: float = param(-1.0, "By class (step 2), a static object and a detection associate only when "
                                         "their 3D boxes, each at its own centre, overlap or come this close (not in "
                                         "the paper, which lets a chair take its neighbour's detection within "
-                                        "max_distance). Off (-1) by default: at 0.1 on sim://office seeds 1-5 "
-                                        "(900 frames) the mean position error fell 0.154 -> 0.132 m but the mean "
-                                        "precision 0.927 -> 0.869 (segments shifted off their object start new ones)",
+                                        "max_distance); -1 = off",
                                   ge=-1.0, le=5.0, unit="m", step=0.05)
-    missed_overlap_margin: float = param(-1.0, "By class (step 2), a static object missed in its last expected "
-                                              "view(s) associates only with a detection whose 3D box overlaps its "
-                                              "own or comes this close (-1 = off; not in the paper: a removed chair "
-                                              "lives on through its neighbour's detections)",
-                                         ge=-1.0, le=5.0, unit="m", step=0.05)
     unsegmented_seen: bool = Field(True, description="An expected object inside the box of a compatible detection "
                                                      "that segmentation dropped is not missed (the detector saw it; "
                                                      "not in the paper)")
     behind_occluder: bool = Field(True, description="A detection left over that is of a confirmed object hidden "
                                                     "behind something nearer (its projected box matches the box, the "
                                                     "depth there is nearer) starts no object (not in the paper)")
-    in_front_of: bool = Field(False, description="A static detection whose segment fills its box poorly (fit < 0.2) "
-                                                "and lies in front of a compatible object's near side neither "
-                                                "associates with nor starts an object (the segment is the occluder; "
-                                                "not in the paper)")
     max_points: int = param(1000, "Map-frame points kept per object (voxel-downsampled, then evenly thinned)",
                             ge=0, le=100000, unit="points", step=100)
     box_rule: Literal["evidence", "mean"] = Field(
         "evidence", description="Static objects' box and position: 'mean' = the paper's weighted mean of the "
                                 "detections' cluster centres and sizes; 'evidence' = the box of the voxels seen in "
-                                "enough of the object's detections, position its centre (the paper's mean sits on "
-                                "the visible surface and follows floor/neighbour points: 0.15-0.35 m off in the "
-                                "simulator)")
+                                "enough of the object's detections, position its centre (not in the paper)")
     evidence_fraction: float = param(0.2, "box_rule 'evidence': a voxel belongs to the object when at least this "
                                           "fraction of the best-seen voxel's detections saw it", ge=0.0, le=1.0,
                                      step=0.05)
@@ -541,12 +530,6 @@ class AssociationConfig(Section):
                                       "is the object (a neighbour that came along in its clusters, or the old place "
                                       "of one that moved, is another group; not for support furniture such as "
                                       "tables); 0 keeps them all", ge=0.0, le=2.0, unit="m", step=0.05)
-    evidence_owner: bool = Field(False, description="box_rule 'evidence': a voxel that a reported object overlapping "
-                                                     "or touching this one saw in more than twice the share of its "
-                                                     "detections is left out of this object's box (a plant's "
-                                                     "detections that took in the arm of the couch beside it; office "
-                                                     "seeds 1-16: mean position error 0.093 -> 0.089 m, 3 seeds "
-                                                     "over 0.10 m instead of 4; not in the paper)")
     max_voxels: int = param(4000, "box_rule 'evidence': voxels counted per object (the least seen are dropped)",
                             ge=10, le=10**6, unit="voxels", step=100)
     merge_duplicates: bool = Field(True, description="Merge two static objects of one class (semantic rule: class "
@@ -557,11 +540,26 @@ class AssociationConfig(Section):
                                     ge=0.0, le=2.0, step=0.05)
     duplicate_inside: float = param(0.5, "merge_duplicates: two static objects of one class are also one when the "
                                          "smaller one's box lies this much (share of its volume) inside the other's "
-                                         "(a chair's back mapped again beside its chair, its box 0.15 m deep and "
-                                         "half out of the chair's: issue-8 seed 5 at 900 frames, found 25 frames "
-                                         "before the end, too late for the over-segmentation merge's counts; "
-                                         "0.8 before); never when the over-segmentation merge has seen them "
-                                         "apart; 0 = off", ge=0.0, le=1.0, step=0.05)
+                                         "(a piece of an object mapped again beside it); never when the "
+                                         "over-segmentation merge has seen them apart; 0 = off", ge=0.0, le=1.0,
+                                    step=0.05)
+    explained_fit: float = param(0.6, "explained_by_map: applies to segments filling their detection's box less than "
+                                      "this (Segment.box_fit, IoU with the box)", ge=0.0, le=1.0, step=0.05)
+    explained_seen: float = param(0.5, "explained_by_map: smallest share of the segment's voxels the other object "
+                                       "saw before", ge=0.0, le=1.0, step=0.05)
+    hidden_iou: float = param(0.3, "behind_occluder: smallest 2D IoU of the detection's box with the hidden object's "
+                                   "projected box", ge=0.0, le=1.0, step=0.05)
+    hidden_range: float = param(2.0, "behind_occluder: hidden objects are looked for up to this x expectation_range",
+                                ge=0.0, le=10.0, step=0.1)
+    back_in_place: float = param(0.5, "A dynamic object seen static again keeps its voxel evidence when at least "
+                                      "this share of the detection's voxels were seen by it (not in the paper)",
+                                 ge=0.0, le=1.0, step=0.05)
+    unsegmented_depth_margin: float = param(0.1, "unsegmented_seen: the depth seen at the object's centre may lie at "
+                                                 "most this far behind it (farther: the place is empty, still a miss)",
+                                            ge=0.0, le=5.0, unit="m", step=0.05)
+    depth_window: int = param(2, "Half-width of the window whose valid depth median is read at an object's projected "
+                                 "centre (expectation's occlusion test, behind_occluder)", ge=0, le=20, unit="px",
+                              step=1)
 
 
 class PersistenceConfig(Section):
@@ -575,10 +573,21 @@ class PersistenceConfig(Section):
                                  ge=0.0, le=1.0, step=0.01)
     p_miss: float = param(0.6, "P_M: probability of missing a present object (paper 0.6)", ge=0.0, le=1.0,
                           step=0.01)
-    p_miss_empty: float = param(0.3, "P_M of a miss where the depth image shows the space behind 80 % of a static "
-                                     "object's points off the floor: the place is empty (not in the paper; = p_miss "
-                                     "turns it off)",
+    p_miss_empty: float = param(0.3, "P_M of a miss where the depth image shows the space behind empty_fraction of "
+                                     "a static object's points off the floor: the place is empty (not in the paper; "
+                                     "= p_miss turns it off)",
                                 ge=0.0, le=1.0, step=0.01)
+    empty_fraction: float = param(0.8, "p_miss_empty: share of the object's points in view that must see depth "
+                                       "beyond them by empty_margin", ge=0.0, le=1.0, step=0.05)
+    empty_margin: float = param(0.15, "p_miss_empty / presence_fraction: depth farther than a point by more than "
+                                      "this sees the space behind it, nearer within it its surface", ge=0.0, le=2.0,
+                                unit="m", step=0.05)
+    empty_min_points: int = param(10, "p_miss_empty / presence_fraction: fewest points in view (and on their "
+                                      "surface, for presence) the depth must say something about", ge=1, le=10000,
+                                  unit="points", step=1)
+    empty_floor: float = param(0.1, "p_miss_empty / presence_fraction: points within this of the floor are left "
+                                    "out (the floor under a removed object still shows)", ge=0.0, le=1.0, unit="m",
+                               step=0.05)
     presence_fraction: float = param(0.5, "A confirmed static object missed by the detector while at least this "
                                           "fraction of its stored points in view that the depth image shows either on "
                                           "their surface or with the space behind them are on their surface is not missed (the detector failed, not the object; not in the "
@@ -589,17 +598,10 @@ class PersistenceConfig(Section):
                                      step=0.01)
     delete_below: float = param(0.5, "Objects whose persistence probability falls below this are deleted",
                                 ge=0.0, le=1.0, step=0.01)
-    max_extent_scale: float = param(0.0, "A static object whose box is longer along the floor than this x its "
-                                         "class's largest plausible extent (segmentation.MAX_EXTENT) holds more than "
-                                         "its object (a chair object that took in the table behind it): dropped when "
-                                         "tentative or when another object of its class stands in its box, else "
-                                         "rebuilt from the next detections (not in the paper); 0 = off",
-                                    ge=0.0, le=10.0, step=0.05)
     log_uniform_span: float = param(100.0, "Log-uniform prior: rates range over [rate / span, rate * span]",
                                     ge=1.01, le=1e6, step=1.0)
-    confirm_updates: int = param(4, "Associations before a new object is reported in the map (paper 1; 4 against 3 "
-                                    "on sim://office seeds 1-5: mean precision 0.898 -> 0.918, recall unchanged "
-                                    "except seed 1 1.00 -> 0.96)", ge=1, le=100, step=1)
+    confirm_updates: int = param(4, "Associations before a new object is reported in the map (paper 1)", ge=1,
+                                 le=100, step=1)
     confirm_updates_dynamic: int = param(1, "Associations before a new dynamic object is reported (paper 1): a "
                                             "false mover is gone within a second by the dynamic prior anyway",
                                          ge=1, le=100, step=1)
@@ -657,6 +659,9 @@ class SemanticsConfig(Section):
            "whose boxes are apart (less than half of the smaller inside the other) before they are two objects "
            "that are never merged: a near table's box holds the table behind it; 0 = off (not in the paper)",
         ge=0, le=10000, unit="frames", step=1)
+    apart_jump: float = param(
+        0.5, "merge_apart: a static object whose box moved this far from where its apart counts began stands on "
+             "something else now: those counts are forgotten", ge=0.0, le=10.0, unit="m", step=0.05)
     box_margin: float = param(
         0.05, "Eq. 7: a box of B_high is grown by this fraction of its width / height on each side before "
               "counting an object's label pixels inside it (detector boxes are noisy, the label image is coarse; "
@@ -757,6 +762,34 @@ class OdometryConfig(Section):
                                    ge=1, le=100, unit="frames", step=1, rebuild=True)
 
 
+# Config keys of steps removed after the step audit (docs/decisions.md, "Removed after the step
+# audit"): a config file naming one warns once and the key is ignored.
+RETIRED_KEYS: dict[str, str] = {
+    "association.evidence_owner": "removed after the step audit (docs/decisions.md)",
+    "association.missed_overlap_margin": "removed after the step audit (docs/decisions.md)",
+    "association.in_front_of": "removed after the step audit (docs/decisions.md)",
+    "persistence.max_extent_scale": "removed after the step audit (docs/decisions.md)",
+}
+_warned_retired: set[str] = set()
+
+
+def drop_retired(data: Any, source: str = "config") -> Any:
+    """``data`` (a config's nested dict) without the ``RETIRED_KEYS``, each warned about once."""
+    if not isinstance(data, dict):
+        return data
+    for dotted, why in RETIRED_KEYS.items():
+        section, key = dotted.split(".", 1)
+        node = data.get(section)
+        if isinstance(node, dict) and key in node:
+            del node[key]
+            if dotted not in _warned_retired:
+                _warned_retired.add(dotted)
+                import logging
+
+                logging.getLogger("semmap.config").warning("%s: %s was %s; ignored", source, dotted, why)
+    return data
+
+
 class PipelineConfig(BaseModel):
     """The whole pipeline's parameters, one section per stage."""
 
@@ -796,7 +829,7 @@ class PipelineConfig(BaseModel):
         except Exception as exc:  # parse errors of any of the three formats
             raise ConfigError(f"{p}: cannot parse: {exc}") from None
         try:
-            return cls.model_validate(data)
+            return cls.model_validate(drop_retired(data, str(p)))
         except ValidationError as exc:
             raise ConfigError(f"{p}: invalid config:\n{_format_validation(exc)}") from None
 

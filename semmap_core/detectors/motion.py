@@ -60,10 +60,17 @@ state agrees to float rounding. Places where this module differs from the refere
    surface lands on the depth that frame measured, a mover does not. A box whose flagged pixels
    mostly land on their own surface (fraction >= ``static_check``) is static geometry and dropped
    (see ``StaticWorldCheck``).
+10. Working resolution (``working_width``, 640 px by default; not in the reference): an image
+   wider than it is shrunk (INTER_AREA) before everything above, depth by nearest neighbour with
+   the pinhole scaled alike for the static-world check, and the boxes are scaled back to the
+   camera's pixels. The model's cost grows with pixels, and its pixel parameters (blocks, grid,
+   KLT window, opening, ``min_area``) are the reference's for 640x480 images: at 1280x720 the
+   unscaled detector took 3x the time and flagged far more static texture (docs/decisions.md).
 """
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -71,7 +78,7 @@ import numpy as np
 from .. import classes
 from ..kernels import motion as km
 from ..config import MotionConfig, PipelineConfig
-from ..frame import Detection, Frame
+from ..frame import Detection, Frame, Intrinsics
 from .base import Detector
 
 log = logging.getLogger("semmap.motion")
@@ -308,7 +315,7 @@ class MotionDetector(Detector):
         self._last_index: int | None = None
         self.model: BlockModel | None = None
         self.klt: GridKLT | None = None
-        self.last_mask: np.ndarray | None = None  # for debugging views
+        self.last_mask: np.ndarray | None = None  # for debugging views, at the working resolution
         self.gain = 1.0  # last exposure gain applied
         self.static = StaticWorldCheck()
         self.dropped_static = 0  # boxes dropped by the static-world check so far
@@ -381,7 +388,25 @@ class MotionDetector(Detector):
         self.gain = gain
         m.mean_t *= np.float32(gain)
 
+    def working_frame(self, frame: Frame) -> tuple[Frame, float, float]:
+        """(the frame at the working resolution, x scale, y scale working / camera pixels); the
+        frame itself when it is not wider than ``working_width``."""
+        h, w = frame.rgb.shape[:2]
+        ww = int(self.cfg.working_width)
+        if ww <= 0 or w <= ww:
+            return frame, 1.0, 1.0
+        wh = max(1, int(round(h * ww / w)))
+        sx, sy = ww / w, wh / h
+        k = frame.intrinsics
+        # Pixel centres: working pixel u' covers camera pixels around (u' + 0.5) / s - 0.5.
+        intr = Intrinsics(ww, wh, k.fx * sx, k.fy * sy, (k.cx + 0.5) * sx - 0.5, (k.cy + 0.5) * sy - 0.5)
+        rgb = cv2.resize(frame.rgb, (ww, wh), interpolation=cv2.INTER_AREA)
+        depth = cv2.resize(frame.depth, (ww, wh), interpolation=cv2.INTER_NEAREST)  # no depth mixed across edges
+        return replace(frame, rgb=rgb, depth=depth, intrinsics=intr, rgb_jpeg=None, depth_png=None, truth=None), sx, sy
+
     def detect(self, frame: Frame) -> list[Detection]:
+        full = frame
+        frame, sx, sy = self.working_frame(full)
         mask = self.foreground(frame)
         boxes = boxes_from_mask(mask, self.cfg)
         cfg = self.cfg
@@ -396,6 +421,11 @@ class MotionDetector(Detector):
             boxes = kept
         if cfg.static_check > 0:
             self.static.push(frame, cfg.static_check_gap)
+        if frame is not full:
+            h, w = full.rgb.shape[:2]
+            scale = np.array([sx, sy, sx, sy])
+            for b in boxes:
+                b.box = np.minimum(b.box / scale, [w, h, w, h])
         return boxes
 
     def set_config(self, cfg: MotionConfig | PipelineConfig) -> None:
@@ -403,7 +433,7 @@ class MotionDetector(Detector):
         if isinstance(cfg, PipelineConfig):
             cfg = cfg.detectors.motion
         rebuild = (cfg.block_size != self.cfg.block_size or cfg.grid_step_x != self.cfg.grid_step_x
-                   or cfg.grid_step_y != self.cfg.grid_step_y)
+                   or cfg.grid_step_y != self.cfg.grid_step_y or cfg.working_width != self.cfg.working_width)
         self.cfg = cfg
         if self.model is not None:
             self.model.cfg = cfg
