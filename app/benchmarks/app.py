@@ -1,6 +1,7 @@
 """The app's figures: the .rrd's bytes per frame on the simulator, 7-Scenes and a RealSense bag
 (default image stride and every frame); frames/s of ``semmap run`` on 7-Scenes with YOLOX-Nano +
-motion + the full map, with and without the .rrd sink; peak memory of a long simulated run with
+motion + the full map, with and without the .rrd sink; the same at 640x480 and 1280x720, with and
+without ``--save`` and the layers, side by side (``_hd_figures``); peak memory of a long simulated run with
 and without it.
 
 fps is measured in this process through the same code path as the command (``execute``), over
@@ -16,61 +17,14 @@ growth, not just the peak, is visible.
 """
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from . import Figure
+from . import Figure, _rss_run
 
 AREA = "app"
 _SHARED = Path(os.environ.get("SEMMAP_SHARED", Path(__file__).resolve().parents[2].parent / "shared"))
-
-# Run in a subprocess: one long simulated run, RSS sampled every 0.25 s.
-_MEMORY_DRIVER = r"""
-import json, os, sys, threading, time
-from semmap_app.commands.run import RunOptions, execute
-
-uri, save = sys.argv[1], (sys.argv[2] or None)
-samples = []
-done = threading.Event()
-
-def rss_kb(key, pid="self"):
-    try:
-        for line in open(f"/proc/{pid}/status"):
-            if line.startswith(key):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
-
-def children_rss_kb():
-    # The logger process of a file-only run (semmap_app.logger_process) holds Rerun's buffers:
-    # its memory counts too. Its peak is gone with it, so it is sampled.
-    kids = []
-    for task in os.listdir("/proc/self/task"):
-        try:
-            kids += open(f"/proc/self/task/{task}/children").read().split()
-        except OSError:
-            pass
-    return sum(rss_kb("VmRSS:", k) for k in kids)
-
-def sample(runner_box):
-    while not done.wait(0.25):
-        r = runner_box[0]
-        samples.append((r.stats.frames if r else 0, rss_kb("VmRSS:"), children_rss_kb()))
-
-box = [None]
-t = threading.Thread(target=sample, args=(box,), daemon=True)
-t.start()
-out = execute(RunOptions(uri, save=save, quiet=True), on_start=lambda r: box.__setitem__(0, r))
-done.set()
-print(json.dumps({"frames": out.stats.frames, "seconds": out.stats.elapsed, "peak_kb": rss_kb("VmHWM:"),
-                  "samples": samples}))
-"""
-
 
 def _model() -> Path | None:
     p = _SHARED / "models" / "yolox-nano" / "yolox_nano.onnx"
@@ -93,7 +47,7 @@ def _logger_process_ms(out) -> float | None:
 def _fps_figures(quick: bool) -> list[Figure]:
     import time
 
-    from semmap_app.commands.run import RunOptions, execute
+    from semmap_app.session import RunOptions, execute
 
     kitchen = _SHARED / "data" / "7scenes-redkitchen"
     model = _model()
@@ -167,26 +121,26 @@ def _memory_figures(quick: bool) -> list[Figure]:
     with tempfile.TemporaryDirectory() as tmp:
         for label, save in (("no sink", ""), (".rrd sink", str(Path(tmp) / "long.rrd"))):
             env = dict(os.environ, SEMMAP_NO_VIEWER="1")
-            p = subprocess.run([sys.executable, "-c", _MEMORY_DRIVER, uri, save], capture_output=True, text=True,
-                               env=env, timeout=7200)
-            if p.returncode != 0:
-                figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", float("nan"), "MB", p.stderr[-300:]))
+            try:
+                r = _rss_run.measure(uri, save, 0.25, env=env, timeout=7200)
+            except RuntimeError as exc:
+                figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", float("nan"), "MB", str(exc)[-300:]))
                 continue
-            r = json.loads(p.stdout.strip().splitlines()[-1])
+            mb = 1 / 2**20
             # RSS of semmap + its logger process (if any), per sample.
-            s = [(x[0], x[1] + x[2]) for x in r["samples"] if x[0] > 0]
-            child_peak = max((x[2] for x in r["samples"]), default=0)
+            s = [(x[0], (x[1] + x[2]) * mb) for x in r["samples"] if x[0] > 0]
+            child_peak = max((x[2] * mb for x in r["samples"]), default=0)
             # Growth from 20 % to the end of the run, per 1,000 frames (bounded memory: near 0).
             early = next((x for x in s if x[0] >= 0.2 * r["frames"]), s[0] if s else (0, 0))
             late = s[-1] if s else (0, 0)
-            growth = (late[1] - early[1]) / 1024 / max(1, (late[0] - early[0])) * 1000
+            growth = (late[1] - early[1]) / max(1, (late[0] - early[0])) * 1000
             size = f", .rrd {Path(save).stat().st_size / 1e6:.0f} MB" if save and Path(save).exists() else ""
-            split = (f"; semmap {r['peak_kb'] / 1024:.0f} MB + logger process {child_peak / 1024:.0f} MB "
+            split = (f"; semmap {r['peak_kb'] / 1024:.0f} MB + logger process {child_peak:.0f} MB "
                      f"(sampled every 0.25 s)" if child_peak else "")
-            figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", (r["peak_kb"] + child_peak) / 1024, "MB",
+            figs.append(Figure(AREA, f"peak RSS {n} sim frames ({label})", r["peak_kb"] / 1024 + child_peak, "MB",
                                f"{r['frames']} frames in {r['seconds']:.0f} s{size}{split}"))
             figs.append(Figure(AREA, f"RSS growth ({label})", growth, "MB/1000 frames",
-                               f"RSS {early[1] / 1024:.0f} MB at frame {early[0]}, {late[1] / 1024:.0f} MB at frame {late[0]}"
+                               f"RSS {early[1]:.0f} MB at frame {early[0]}, {late[1]:.0f} MB at frame {late[0]}"
                                + (" (with the logger process)" if child_peak else "")))
     return figs
 
@@ -196,7 +150,7 @@ def _size_figures(quick: bool) -> list[Figure]:
     default image stride and with colour and depth every frame, and what the logging cost
     (logger process CPU per frame: the depth PNG encoding is there). The robot logs are not
     measured here."""
-    from semmap_app.commands.run import DEMO_RECORDING, IMAGE_EVERY, RunOptions, execute
+    from semmap_app.session import DEMO_RECORDING, IMAGE_EVERY, RunOptions, execute
 
     model = _model()
     real_detectors = "yolox,motion" if model is not None else "motion"
@@ -230,5 +184,64 @@ def _size_figures(quick: bool) -> list[Figure]:
     return figs
 
 
+# (label, frames upscaled to, --save, obstacle and grid layers on)
+HD_VARIANTS = tuple((f"{size}{', --save' if save else ''}{', layers' if layers else ''}", up, save, layers)
+                    for size, up in (("640x480", None), ("1280x720", "1280x720"))
+                    for save in (False, True) for layers in (False, True))
+
+
+def _hd_figures(quick: bool, recording: Path | None = None) -> list[Figure]:
+    """frames/s of ``semmap run`` (YOLOX-Nano + motion, the full map) on the kitchen at 640x480
+    and at 1280x720 (its frames upscaled 2x and centre-cropped, ``semmap_app.hd``: no file bytes,
+    so the logger encodes colour and depth as for a camera), with and without ``--save`` and the
+    obstacle + grid layers, the variants alternating, best of the rounds."""
+    import time
+
+    from semmap_core.config import PipelineConfig
+
+    from semmap_app.session import RunOptions, execute
+
+    kitchen = recording or _SHARED / "data" / "7scenes-redkitchen"
+    model = _model()
+    if not kitchen.exists() or model is None:
+        return [Figure(AREA, "HD fps", float("nan"), "frames/s", "skipped: 7-Scenes or YOLOX model not found")]
+    n = 10 if quick else 400
+    rounds = 1 if quick else 2
+    variants = (HD_VARIANTS[0], HD_VARIANTS[-1]) if quick else HD_VARIANTS  # quick: the two ends
+    best: dict[str, tuple[float, object, float]] = {}
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        layered = Path(tmp) / "layers.toml"
+        PipelineConfig().with_value("layers.obstacles.enabled", True).with_value(
+            "layers.grid.enabled", True).save(layered)
+        for _ in range(rounds):
+            for label, up, save, layers in variants:
+                cpu0 = [0.0]
+                out = execute(RunOptions(str(kitchen), model=model, frames=f"0:{n}", quiet=True, upscale=up,
+                                         save=Path(tmp) / "hd.rrd" if save else None,
+                                         config=layered if layers else None),
+                              on_start=lambda r: cpu0.__setitem__(0, time.process_time()))
+                parent_ms = (time.process_time() - cpu0[0]) * 1e3 / max(1, out.stats.frames)
+                if label not in best or out.stats.fps > best[label][0]:
+                    best[label] = (out.stats.fps, out, parent_ms)
+    load = f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f} (1 min)"
+    figs = []
+    for label, (value, out, parent_ms) in best.items():
+        med = out.summary["stage_ms"]
+        stages = ", ".join(f"{k} {med[k]['median']:.1f}" for k in ("detect", "detect.yolox", "detect.motion", "segmentation", "map", "layers", "total")
+                           if k in med)
+        child = _logger_process_ms(out)
+        figs.append(Figure(AREA, f"HD fps ({label})", value, "frames/s",
+                           f"{out.stats.frames} frames, yolox+motion+map, best of {rounds}, {load}; median ms: "
+                           f"{stages}; semmap process CPU {parent_ms:.0f} ms/frame"
+                           + (f"; logger process CPU {child:.1f} ms/frame" if child is not None else "")))
+    for label in (lab for lab, up, *_ in variants if up):
+        base = label.replace("1280x720", "640x480")
+        if base in best and label in best:
+            figs.append(Figure(AREA, f"HD fps ratio ({label} / {base})", best[label][0] / best[base][0], "x",
+                               "same frames, 4x the pixels"))
+    return figs
+
+
 def run(quick: bool) -> list[Figure]:
-    return _size_figures(quick) + _fps_figures(quick) + _memory_figures(quick)
+    return _size_figures(quick) + _fps_figures(quick) + _hd_figures(quick) + _memory_figures(quick)

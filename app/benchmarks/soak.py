@@ -9,74 +9,17 @@ and the frames dropped or skipped (a soak must drop and skip none).
 """
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from . import Figure
+from . import Figure, _rss_run
 
 AREA = "soak"
 DEFAULT_FRAMES = 10_000
 QUICK_FRAMES = 150
 SAMPLE_S = 0.5
-
-# The run, in its own interpreter (RSS is per process, and this one has imported everything).
-_DRIVER = r"""
-import json, os, sys, threading, time
-from semmap_app.commands.run import RunOptions, execute
-
-uri, save, period = sys.argv[1], sys.argv[2], float(sys.argv[3])
-
-try:
-    import psutil
-except ImportError:  # /proc is enough on Linux
-    psutil = None
-
-def rss(pid):
-    if psutil is not None:
-        try:
-            return psutil.Process(pid).memory_info().rss
-        except psutil.Error:
-            return 0
-    try:
-        for line in open(f"/proc/{pid}/status"):
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
-
-def children():
-    if psutil is not None:
-        return [c.pid for c in psutil.Process().children(recursive=True)]
-    kids = []
-    for task in os.listdir("/proc/self/task"):
-        try:
-            kids += [int(k) for k in open(f"/proc/self/task/{task}/children").read().split()]
-        except OSError:
-            pass
-    return kids
-
-samples, box, done = [], [None], threading.Event()
-
-def sample():
-    while not done.wait(period):
-        r = box[0]
-        if r is not None and r.stats.finished is None:  # not the closing and the exit
-            samples.append((r.stats.frames, rss(os.getpid()), sum(rss(k) for k in children())))
-
-threading.Thread(target=sample, daemon=True).start()
-out = execute(RunOptions(uri, save=save, quiet=True), on_start=lambda r: box.__setitem__(0, r))
-done.set()
-s = out.stats
-print(json.dumps({"frames": s.frames, "seconds": s.elapsed, "dropped": s.dropped, "skipped": len(s.skipped),
-                  "samples": samples}))
-"""
-
 
 def growth_per_1000(frames: np.ndarray, rss: np.ndarray, warm_up: int) -> float:
     """MiB per 1,000 frames: the least-squares slope of RSS over frames after ``warm_up``."""
@@ -88,15 +31,11 @@ def growth_per_1000(frames: np.ndarray, rss: np.ndarray, warm_up: int) -> float:
 
 
 def soak(frames: int, size: str = "320x240", period: float = SAMPLE_S) -> dict:
-    """Run the soak and return the driver's report plus the .rrd's size."""
+    """Run the soak (``_rss_run``, in its own interpreter) and return its report plus the .rrd's size."""
     with tempfile.TemporaryDirectory() as tmp:
         rrd = Path(tmp) / "soak.rrd"
         uri = f"sim://office?size={size}&frames={frames}"
-        proc = subprocess.run([sys.executable, "-c", _DRIVER, uri, str(rrd), str(period)],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"soak run failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-        report = json.loads(proc.stdout.strip().splitlines()[-1])
+        report = _rss_run.measure(uri, str(rrd), period)
         report["rrd_bytes"] = rrd.stat().st_size if rrd.exists() else 0
         report["uri"], report["period"] = uri, period
     return report
