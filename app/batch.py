@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from semmap_app.param_store import value_at
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import ConfigError, SemmapError
 
@@ -76,12 +77,8 @@ def apply_params(cfg: PipelineConfig, params: dict[str, Any]) -> PipelineConfig:
 
 
 def current_value(cfg: PipelineConfig, dotted: str) -> Any:
-    node: Any = cfg.model_dump()
-    for key in dotted.split("."):
-        if not isinstance(node, dict) or key not in node:
-            raise ConfigError(f"unknown config field {dotted!r}")
-        node = node[key]
-    return node
+    """The config's value at a dotted path; ConfigError naming an unknown one."""
+    return value_at(cfg, dotted)
 
 
 def parameter_sets(sweeps: list[tuple[str, list[Any]]]) -> list[dict[str, Any]]:

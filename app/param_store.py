@@ -14,6 +14,7 @@ from typing import Any
 from pydantic import BaseModel
 
 from semmap_core.config import PipelineConfig
+from semmap_core.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -41,18 +42,18 @@ class ParamStore:
         return self.snapshot()[1]
 
     def get(self, path: str) -> Any:
-        return _get(self.config, path)
+        return value_at(self.config, path)
 
     def set(self, path: str, value: Any) -> Change | None:
         """Validate and apply one field; raises ConfigError (and changes nothing) if invalid."""
         with self._lock:
-            old = _get(self._config, path)
+            old = value_at(self._config, path)
             if old == value:
                 return None
             new_config = self._config.with_value(path, value)
             self._version += 1
             self._config = new_config
-            change = Change(path, old, _get(new_config, path), self._version)
+            change = Change(path, old, value_at(new_config, path), self._version)
             self._pending.append(change)
             return change
 
@@ -61,7 +62,7 @@ class ParamStore:
         with self._lock:
             changes = []
             for path, old in leaf_values(self._config):
-                new = _get(config, path)
+                new = value_at(config, path)
                 if new != old:
                     changes.append((path, old, new))
             if changes:
@@ -78,9 +79,12 @@ class ParamStore:
             return out
 
 
-def _get(config: BaseModel, path: str) -> Any:
+def value_at(config: BaseModel, path: str) -> Any:
+    """The value of a dotted field path (``"segmentation.voxel_size"``); ConfigError naming an unknown one."""
     node: Any = config
     for key in path.split("."):
+        if not isinstance(node, BaseModel) or key not in type(node).model_fields:
+            raise ConfigError(f"unknown config field {path!r}")
         node = getattr(node, key)
     return node
 

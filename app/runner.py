@@ -16,6 +16,8 @@
   range, replay from frame N) is asked before every frame. Replay restores the nearest
   ``Pipeline.snapshot()`` at or before N (kept every ``snapshot_every`` frames) and re-reads
   frames from there, from a cache of recent frames or by reopening the recording.
+- The reader and detector threads are in ``semmap_app.stages``; the frame range, snapshots and
+  frame cache for replays in ``semmap_app.playback``.
 - Ctrl-C (SIGINT, also SIGTERM) asks the threads to stop after the current frame; the results already made
   are still logged, so the caller can write the map and close a valid .rrd. A second Ctrl-C
   interrupts hard.
@@ -28,8 +30,8 @@ import signal
 import threading
 import time
 import traceback
-from collections import OrderedDict, deque
-from collections.abc import Callable, Iterator
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -39,9 +41,12 @@ from semmap_core.errors import SemmapError
 from semmap_core.frame import Frame, SkipRecord
 from semmap_core.results import FrameResult
 
+from .playback import FrameFeed, FrameRange, Snapshots
+from .stages import END as _END
+from .stages import DetectStage, Reader
+
 log = logging.getLogger("semmap.runner")
 
-_END = object()  # end of the recording, in the frame queue
 MAX_CONSECUTIVE_FAILURES = 10  # a stage failing this many frames in a row stops the run
 
 
@@ -50,34 +55,6 @@ class PipelineLike(Protocol):
     def set_config(self, cfg: Any) -> None: ...
     def snapshot(self) -> object: ...
     def restore(self, snap: object) -> None: ...
-
-
-@dataclass
-class FrameRange:
-    """Frame indices ``start <= index < end`` (``end`` None: to the end of the recording)."""
-
-    start: int = 0
-    end: int | None = None
-
-    @classmethod
-    def parse(cls, text: str | None) -> "FrameRange":
-        """``"100:200"``, ``"100:"``, ``":50"`` or ``"7"`` (just frame 7)."""
-        if not text:
-            return cls()
-        try:
-            if ":" not in text:
-                i = int(text)
-                return cls(i, i + 1)
-            a, b = text.split(":", 1)
-            r = cls(int(a) if a.strip() else 0, int(b) if b.strip() else None)
-        except ValueError:
-            raise SemmapError(f"--frames {text!r}: expected START:END (frame indices, END exclusive)") from None
-        if r.start < 0 or (r.end is not None and r.end <= r.start):
-            raise SemmapError(f"--frames {text!r}: need 0 <= START < END")
-        return r
-
-    def __contains__(self, index: int) -> bool:
-        return index >= self.start and (self.end is None or index < self.end)
 
 
 @dataclass
@@ -137,166 +114,6 @@ class RunStats:
                 for k, v in self.timings.items() if v}
 
 
-class _Snapshots:
-    """Pipeline snapshots by frame index (state *before* that frame), bounded in number: when
-    full, every other one of the older half is dropped, so far-back replays stay possible at a
-    coarser spacing while recent ones keep the fine spacing."""
-
-    def __init__(self, every: int, keep: int):
-        self.every = max(1, every)
-        self.keep = max(2, keep)
-        self._snaps: OrderedDict[int, object] = OrderedDict()
-
-    def maybe_take(self, index: int, pipeline: PipelineLike, force: bool = False) -> None:
-        if (force or index % self.every == 0) and index not in self._snaps:
-            self._snaps[index] = pipeline.snapshot()
-            self._snaps = OrderedDict(sorted(self._snaps.items()))
-            if len(self._snaps) > self.keep:
-                keys = list(self._snaps)
-                for k in keys[1:len(keys) // 2:2]:
-                    del self._snaps[k]
-
-    def at_or_before(self, index: int) -> tuple[int, object] | None:
-        best = [k for k in self._snaps if k <= index]
-        return (best[-1], self._snaps[best[-1]]) if best else None
-
-    def drop_after(self, index: int) -> None:
-        """After a replay from ``index`` with new parameters, later snapshots are stale."""
-        for k in [k for k in self._snaps if k > index]:
-            del self._snaps[k]
-
-
-class _Stage:
-    """A thread feeding a bounded queue; ``_put`` gives up when the stage is stopped."""
-
-    _q: queue.Queue
-    _stop: threading.Event
-
-    def _put(self, item: Any) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def get(self, timeout: float) -> Any:
-        """The next item, _END, or None on timeout."""
-        try:
-            return self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
-
-
-class _Reader(_Stage):
-    """The reader thread: frames (with the skip records since the previous one) into a bounded
-    queue, or into a one-slot mailbox that keeps the newest frame (``latest=True``)."""
-
-    def __init__(self, frames: Iterator[tuple[Frame, list[SkipRecord]]], *, latest: bool, pace: bool,
-                 speed: float = 1.0, depth: int = 4, stats: RunStats | None = None):
-        self._frames = frames
-        self._stats = stats
-        self.latest = latest
-        self.pace = pace
-        self.speed = speed
-        self._q: queue.Queue = queue.Queue(maxsize=1 if latest else depth)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self.dropped = 0  # total
-        self._carry: list[SkipRecord] = []  # skips of dropped frames, passed on with the next one
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="semmap-reader", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            self._read()
-        finally:
-            if self._stats is not None:
-                self._stats._add_cpu("reader", time.thread_time())
-
-    def _read(self) -> None:
-        t_wall0 = t_rec0 = None
-        try:
-            for frame, skips in self._frames:
-                if self._stop.is_set():
-                    return
-                if self.pace:  # play at the recording's speed
-                    if t_wall0 is None:
-                        t_wall0, t_rec0 = time.perf_counter(), frame.timestamp
-                    delay = (frame.timestamp - t_rec0) / self.speed - (time.perf_counter() - t_wall0)
-                    if delay > 0 and self._stop.wait(delay):
-                        return
-                if self.latest:
-                    with self._lock:
-                        try:  # the pipeline has not taken the previous frame: drop it, keep this one
-                            old, old_skips = self._q.get_nowait()
-                            self.dropped += 1
-                            skips = old_skips + skips
-                        except queue.Empty:
-                            pass
-                        self._q.put_nowait((frame, skips))
-                elif not self._put((frame, skips)):
-                    return
-        except BaseException as exc:  # reported by the pipeline thread, which re-raises it
-            self.error = exc
-        self._put(_END)
-
-    def stop(self) -> None:
-        self._stop.set()
-        # The thread checks the flag between frames; a frame being decoded finishes first.
-        self._thread.join(timeout=10.0)
-
-
-class _DetectStage(_Stage):
-    """The detector thread between the reader and the pipeline: detects on frame i+1 while the
-    pipeline thread segments and maps frame i. Same interface as ``_Reader``; items gain a
-    third element, ``work(frame)``'s result."""
-
-    def __init__(self, upstream: _Reader, work: Callable[[Frame], Any], depth: int = 2,
-                 stats: RunStats | None = None):
-        self.upstream = upstream
-        self._stats = stats
-        self._work = work
-        self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="semmap-detect", daemon=True)
-        self._thread.start()
-
-    @property
-    def dropped(self) -> int:
-        return self.upstream.dropped
-
-    @property
-    def error(self) -> BaseException | None:
-        return self._error or self.upstream.error
-
-    def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                item = self.upstream.get(timeout=0.1)
-                if item is None:
-                    continue
-                if item is _END:
-                    break
-                frame, skips = item
-                if not self._put((frame, skips, self._work(frame))):
-                    return
-        except BaseException as exc:
-            self._error = exc
-        finally:
-            if self._stats is not None:
-                self._stats._add_cpu("detect", time.thread_time())
-        self._put(_END)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self.upstream.stop()
-        self._thread.join(timeout=10.0)
-
-
 class Runner:
     """Runs a pipeline over a recording and hands each result to the sinks.
 
@@ -316,13 +133,10 @@ class Runner:
                  store: Any = None, playback: Any = None, realtime: bool = False, speed: float = 1.0,
                  snapshot_every: int = 10, max_snapshots: int = 100, cache_frames: int = 60,
                  hold_at_end: bool = False, queue_depth: int = 4, overlap_detection: bool | None = None):
-        self.source = source
-        self._reopen = reopen
-        self._source_used = False
-        self._source_end: int | None = None  # last frame index of the range, once read through
-        self._trailing_skips: list[SkipRecord] = []
         self.pipeline = pipeline
         self.range = frames or FrameRange()
+        # Recent frames are cached for replays without re-reading (only with a playback controller).
+        self._feed = FrameFeed(source, reopen, self.range, cache_frames if playback is not None else 0)
         self.sinks = list(sinks or [])
         self.text_sink = text_sink
         self.store = store
@@ -336,12 +150,9 @@ class Runner:
         self._stop = threading.Event()
         self._results: queue.Queue = queue.Queue(maxsize=queue_depth)
         self._error: BaseException | None = None
-        self._snapshots = _Snapshots(snapshot_every, max_snapshots) if playback is not None else None
-        # Recent frames for replays without re-reading (only with a playback controller).
-        self._cache: OrderedDict[int, Frame] = OrderedDict()
-        self._cache_size = cache_frames if playback is not None else 0
+        self._snapshots = Snapshots(snapshot_every, max_snapshots) if playback is not None else None
         self._config_version = store.snapshot()[0] if store is not None else None
-        self._reader: _Reader | _DetectStage | None = None
+        self._reader: Reader | DetectStage | None = None
         # With overlap, the runner runs the pipeline's detectors in their own stage thread and
         # hands the detections to ``Pipeline.process(frame, detections)``; it then also applies
         # config changes to the detectors (from the same per-frame snapshot as the pipeline).
@@ -364,57 +175,21 @@ class Runner:
         return self._stop.is_set()
 
     # ---- frames ----------------------------------------------------------------------------
-    def _frames_from(self, start: int) -> Iterator[tuple[Frame, list[SkipRecord]]]:
-        """Frames with index >= start inside the range, each with the skips since the last."""
-        if start in self._cache:  # replay from memory as far as the cache reaches, then read on
-            last = start
-            for i in sorted(k for k in self._cache if k >= start):
-                yield self._cache[i], []
-                last = i
-            if self._source_end is None or last < self._source_end:
-                yield from self._read_source(last + 1)
-        else:
-            yield from self._read_source(start)
-
-    def _read_source(self, start: int) -> Iterator[tuple[Frame, list[SkipRecord]]]:
-        if self._source_used:  # a replay: read the recording again from its beginning
-            if self._reopen is None:
-                raise SemmapError(f"{getattr(self.source, 'uri', 'recording')}: cannot be reopened for a replay")
-            self.source.close()
-            self.source = self._reopen()
-        self._source_used = True
-        src = self.source
-        seen = len(src.skipped)
-        begin = max(start, self.range.start)
-        last = start - 1
-        for frame in src:
-            new = src.skipped[seen:]
-            seen = len(src.skipped)
-            if frame.index < begin:
-                continue
-            if self.range.end is not None and frame.index >= self.range.end:
-                break
-            if self._cache_size:
-                self._cache[frame.index] = frame
-                while len(self._cache) > self._cache_size:
-                    self._cache.popitem(last=False)
-            last = frame.index
-            yield frame, [s for s in new if s.frame >= begin]
-        self._source_end = max(last, self._source_end if self._source_end is not None else -1)
-        # Bad frames at the very end of the recording are reported with the end marker.
-        self._trailing_skips = [s for s in src.skipped[seen:] if s.frame >= begin
-                                and (self.range.end is None or s.frame < self.range.end)]
+    @property
+    def source(self) -> Any:
+        """The recording being read (a fresh one after a replay that reopened it)."""
+        return self._feed.source
 
     def _start_reader(self, start: int) -> None:
         if self._reader is not None:
             self._reader.stop()
         live = bool(getattr(self.source, "is_live", False))
-        self._trailing_skips = []
-        reader = _Reader(self._frames_from(start), latest=self.realtime or live,
+        self._feed.trailing_skips = []
+        reader = Reader(self._feed.frames_from(start), latest=self.realtime or live,
                          pace=self.realtime and not live, speed=self.speed, depth=self.queue_depth,
                          stats=self.stats)
         # Live: hold at most one detected frame, so the pipeline never maps a stale backlog.
-        self._reader = (_DetectStage(reader, self._detect, depth=1 if reader.latest else 2, stats=self.stats)
+        self._reader = (DetectStage(reader, self._detect, depth=1 if reader.latest else 2, stats=self.stats)
                         if self._detset is not None else reader)
 
     def _detect(self, frame: Frame) -> tuple[dict, dict[str, float], tuple[int, Any] | None]:
@@ -500,7 +275,7 @@ class Runner:
             if item is _END:
                 if self._reader.error is not None:
                     raise self._reader.error
-                for s in self._trailing_skips:
+                for s in self._feed.trailing_skips:
                     self.stats.skipped.append(s)
                     self._emit_text(f"skipped frame {s.frame} ({s.path}): {s.reason}", "WARN",
                                     s.frame, None)

@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from semmap_app.benchmarks import fmt
 from semmap_app.benchmarks.mapping import PAPER_STEPS_ONLY, STEPS
+from semmap_app.param_store import value_at
 from semmap_core.config import PipelineConfig
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -119,7 +121,7 @@ def run(args) -> dict:
         paper = dict(PAPER_STEPS_ONLY)
         variants = [("default", {}), ("paper", paper)]
         for step, (key, off, on) in STEPS.items():
-            if _default(key) == on:
+            if value_at(PipelineConfig(), key) == on:
                 variants.append((f"-{step}", {key: off}))  # on by default: the default without it
             else:
                 variants.append((f"+{step}", _with_on(key, on)))  # off by default: the default with it
@@ -157,20 +159,8 @@ def _with_on(key: str, on) -> dict:
     return {key: on, **({"segmentation.floor_standing": True} if key == "segmentation.min_depth" else {})}
 
 
-def _default(key: str):
-    section, field = key.rsplit(".", 1)
-    obj = PipelineConfig()
-    for part in section.split("."):
-        obj = getattr(obj, part)
-    return getattr(obj, field)
-
-
 def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.3f}"
-    return str(v)
+    return fmt(v, ".3f")
 
 
 def table(doc: dict) -> str:

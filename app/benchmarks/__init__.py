@@ -43,6 +43,13 @@ def median_p95(area: str, name: str, ms: np.ndarray | list[float], note: str = "
             Figure(area, f"{name} p95", float(np.percentile(ms, 95)), "ms", note)]
 
 
+def fmt(v: object, spec: str = ".3f") -> str:
+    """A figure in a table cell: "-" when missing (None or NaN), a float by ``spec``, else ``str``."""
+    if v is None or (isinstance(v, float) and v != v):
+        return "-"
+    return format(v, spec) if isinstance(v, float) else str(v)
+
+
 def machine_reference(when: str) -> Figure:
     """The same fixed work (sorting 10^6 seeded floats, numpy; a 10^5-step Python loop), timed
     the same way in every run and every version: the machine's state, so that figures from two

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from semmap_app.benchmarks import Figure
+from semmap_app.benchmarks import Figure, fmt
 
 AREA = "realism"
 ROOT = Path(__file__).resolve().parents[2]
@@ -230,11 +230,7 @@ def rows(result: dict, classes: Sequence[str] = TABLE_CLASSES) -> list[tuple[str
 
 
 def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
+    return fmt(v, ".3g")
 
 
 def format_table(result: dict, classes: Sequence[str] = TABLE_CLASSES) -> str:

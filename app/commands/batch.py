@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from semmap_app import source_options as so
+from semmap_app.benchmarks import fmt
 from semmap_app.cli import cli
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
@@ -53,9 +54,7 @@ def _truths(recordings: list[str], truth: list[Path]) -> list[tuple]:
 
 
 def _fmt(v) -> str:
-    if v is None or (isinstance(v, float) and v != v):
-        return "-"
-    return f"{v:.3f}" if isinstance(v, float) else str(v)
+    return fmt(v, ".3f")
 
 
 def summary_table(rows: list[dict], title: str) -> Table:
