@@ -678,6 +678,9 @@ class ObstaclesConfig(Section):
     max_depth: float = param(5.0, "Depth beyond this is not integrated", ge=0.1, le=50.0, unit="m", step=0.1)
     stride: int = param(2, "Integrate every n-th pixel in each direction (1 = full resolution)", ge=1, le=8,
                         unit="px", step=1)
+    working_width: int = param(320, "Widest depth image integrated: a wider camera's stride grows to "
+                                    "ceil(width / this) (4 at 1280 px), so the cost does not grow with the camera; "
+                                    "0 = stride only", ge=0, le=8192, unit="px", step=32)
     exclude_dynamic: bool = Field(True, description="Leave out the pixels of dynamic detections so moving "
                                                     "people do not smear into the obstacle map")
     block_count: int = param(4000, "Voxel blocks (8^3 voxels each) reserved at start; the hash map grows "

@@ -116,3 +116,29 @@ def test_hd_run_maps_the_same_segments(shared, tmp_path):
         got = list(copy)
     assert [f.index for f in got] == [2, 3] and got[0].rgb.shape == (720, 1280, 3)
     assert copy.intrinsics.fx == 1170.0 and copy.has_poses
+
+
+def test_tsdf_integrates_an_hd_frame_at_the_vga_cost(shared):
+    """The obstacle layer's stride grows with the camera (4 at 1280 px against 2 at 640): an HD
+    frame made from a kitchen frame gives about as many surface points as the frame itself, on
+    the same surfaces."""
+    from scipy.spatial import cKDTree
+
+    from semmap_core.layers.obstacles import ObstacleLayer
+
+    cfg = PipelineConfig().layers.obstacles
+    src = open_source(str(shared / "data" / "7scenes-redkitchen"), poses="recording")
+    frame = next(iter(src))
+    src.close()
+    clouds = {}
+    for label, f in (("vga", frame), ("hd", upscale_frame(frame))):
+        layer = ObstacleLayer(cfg)
+        for _ in range(2):  # points are extracted where the weight is above 1
+            assert layer.integrate(f)
+        clouds[label] = layer.points()[0]
+    assert ObstacleLayer(cfg).stride_for(1280) == 4 and ObstacleLayer(cfg).stride_for(640) == cfg.stride == 2
+    vga, hd = clouds["vga"], clouds["hd"]
+    # the HD view is the middle 640x360 of the 640x480 one: 3/4 of its rows
+    assert 0.6 * len(vga) < len(hd) < 1.0 * len(vga), (len(vga), len(hd))
+    dist, _ = cKDTree(vga).query(hd)
+    assert np.median(dist) < 0.5 * cfg.voxel_size, np.median(dist)

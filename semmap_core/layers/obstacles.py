@@ -5,7 +5,8 @@ Open3D ``o3d.t.geometry.VoxelBlockGrid`` (the legacy ``ScalableTSDFVolume`` retu
 meshes in open3d 0.20). Pixels of dynamic objects can be left out so that walking people do
 not smear into the map: inside the box of each dynamic tracked detection, the pixels whose
 depth lies within the depth range of its segment's points (the whole box when it has no
-segment) are dropped before integration.
+segment) are dropped before integration. Depth is integrated every ``stride``-th pixel, a wider
+camera's at a larger stride (``working_width``): the cost per frame does not grow with the camera.
 """
 from __future__ import annotations
 
@@ -78,6 +79,12 @@ class ObstacleLayer:
             new.vbg = o3d.t.geometry.VoxelBlockGrid.load(f)
         return new
 
+    def stride_for(self, width: int) -> int:
+        """The pixel stride for an image ``width`` px wide: ``stride``, larger when the image is
+        wider than ``working_width`` (so an HD camera costs what a VGA one does)."""
+        s, ww = int(self.cfg.stride), int(self.cfg.working_width)
+        return max(s, -(-int(width) // ww)) if ww > 0 else s
+
     def integrate(self, frame: Frame, exclude: np.ndarray | None = None) -> bool:
         """Integrate one frame; False (and counted) when it has no pose."""
         if frame.world_from_camera is None:
@@ -87,7 +94,7 @@ class ObstacleLayer:
         import open3d.core as o3c
 
         c = self.cfg
-        s = int(c.stride)
+        s = self.stride_for(frame.depth.shape[1])
         depth = frame.depth
         if exclude is not None and exclude.any():
             depth = depth.copy()
