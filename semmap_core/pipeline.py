@@ -20,7 +20,7 @@ from .config import PipelineConfig, rebuild_paths
 from .detectors import DetectorSet
 from .detectors.base import Detector
 from .frame import Detection, Frame
-from .object_map import ObjectMap
+from .mapping import ObjectMap
 from .results import DeletedObject, FrameResult
 
 log = logging.getLogger("semmap.pipeline")

@@ -20,7 +20,7 @@ from semmap_core.classes import class_id  # noqa: E402
 from semmap_core.config import PipelineConfig  # noqa: E402
 from semmap_core.frame import NO_TRACK, Detection, Frame, Intrinsics, Segment  # noqa: E402
 from semmap_core.map_io import objects_from_map, read_map, write_map  # noqa: E402
-from semmap_core.object_map import ObjectMap  # noqa: E402
+from semmap_core.mapping import ObjectMap  # noqa: E402
 from semmap_core.persistence import make_filter  # noqa: E402
 from semmap_core.tracking import _ID, Sort  # noqa: E402
 
@@ -114,12 +114,12 @@ def run_map(stream: list[dict]) -> tuple[ObjectMap, list, list]:
     gone: set[int] = set()  # ids deleted (or merged away): never seen again
     all_deleted, views = [], []
     for frame, segs in _frames(stream):
-        before = {oid: (o.updates, o.last_seen) for oid, o in m._objects.items()}
+        before = {oid: (o.updates, o.last_seen) for oid, o in m.store.objects.items()}
         views, deleted = m.update(segs, frame)
-        held = set(m._objects)
+        held = set(m.store.objects)
         ids = [v.id for v in views]
         assert len(ids) == len(set(ids)) and set(ids) <= held
-        for o in m._objects.values():
+        for o in m.store.objects.values():
             _check_object(o, f"frame {frame.index}")
         for v in views:
             _check_object(v, f"view, frame {frame.index}")
@@ -146,13 +146,13 @@ def test_a_deleted_object_is_never_updated_again(stream):
     m = ObjectMap(MAP_CFG)
     deleted_objects = {}  # id -> the MapObject as it was when the map let it go
     for frame, segs in _frames(stream):
-        held = dict(m._objects)
+        held = dict(m.store.objects)
         m.update(segs, frame)
         for oid, o in held.items():
-            if oid not in m._objects:
+            if oid not in m.store.objects:
                 deleted_objects[oid] = (o, o.updates, o.last_seen, o.position.copy())
         for oid, (o, updates, last_seen, pos) in deleted_objects.items():
-            assert oid not in m._objects
+            assert oid not in m.store.objects
             # the object itself is not touched after it left the map
             assert o.updates == updates and o.last_seen == last_seen and np.array_equal(o.position, pos)
 

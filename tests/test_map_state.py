@@ -19,7 +19,7 @@ from semmap_core.detectors import build_detectors
 from semmap_core.errors import SemmapError
 from semmap_core.geometry import transform_points, voxel_indices, voxel_keys
 from semmap_core.map_io import MapFileError, objects_from_map, read_map, read_transform, saved_states
-from semmap_core.object_map import ObjectMap
+from semmap_core.mapping import ObjectMap
 from semmap_core.persistence import ExponentialPrior, LogUniformPrior, PersistenceFilter
 from semmap_core.pipeline import Pipeline
 from semmap_core.recording import open_source
@@ -287,7 +287,7 @@ def test_map_from_world_moves_every_object(live, tmp_path):
         half = np.abs(T[:3, :3]) @ np.asarray(o["size"]) / 2 + 0.05
         assert np.all(got.position - got.size / 2 >= moved - half) and np.all(got.position + got.size / 2 <= moved + half)
     n = np.asarray(doc["floor"][:3])
-    assert np.allclose(m._floor_w[0], T[:3, :3] @ n)
+    assert np.allclose(m.store.floor_w[0], T[:3, :3] @ n)
 
 
 @pytest.mark.parametrize("spec,match", [("1 0 0", "16 finite"), (" ".join(["2"] * 16), "not a rigid")])

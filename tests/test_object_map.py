@@ -8,7 +8,10 @@ from semmap_core.classes import MOVING_OBJECT, class_id
 from semmap_core.config import PipelineConfig
 from semmap_core.frame import NO_TRACK, Detection, Frame, Intrinsics, Segment
 from semmap_core.geometry import invert_pose, transform_points
-from semmap_core.object_map import ObjectMap
+from semmap_core.mapping import ObjectMap
+from semmap_core.mapping.expectation import FrustumRays, expect
+from semmap_core.mapping.store import FrameView
+from semmap_core.mapping.update import create, to_map
 
 INTR = Intrinsics(160, 120, 100.0, 100.0, 80.0, 60.0)
 CHAIR = class_id("chair")
@@ -282,15 +285,15 @@ def test_grid_expectation_equals_brute_force():
     m = ObjectMap(c)
     P = rng.uniform(-10, 10, (1500, 3))
     for k, p in enumerate(P):
-        m._create(m._to_map(seg(p, (0.3, 0.3, 0.3)), np.eye(4)), 0.0)
+        create(m.store, c, to_map(seg(p, (0.3, 0.3, 0.3)), np.eye(4), c.segmentation.voxel_size), 0.0)
     for trial in range(5):
         T = pose(rng.uniform(-5, 5, 3), rng.uniform(-np.pi, np.pi))
         f = frame(trial, 1.0, T=T, depth=0.0)
         f.depth[:] = 100.0  # nothing occludes
-        exp, _ = m._expectation(f, T)
+        exp = expect(m.store, c, FrameView(f, T, 1.0), FrustumRays()).expected
         # brute force over every object
         brute = []
-        for o in m._objects.values():
+        for o in m.store.objects.values():
             pc = transform_points(invert_pose(T), o.position[None])[0]
             if pc[2] <= 0 or np.linalg.norm(pc) > c.association.expectation_range:
                 continue
@@ -392,30 +395,6 @@ def test_evidence_box_keeps_the_footprint_group_seen_most():
     assert fit(class_id("dining table"), 0.2).size[0] > 0.9
 
 
-def test_voxels_another_object_sees_more_are_left_out_of_the_box():
-    """A plant beside a couch's arm: 4 of its 10 segments take in the arm too, which every couch
-    segment holds. The arm is the couch's (evidence_owner), so the plant's box is its own; with
-    the rule off, the plant's box spans the arm."""
-    couch_cls = class_id("couch")
-
-    def fit(owner):
-        m = ObjectMap(cfg(association__evidence_owner=owner))
-        for i in range(10):
-            couch = seg((-0.5, 0.1, 3), (1.0, 0.5, 0.8), cls=couch_cls, n=21)  # every 5 cm voxel
-            plant = seg((0.3, 0.1, 3), (0.4, 0.5, 0.4), cls=class_id("potted plant"), n=8)
-            if i % 5 < 2:
-                arm = couch.points[couch.points[:, 0] > -0.3]  # camera frame = map frame here
-                plant.points = np.vstack([plant.points, arm]).astype(np.float32)
-                plant.box_min, plant.box_max = plant.points.min(0), plant.points.max(0)
-                plant.center = plant.points.mean(0)
-            objs, _ = m.update([couch, plant], frame(i, i / 15))
-        return next(o for o in objs if o.class_id != couch_cls)
-
-    own = fit(True)
-    assert own.size[0] < 0.5 and abs(own.position[0] - 0.3) < 0.05
-    assert fit(False).size[0] > 0.6
-
-
 def test_a_detection_that_only_shows_part_of_another_object_starts_none():
     """A plant's box behind a chair holds the top of the chair's back, and eq. 1 picks it: a
     segment inside the reported chair that fills the plant's box poorly (box_fit 0.3) starts no
@@ -469,36 +448,11 @@ def test_a_detection_of_a_hidden_object_whose_segment_is_the_occluder_starts_non
     assert run_with([40, 20, 120, 100], dynamic=True)[2] == 2
 
 
-def test_a_poorly_fitting_segment_in_front_of_an_object_does_not_move_it():
-    """A laptop mapped 3 m away; then a detection of its class whose segment (fit 0.13) lies 0.6 m
-    in front of it: eq. 1 took something in front, so the laptop keeps its place and no object
-    starts from that segment. The same segment filling its box well, or one as poor beside
-    the laptop at its depth, is the laptop and moves it."""
-    laptop = class_id("laptop")
-
-    def run_with(center, fit):
-        m = ObjectMap(cfg(association__in_front_of=True))
-        for i in range(4):
-            m.update([seg((0.0, 0.0, 3.0), (0.4, 0.3, 0.3), cls=laptop)], frame(i, i / 15, depth=2.9))
-        oid = m.objects()[0].id
-        s = seg(center, (0.4, 0.3, 0.3), cls=laptop)
-        s.box_fit = fit
-        objs, _ = m.update([s], frame(4, 4 / 15, depth=2.3))
-        return [o for o in objs if o.id == oid][0], len(m)
-
-    laptop_obj, n = run_with((0.0, 0.2, 2.4), 0.13)
-    assert np.allclose(laptop_obj.position, (0.0, 0.0, 3.0), atol=0.01) and n == 1  # nor a new object
-    assert run_with((0.0, 0.2, 2.4), 0.9)[0].position[2] < 2.95
-    assert run_with((0.3, 0.0, 3.0), 0.13)[0].position[0] > 0.02
-
-
-def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypatch):
+def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it():
     """Two chairs 0.8 m apart, seen apart (2D boxes apart) in 6 frames; then chair A's SORT id
     moves to detections of chair B's back, which drag A's box onto B (most-seen footprint). A
     stands on something else now, so the frames it was seen apart from B no longer count and
     the piece inside B's box joins B; with that forgetting off, the map keeps both on chair B."""
-    from semmap_core import object_map
-
     floor = (np.array([0.0, 1.0, 0.0]), 0.5)  # camera frame = map frame: y down, floor 0.5 m below
 
     def chair(x, track, box, z=3.0, depth=0.45):
@@ -507,8 +461,7 @@ def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypa
         return s
 
     def final(jump):
-        monkeypatch.setattr(object_map, "_JUMP", jump)
-        c = cfg()
+        c = cfg(semantics__apart_jump=jump)
         c.semantics.merge_enabled = True
         m = ObjectMap(c)
         for i in range(6):
@@ -520,14 +473,13 @@ def test_an_object_whose_box_jumps_onto_its_neighbour_is_merged_with_it(monkeypa
         return objs
 
     assert [round(float(o.position[0]), 1) for o in final(0.5)] == [0.8]
-    assert [round(float(o.position[0]), 1) for o in final(1e9)] == [0.8, 0.8]  # B and the piece of it
+    assert [round(float(o.position[0]), 1) for o in final(10.0)] == [0.8, 0.8]  # B and the piece of it
 
 
 def test_apart_counts_are_forgotten_once_an_object_has_crept_away_from_where_they_began():
     """The merger's apart counts are about where an object stood: once its box has moved more
-    than _JUMP (0.5 m) from there, over one update or several, they are dropped; a box that only
-    wobbles keeps them. (Issue-8 seed 9, 900 frames: a chair object crept 0.5 m in steps onto the
-    next chair's back and, still "seen apart" from it, was never merged.)"""
+    than semantics.apart_jump (0.5 m) from there, over one update or several, they are dropped;
+    a box that only wobbles keeps them."""
     def forgets(xs):
         m = ObjectMap(cfg(association__box_rule="mean"))  # position = running mean of the detections
         calls = []
@@ -539,40 +491,6 @@ def test_apart_counts_are_forgotten_once_an_object_has_crept_away_from_where_the
     # position 0 -> 0.45 -> 0.6: no step over 0.5 m, 0.6 m in all
     assert forgets([0.0, 0.9, 0.9]) == 1
     assert forgets([0.0, 0.4, -0.2, 0.3, -0.1, 0.2]) == 0  # wobbles within 0.5 m of where it began
-
-
-def test_an_object_longer_than_its_class_can_be_is_rebuilt_or_deleted():
-    """A "chair" 1.4 m along the floor (a chair's box whose cluster was the table behind it) holds
-    more than a chair: a tentative one is dropped; a reported one is deleted when another chair
-    object stands inside its box, and otherwise rebuilt from the next detections (not lost)."""
-    floor = (np.array([0.0, 1.0, 0.0]), 0.5)  # camera frame = map frame: y down, floor 0.5 m below
-    wide = dict(size=(1.4, 0.8, 0.45), n=16)  # points 0.09 m apart: one footprint group
-    m = ObjectMap(cfg(persistence__max_extent_scale=1.0))
-    for i in range(6):
-        objs, _ = m.update([seg((0, 0.1, 3), **wide)], frame(i, i / 15), floor=floor)
-        assert objs == []
-    off = ObjectMap(cfg(persistence__max_extent_scale=0.0))
-    for i in range(6):
-        objs, _ = off.update([seg((0, 0.1, 3), **wide)], frame(i, i / 15), floor=floor)
-    assert len(objs) == 1 and objs[0].size[0] > 1.3
-    # reported as a chair first, then the chair's detections take in the table: the only chair there
-    m = ObjectMap(cfg(persistence__max_extent_scale=1.0))
-    for i in range(4):
-        objs, _ = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=7)], frame(i, i / 15), floor=floor)
-    oid = objs[0].id
-    for i in range(4, 10):
-        objs, deleted = m.update([seg((0.45, 0.1, 3), track=7, **wide)], frame(i, i / 15), floor=floor)
-        assert [o.id for o in objs] == [oid] and deleted == []
-    # two chairs; the second one's detections (track 7) take in the table over the first: deleted
-    m = ObjectMap(cfg(persistence__max_extent_scale=1.0))
-    for i in range(4):
-        objs, _ = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=3),
-                            seg((0.9, 0.1, 3), (0.45, 0.8, 0.45), track=7)], frame(i, i / 15), floor=floor)
-    assert len(objs) == 2
-    objs, deleted = m.update([seg((0, 0.1, 3), (0.45, 0.8, 0.45), track=3), seg((0.45, 0.1, 3), track=7, **wide)],
-                             frame(4, 4 / 15), floor=floor)
-    assert len(objs) == 1 and abs(objs[0].position[0]) < 0.05
-    assert len(deleted) == 1 and deleted[0].object.position[0] > 0.3
 
 
 def test_duplicates_of_one_class_inside_each_other_merge():
@@ -672,21 +590,6 @@ def test_dynamic_object_in_an_unsegmented_box_is_predicted_out():
     assert deleted and deleted[0].object.dynamic and (i - 10) / 15 < 2.0
 
 
-def test_a_missed_object_is_not_found_again_by_a_detection_beside_it():
-    # a removed chair, missed at its empty place, must not live on through its neighbour's
-    # detection 0.75 m away (the paper's rule, margin -1, lets it)
-    for margin, joins in ((0.1, False), (-1.0, True)):
-        m = ObjectMap(cfg(association__missed_overlap_margin=margin))
-        for i in range(5):
-            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 15))
-        oid = m.objects()[0].id
-        m.update([], frame(5, 5 / 15, depth=4.0))  # the empty place shows the wall behind: a miss
-        assert m.get(oid).misses == 1
-        m.update([seg((0.75, 0, 3), (0.5, 0.5, 0.5))], frame(6, 6 / 15, depth=4.0))
-        assert (m.get(oid).misses == 0) == joins, margin
-        assert len(m._objects) == (1 if joins else 2)
-
-
 def _misses_to_delete(m, depth, segment=None, floor=None, seen=30, limit=100):
     """Misses (frames with no detection, each showing ``depth``) until ``m`` deletes the object
     that ``segment`` (default: a 0.5 m box 3 m ahead) made over ``seen`` frames; None: not within ``limit``."""
@@ -731,7 +634,7 @@ def test_a_present_object_the_detector_keeps_missing_is_not_deleted_in_plain_vie
         f = frame(i, i / 30)
         f.depth[:] = near_face
         m.update([], f)
-    assert len(m._objects) == 0
+    assert len(m.store.objects) == 0
 
 
 def test_presence_evidence_keeps_an_object_detected_at_a_real_rate_but_not_a_false_one():
@@ -835,7 +738,7 @@ def test_grid_query_box_finds_the_same_ids_by_cell_loop_and_by_scan():
     # query_box scans the occupied cells when the box spans more cells than are occupied, else
     # loops over the box's cells; both must give every object whose cell the box overlaps, also
     # after objects move between cells and cells empty
-    from semmap_core.object_map import _Grid
+    from semmap_core.mapping.store import Grid as _Grid
 
     rng = np.random.default_rng(4)
     grid = _Grid(1.0)
@@ -855,3 +758,43 @@ def test_grid_query_box_finds_the_same_ids_by_cell_loop_and_by_scan():
         want = {i for i, p in pos.items() if np.all((np.floor(p) >= k0) & (np.floor(p) <= k1))}
         got = grid.query_box(lo, hi)
         assert len(got) == len(set(got)) and set(got) == want
+
+
+def test_a_changed_voxel_size_reaches_the_merger_and_rekeys_the_evidence():
+    """set_config with another segmentation.voxel_size: the merger's eq. 8 distance and every
+    object's evidence use the new size (keys of one grid only, so the box stays on the object)."""
+    m = ObjectMap(cfg())
+    for i in range(4):
+        m.update([seg((1.0, 0.0, 3.0), (0.4, 0.4, 0.4))], frame(i, i / 30))
+    (o,) = m.objects()
+    m.set_config(cfg(segmentation__voxel_size=0.1))
+    assert m.merger.merge_distance_m == pytest.approx(m.cfg.semantics.merge_distance * 0.1)
+    m.update([seg((1.0, 0.0, 3.0), (0.4, 0.4, 0.4))], frame(4, 4 / 30))
+    (after,) = m.objects()
+    assert after.id == o.id
+    np.testing.assert_allclose(after.position, [1.0, 0.0, 3.0], atol=0.1)
+    assert np.all(after.size < 0.65)
+    # every evidence voxel's centre, read on the new grid, lies on the object
+    from semmap_core.geometry import voxel_indices
+
+    ev = m.get(o.id).evidence
+    centres = (voxel_indices(ev.keys) + 0.5) * 0.1
+    assert np.all(np.abs(centres - [1.0, 0.0, 3.0]) <= 0.3)
+
+
+def test_a_changed_p_miss_reaches_existing_objects():
+    """persistence.p_miss set with set_config applies to the misses of objects made before."""
+    def misses(switch_to):
+        m = ObjectMap(cfg(persistence__presence_fraction=0.0))
+        for i in range(30):
+            m.update([seg((0, 0, 3), (0.5, 0.5, 0.5))], frame(i, i / 30))
+        if switch_to is not None:
+            m.set_config(cfg(persistence__presence_fraction=0.0, persistence__p_miss=switch_to))
+        for i in range(30, 130):
+            if m.update([], frame(i, i / 30, depth=3.0))[1]:  # its own surface: a plain miss
+                return i - 29
+        return None
+
+    kept = misses(None)
+    assert kept is None or kept > 40  # the paper's P_M 0.6
+    assert misses(0.2) is not None and misses(0.2) < 15

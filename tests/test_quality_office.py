@@ -31,8 +31,7 @@ URI = "sim://office?seed=7&frames=300&size=160x120&layout=fixed"
 ISSUE4_STEPS = {
     "segmentation.wall_removal": True, "segmentation.split_touching": True, "segmentation.floor_standing": True,
     "segmentation.min_depth": True, "segmentation.support_split": True, "segmentation.explained": 0.8,
-    "association.evidence_owner": True, "persistence.max_extent_scale": 1.0, "association.explained_by_map": 0.8,
-    "association.missed_overlap_margin": 0.1, "association.behind_occluder": True, "association.in_front_of": True,
+    "association.explained_by_map": 0.8, "association.behind_occluder": True,
 }
 
 

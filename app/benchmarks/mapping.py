@@ -47,7 +47,7 @@ def _detect_all(frames, cfg):
 
 def _core_stages(quick: bool) -> list[Figure]:
     from semmap_core.config import PipelineConfig
-    from semmap_core.object_map import ObjectMap
+    from semmap_core.mapping import ObjectMap
     from semmap_core.segmentation import Segmenter
     from semmap_core.tracking import Sort
 
@@ -103,22 +103,18 @@ STEPS: dict[str, tuple[str, object, object]] = {name: (key, off, on) for name, k
     ("explained", "segmentation.explained", 0.0, 0.8),
     ("range_margin", "segmentation.range_margin", 0.0, 0.5),
     ("evidence_box", "association.box_rule", "mean", "evidence"),
-    ("evidence_owner", "association.evidence_owner", False, True),
     ("merge_duplicates", "association.merge_duplicates", False, True),
     ("visible_fraction", "association.min_visible_fraction", 0.0, 0.5),
     ("expected_area", "association.min_expected_area", 0.0, 0.004),
     ("track_class_check", "association.track_class_check", False, True),
     ("distance_weight", "association.distance_weight", 0.0, 0.5),
     ("explained_by_map", "association.explained_by_map", 0.0, 0.8),
-    ("missed_overlap", "association.missed_overlap_margin", -1.0, 0.1),
     ("unsegmented_seen", "association.unsegmented_seen", False, True),
     ("behind_occluder", "association.behind_occluder", False, True),
-    ("in_front_of", "association.in_front_of", False, True),
     ("presence", "persistence.presence_fraction", 0.0, 0.5),
     ("empty_place", "persistence.p_miss_empty", 0.6, 0.3),
     ("confirm_4", "persistence.confirm_updates", 1, 4),
     ("tentative_drop", "persistence.tentative_misses", 1000, 2),
-    ("max_extent", "persistence.max_extent_scale", 0.0, 1.0),
 )}
 # The main paper's steps alone (the second paper's over-segmentation merge off too).
 PAPER_STEPS_ONLY = {**{key: off for key, off, _ in STEPS.values()}, "semantics.merge_enabled": False}
@@ -127,7 +123,7 @@ PAPER_STEPS_ONLY = {**{key: off for key, off, _ in STEPS.values()}, "semantics.m
 def _paper_steps(frames, fused) -> list[float]:
     """ms per frame of tracking + segmentation + map with ``PAPER_STEPS_ONLY`` on the same frames."""
     from semmap_core.config import PipelineConfig
-    from semmap_core.object_map import ObjectMap
+    from semmap_core.mapping import ObjectMap
     from semmap_core.segmentation import Segmenter
     from semmap_core.tracking import Sort
 
@@ -146,7 +142,9 @@ def _paper_steps(frames, fused) -> list[float]:
 
 def _map_size(quick: bool) -> list[Figure]:
     from semmap_core.config import PipelineConfig
-    from semmap_core.object_map import ObjectMap, _Det
+    from semmap_core.mapping import ObjectMap
+    from semmap_core.mapping.store import Det
+    from semmap_core.mapping.update import create
     from semmap_core.segmentation import Segmenter
     from semmap_core.tracking import Sort
 
@@ -174,10 +172,10 @@ def _map_size(quick: bool) -> list[Figure]:
         m = ObjectMap(cfg)
         for k in idx:
             det = Detection(np.zeros(4), 0.9, int(classes[k]), "truth")
-            o = m._create(_Det(det, centers[k].astype(float), sizes[k].astype(float),
-                               np.empty((0, 3), np.float32)), 0.0)
+            o = create(m.store, cfg, Det(det, centers[k].astype(float), sizes[k].astype(float),
+                                         np.empty((0, 3), np.float32)), 0.0)
             o.updates = cfg.persistence.confirm_updates  # reported like any confirmed object
-            m._touch_view(o)
+            m.store.touch_view(o, cfg)
         return m
 
     maps = {100: build(near), len(centers): build(np.arange(len(centers)))}

@@ -3,7 +3,7 @@ object against a class distribution per voxel at the same voxel size, at the end
 ``sim://warehouse`` (sim detectors).
 
 The paper stores 80 float32 per element (YOLOv2's COCO classes): 119 segments = 38 KB against
-2,748,249 surfels = 879,440 KB. Here the per-object state is what ``object_map.MapObject``
+2,748,249 surfels = 879,440 KB. Here the per-object state is what ``mapping.store.MapObject``
 holds: ``class_probs`` (NUM_CLASSES float64) + Gamma (one float64), plus the merger's pair
 counts (two ids and a count, 3 x 8 bytes of data per pair). The per-voxel alternative stores
 one distribution of the same dtype per occupied voxel of the map; occupied voxels are counted as
@@ -91,7 +91,7 @@ def merge_step_ms(uri: str) -> tuple[list[float], int]:
     from semmap_core.config import PipelineConfig
     from semmap_core.detectors import build_detectors
     from semmap_core.fusion import fuse
-    from semmap_core.object_map import ObjectMap
+    from semmap_core.mapping import ObjectMap
     from semmap_core.segmentation import Segmenter
     from semmap_core.recording import open_source
     from semmap_core.tracking import Sort

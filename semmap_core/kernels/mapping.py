@@ -185,7 +185,7 @@ def counts_at(keys, counts, queries):
 def window_medians(depth, u, v, half):
     """Per pixel (u[i], v[i]) (int; clipped to the image): the median (the lower middle value) of
     the valid (> 0) depth in the (2 half + 1)^2 window around it, border pixels repeated where the
-    window leaves the image, as float64, and whether there was any (``object_map._depth_at``; inf
+    window leaves the image, as float64, and whether there was any (``mapping.projection.depth_at``; inf
     where there was none)."""
     h, w = depth.shape[0], depth.shape[1]
     n = len(u)
