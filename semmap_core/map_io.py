@@ -130,11 +130,12 @@ def read_map(path: str | Path) -> dict[str, Any]:
     doc.setdefault("config", {})
     if not isinstance(doc["deleted"], list):
         raise MapFileError(f"{p}: 'deleted' must be a list")
+    decoded: dict[int, tuple[Any, dict[str, Any]]] = {}  # object index -> (its "state" entry, decoded)
     for key in ("objects", "deleted"):
         for i, o in enumerate(doc[key]):
             _validate(p, f"{key}[{i}]", o)
             if key == "objects" and o.get("state") is not None:
-                _decode_state(p, f"objects[{i}].state", o["state"])
+                decoded[i] = (o["state"], _decode_state(p, f"objects[{i}].state", o["state"]))
     seen: set[int] = set()
     for i, o in enumerate(doc["objects"]):
         if o["id"] in seen:  # a continued map would hold two objects under one id
@@ -150,7 +151,16 @@ def read_map(path: str | Path) -> dict[str, Any]:
     if floor is not None and not (isinstance(floor, list) and len(floor) == 4 and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in floor)):
         raise MapFileError(f"{p}: floor must be 4 finite numbers [nx, ny, nz, c] or null, got {floor!r}")
-    return doc
+    out = _MapDoc(doc)
+    out.decoded = decoded
+    return out
+
+
+class _MapDoc(dict):
+    """A ``read_map`` document: a plain dict of the file's JSON, holding the object states the
+    validation decoded so that the first ``saved_states`` call does not decode them again."""
+
+    decoded: dict[int, tuple[Any, dict[str, Any]]] | None = None
 
 
 def _validate(p: Path, where: str, o: Any) -> None:
@@ -237,8 +247,16 @@ def saved_states(doc: dict[str, Any], path: str | Path = "map") -> dict[int, dic
     """Per object id of a ``read_map`` document: its saved state (version 2), decoded for
     ``ObjectMap.load_saved``; objects without one (version 1) are absent."""
     p = Path(path)
-    return {int(o["id"]): _decode_state(p, f"objects[{i}].state", o["state"])
-            for i, o in enumerate(doc["objects"]) if o.get("state") is not None}
+    # Handed out once: the caller may change the arrays (a transform, a new voxel size).
+    decoded = getattr(doc, "decoded", None) or {}
+    if isinstance(doc, _MapDoc):
+        doc.decoded = None
+
+    def state(i: int, entry: Any) -> dict[str, Any]:
+        held = decoded.get(i)
+        return held[1] if held is not None and held[0] is entry else _decode_state(p, f"objects[{i}].state", entry)
+
+    return {int(o["id"]): state(i, o["state"]) for i, o in enumerate(doc["objects"]) if o.get("state") is not None}
 
 
 def map_end_time(doc: dict[str, Any]) -> float | None:

@@ -70,3 +70,28 @@ def test_write_map_refuses_nan_and_accepts_plain_dict_config(tmp_path):
     with pytest.raises(ValueError):
         write_map(tmp_path / "n.json", [a], [], 1, {})
     assert not (tmp_path / "n.json").exists()
+
+
+def test_saved_states_reuse_what_read_map_decoded_once(tmp_path, monkeypatch):
+    """read_map decodes every object's state to validate it; the first saved_states call takes
+    those (each state decoded once), later calls decode afresh (the caller may change the arrays)."""
+    import semmap_core.map_io as mio
+    from semmap_core.persistence import make_filter
+
+    a, _ = _objs()
+    st = {"filter": make_filter(PipelineConfig().persistence, False, 0.0).state(),
+          "points": np.array([[1.0, 2.0, 0.5], [1.1, 2.0, 0.6]]), "evidence_keys": np.array([3, 9]),
+          "evidence_counts": np.array([2, 1]), "class_probs": a.class_probs, "gamma": 0.5, "misses": 1}
+    p = tmp_path / "map.json"
+    write_map(p, [a], [], 10, PipelineConfig(), state={"objects": {a.id: st}, "next_id": 2, "end_time": 1.0})
+    calls = []
+    decode = mio._decode_state
+    monkeypatch.setattr(mio, "_decode_state", lambda *args: calls.append(args[1]) or decode(*args))
+    doc = read_map(p)
+    first = mio.saved_states(doc, p)
+    assert calls == ["objects[0].state"]
+    assert np.array_equal(first[a.id]["evidence_keys"], [3, 9]) and first[a.id]["misses"] == 1
+    first[a.id]["points"][:] = 0.0  # a caller moving the points does not change what the next call gets
+    again = mio.saved_states(doc, p)
+    assert len(calls) == 2 and np.allclose(again[a.id]["points"], st["points"], atol=1e-6)
+    assert json.loads(json.dumps(doc)) == json.loads(p.read_text())  # still the file's plain JSON
