@@ -2,14 +2,14 @@
 stage timings / counts / text log, on the ``frame`` timeline.
 
 The 3D view's origin is the root: the logger puts ``world`` into a level, z-up frame there
-(``rerun_logger.Upright``), so the map opens floor down, seen from behind and above the first
+(``upright.Upright``), so the map opens floor down, seen from behind and above the first
 camera. The debug layer (``world/camera/debug``: segment text) is in the view but hidden; with
 ``inspect=ID`` a tab plots that object's inspector series."""
 from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from . import rerun_logger as L
+from . import entities as L
 
 
 def default_blueprint(inspect: int | None = None) -> rrb.Blueprint:

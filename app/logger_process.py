@@ -331,7 +331,8 @@ def _child_main(fd: int) -> None:
         # Imported before the parent asks: these ~1-2 s overlap the parent's model loading.
         import rerun as rr
 
-        from semmap_app.rerun_logger import SERIES_EVERY_FILE, RerunLogger, Viewer
+        from semmap_app.rerun_logger import SERIES_EVERY_FILE, RerunLogger
+        from semmap_app.viewer import Viewer
 
         try:
             kind, opts = _recv(conn)

@@ -5,7 +5,7 @@ time, a per-class table, a top-down plot of the map's objects against the truth'
 
 ``ReportCollector.on_frame(result)`` is handed every FrameResult of the evaluation run
 (``evaluate_recording`` / ``evaluate_with_truth``'s ``on_frame``): it keeps the stage timings,
-the last map, the level frame (``rerun_logger.Upright``: what the 3D view calls up, so
+the last map, the level frame (``upright.Upright``: what the 3D view calls up, so
 "top-down" is along the floor's normal, also on a recording whose world frame is tilted)
 and, for a truth-file run, scores the map every ``every`` frames (``score_against_truth`` on
 that frame's objects and the deletions so far). A simulated run's per-frame scores come from
@@ -32,7 +32,7 @@ class ReportCollector:
     """What the report needs from the run, frame by frame (cheap: no copies of images)."""
 
     def __init__(self, truth=None, every: int = 10, known_up: str | None = None):
-        from semmap_app.rerun_logger import Upright
+        from semmap_app.upright import Upright
 
         self.truth = truth  # semmap_core.truth.RecordingTruth, or None for a simulated run
         self.every = max(1, int(every))

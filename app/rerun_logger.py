@@ -65,7 +65,6 @@ camera pinhole and annotation context only when they change.
 """
 from __future__ import annotations
 
-import atexit
 import colorsys
 import cv2
 import numpy as np
@@ -73,39 +72,15 @@ import rerun as rr
 
 from semmap_core.classes import CLASS_NAMES, class_color
 from semmap_core.frame import NO_TRACK, Detection, Intrinsics
-from semmap_core.results import FrameResult, ObjectView
-from semmap_core.semantics import top_classes
+from semmap_core.results import FrameResult
 
-CAMERA = "world/camera"
-IMAGE = "world/camera/image"
-RGB = f"{IMAGE}/rgb"
-DEPTH = f"{IMAGE}/depth"
-DETECTIONS = f"{IMAGE}/detections"
-FUSED = f"{IMAGE}/fused"
-TRACKED = f"{IMAGE}/tracked"
-SEGMENTS = f"{CAMERA}/segments"
-CHOSEN = f"{SEGMENTS}/chosen"
-REJECTED = f"{SEGMENTS}/rejected"
-SEGMENT_BOXES = f"{SEGMENTS}/boxes"
-DEBUG = f"{CAMERA}/debug"  # hidden in the default blueprint (blueprint.py): text for debugging
-SEGMENT_TEXT = f"{DEBUG}/segments"
-OBJECTS = "world/map/objects"
-TRAJECTORIES = "world/map/trajectories"
-DEPARTED = "world/map/departed"
-CAMERA_PATH = "world/camera_path"
-LAYER_OBSTACLES = "world/layers/obstacles"
-LAYER_GRID = "world/layers/semantic_grid"
-LAYER_GRID_IMAGE = "layers/semantic_grid"
-TIMINGS = "timings"
-COUNTS = "counts"
-WARNINGS = "log/warnings"
-EVENTS = "log/events"
-# The object inspector's series under ``world/map/objects/<id>``.
-INSPECT_SERIES = ("persistence", "points", "size", "class", "event")
-# The 3D view's default eye, in the level frame (see ``Upright``): behind and above the first
-# camera (at the origin, looking along +x), looking at where it looked.
-EYE_POSITION = (-1.2, -1.6, 2.4)
-EYE_TARGET = (1.8, 0.0, 0.4)
+from .entities import (CAMERA, CAMERA_PATH, CHOSEN, COUNTS, DEBUG, DEPARTED, DEPTH, DETECTIONS,  # noqa: F401
+                       EVENTS, EYE_POSITION, EYE_TARGET, FUSED, IMAGE, INSPECT_SERIES, LAYER_GRID, LAYER_GRID_IMAGE,
+                       LAYER_OBSTACLES, OBJECTS, REJECTED, RGB, SEGMENT_BOXES, SEGMENT_TEXT, SEGMENTS, TIMINGS,
+                       TRACKED, TRAJECTORIES, WARNINGS)  # the paths, also as rerun_logger.OBJECTS, ...
+from .object_series import SeriesBuffer, entity_part, log_inspector, object_label, time_kind, top_text
+from .upright import Upright, known_up  # noqa: F401  (re-exported)
+from .viewer import Viewer, has_display  # noqa: F401  (re-exported)
 
 DYNAMIC_COLOR = (230, 30, 30)
 UNCONFIRMED_COLOR = (150, 150, 150)
@@ -152,10 +127,6 @@ def _palette(n: int) -> np.ndarray:
 _TRACK_PALETTE = _palette(64)
 
 
-def _entity_part(name: str) -> str:
-    return rr.escape_entity_path_part(name)
-
-
 def annotation_context() -> rr.AnnotationContext:
     """The class registry (COCO + semmap's own classes) with the classes' colours."""
     return rr.AnnotationContext([rr.AnnotationInfo(id=i, label=n, color=class_color(i))
@@ -174,22 +145,6 @@ def _det_label(d: Detection) -> str:
     return f"{'dynamic ' if d.dynamic else ''}{d.class_name} {d.score:.2f}"
 
 
-def object_label(o: ObjectView) -> str:
-    """``chair #12 p=0.93`` plus the runners-up of its fused class distribution (Nakajima & Saito),
-    e.g. ``chair #12 p=0.93 [chair 0.81, bench 0.17]``."""
-    label = f"{'dynamic ' if o.dynamic else ''}{o.class_name} #{o.id} p={o.persistence:.2f}"
-    top = [(name, p) for name, p in top_classes(o.class_probs, 3) if p >= 0.05]
-    if len(top) > 1:
-        label += " [" + ", ".join(f"{name} {p:.2f}" for name, p in top) + "]"
-    return label
-
-
-def _top_text(o: ObjectView) -> str:
-    if o.class_probs is None:
-        return o.class_name
-    return ", ".join(f"{name} {p:.2f}" for name, p in top_classes(o.class_probs, 3) if p >= 0.01)
-
-
 def depth_mm(depth: np.ndarray) -> np.ndarray:
     """float32 metres (0 = invalid) -> uint16 millimetres, rounded; NaN -> 0, beyond 65.535 m -> 65535."""
     mm = depth * np.float32(1000.0)
@@ -197,196 +152,6 @@ def depth_mm(depth: np.ndarray) -> np.ndarray:
     np.minimum(mm, 65535.0, out=mm)
     mm += np.float32(0.5)  # non-negative: +0.5 and truncation round to nearest
     return mm.astype(np.uint16)
-
-
-def _time_kind(time_s: float) -> str:
-    """How the ``time`` timeline holds a recording time: an absolute Unix time (RealSense devices
-    stamp frames so) as a timestamp, shown as a date; seconds since the start as a duration."""
-    return "timestamp" if time_s > 1e8 else "duration"
-
-
-def known_up(source) -> str | None:
-    """The world axis that points up in a recording whose world frame is gravity-aligned from the
-    start, else None (the up direction then comes from the floor the segmenter finds):
-
-    - the simulator (``sim://``): ``+z`` (its world is z-up, floor at z = 0);
-    - robot logs whose poses are in a ROS ``map`` / ``odom`` / ``world`` frame: ``+z`` (REP 103);
-    - TUM RGB-D with its ground truth (motion-capture frame, z up): ``+z``;
-    - 7-Scenes, manifests, RealSense, and anything with RGB-D odometry poses (the world is the
-      first camera's frame): None."""
-    kind = getattr(source, "pose_source", "")
-    if kind == "odometry":
-        return None  # the world is the first camera
-    if kind == "simulator":
-        return "+z"
-    if type(source).__name__ == "TumSource" and kind == "groundtruth":
-        return "+z"
-    frame = str(getattr(source, "pose_frame", "") or "").strip("/").rsplit("/", 1)[-1]
-    if kind in ("tf", "pose topic") and frame in ("map", "odom", "world"):
-        return "+z"
-    return None
-
-
-def _axis(name: str) -> np.ndarray:
-    v = np.zeros(3)
-    v["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
-    return v
-
-
-def _finite_pose(pose) -> bool:
-    return pose is not None and np.all(np.isfinite(np.asarray(pose, dtype=float)[:3, :4]))
-
-
-class Upright:
-    """The level frame of the 3D view: ``level_from_world`` (R, t) turning the map frame so
-    that its up direction is +z, with the first camera's foot at the origin and its view
-    direction along +x (so the blueprint's default eye, ``EYE_POSITION``, looks at the scene).
-
-    Up is the recording's known axis (``known_up``) from the first pose on, or else the
-    segmenter's latest floor (``FrameResult.floor``, camera frame, n pointing down; the
-    segmenter tracks it in the map frame and replaces a wrong plane when it finds a lower one,
-    so an average over the frames would keep a wrong early plane's tilt) turned into the map
-    frame; the floor's offset puts it at z = 0.
-    A known axis that the floor contradicts by more than ``DISAGREE_DEG`` after ``MIN_FLOORS``
-    fits gives way to the floor. ``update`` returns a new (R, t) when it should be logged:
-    the first time, then when up turns by ``TURN_DEG`` or the floor moves by ``SHIFT_M``."""
-
-    TURN_DEG = 2.0
-    SHIFT_M = 0.05
-    DISAGREE_DEG = 20.0
-    MIN_FLOORS = 5
-
-    def __init__(self, known: str | None = None):
-        self.known = None if known is None else _axis(known)
-        self._origin: np.ndarray | None = None  # first camera position, map frame
-        self._forward: np.ndarray | None = None  # its optical axis, map frame
-        self._floor_up: np.ndarray | None = None  # the latest floor's normal, pointing up, map frame
-        self._floors = 0
-        self._offset: float | None = None  # its c_w: a point's height above the floor is up . p + c_w
-        self.logged: tuple[np.ndarray, float] | None = None  # (up, floor offset) last returned
-        self.up: np.ndarray | None = None
-        self.offset: float | None = None
-
-    def update(self, result: FrameResult) -> tuple[np.ndarray, np.ndarray] | None:
-        pose = result.frame.world_from_camera
-        if pose is None:
-            pose = np.eye(4)  # no poses at all: the map frame is the camera's (floor still known)
-        if not _finite_pose(pose):
-            return None
-        pose = np.asarray(pose, dtype=float)
-        if self._origin is None:
-            self._origin, self._forward = pose[:3, 3].copy(), pose[:3, 2].copy()
-        floor = result.floor
-        if floor is not None:
-            n_w = pose[:3, :3] @ np.asarray(floor[0], dtype=float)
-            if np.all(np.isfinite(n_w)) and np.linalg.norm(n_w) > 0.5:
-                n_w /= np.linalg.norm(n_w)
-                self._floor_up = -n_w  # up = minus the downward normal
-                self._floors += 1
-                # n_w . p = c_w on the floor, c_w = c + n_w . t; height above it = -n_w . p + c_w
-                self._offset = float(floor[1]) + float(n_w @ pose[:3, 3])
-        up = self.known
-        measured = self._floor_up
-        if up is not None and measured is not None and self._floors >= self.MIN_FLOORS:
-            if np.degrees(np.arccos(np.clip(up @ measured, -1, 1))) > self.DISAGREE_DEG:
-                up = None  # the recording's axis is not what its floor says
-        if up is None:
-            up = measured
-        if up is None:
-            return None
-        offset = self._offset
-        if self.logged is not None:
-            old_up, old_off = self.logged
-            turned = np.degrees(np.arccos(np.clip(old_up @ up, -1, 1)))
-            moved = (offset is not None and (old_off is None or abs(offset - old_off) > self.SHIFT_M))
-            if turned < self.TURN_DEG and not moved:
-                return None
-        self.logged = (up.copy(), offset)
-        self.up, self.offset = up, offset
-        return self.transform(up, offset)
-
-    def transform(self, up: np.ndarray, offset: float | None) -> tuple[np.ndarray, np.ndarray]:
-        """(R, t), level = R @ world + t: rows of R are the level frame's x (the first camera's
-        view direction along the floor), y, z (= up) in the map frame."""
-        z = up / np.linalg.norm(up)
-        f = self._forward - (self._forward @ z) * z
-        if np.linalg.norm(f) < 1e-3:  # looking straight down: its image-up axis instead
-            f = np.cross(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-        x = f / np.linalg.norm(f)
-        R = np.stack([x, np.cross(z, x), z])
-        o = R @ self._origin
-        # Height above the floor = up . p + offset (offset = c_w of n_w . p = c_w, n_w = -up): the
-        # floor at z = 0. Without a floor the world's own height stays.
-        t = np.array([-o[0], -o[1], 0.0 if offset is None else offset])
-        return R, t
-
-
-class _SeriesBuffer:
-    """Scalars per entity, sent with ``send_columns`` every ``every`` frames.
-
-    Per frame a run has ~20 series (stage timings, counts); one ``rec.log`` each costs ~0.05-0.15
-    ms of Python and GIL time on the logging thread, one column per entity per batch a small
-    fraction of that. The rows land on the same ``frame`` / ``time`` timelines as ``log`` would
-    put them (no ``log_time``: nothing reads it). Entities may come and go between frames."""
-
-    def __init__(self, rec: rr.RecordingStream, every: int):
-        self.rec = rec
-        self.every = max(1, int(every))
-        self._rows: dict[str, tuple[list[int], list[float | None], list[float]]] = {}
-        self._frame = 0
-        self._time: float | None = None
-        self._frames = 0
-        self._styled: set[str] = set()
-
-    @staticmethod
-    def style(entity: str):
-        """Static styling of the inspector's series: events as points, a size's three lines named."""
-        if entity.endswith("/event"):
-            return rr.SeriesPoints(names="event (1 updated, 0 missed)", marker_sizes=3.0)
-        if entity.startswith(OBJECTS + "/") and entity.endswith("/size"):
-            return rr.SeriesLines(names=["x", "y", "z"])
-        return None
-
-    def at(self, frame: int, time_s: float | None) -> None:
-        self._frame, self._time = int(frame), time_s
-
-    def add(self, entity: str, value: float) -> None:
-        frames, times, values = self._rows.setdefault(entity, ([], [], []))
-        frames.append(self._frame)
-        times.append(self._time)
-        values.append(float(value))
-
-    def add_vector(self, entity: str, value) -> None:
-        """Several scalars in one row (one entity, one line each: a size's x, y, z)."""
-        frames, times, values = self._rows.setdefault(entity, ([], [], []))
-        frames.append(self._frame)
-        times.append(self._time)
-        values.append(tuple(float(v) for v in value))
-
-    def frame_done(self) -> None:
-        self._frames += 1
-        if self._frames >= self.every:
-            self.flush()
-
-    def flush(self) -> None:
-        rows, self._rows, self._frames = self._rows, {}, 0
-        for entity, (frames, times, values) in rows.items():
-            # Same timelines as RerunLogger.set_time; rows without a time get the frame index only.
-            groups: dict[str | None, list[int]] = {}
-            for i, t in enumerate(times):
-                groups.setdefault(None if t is None else _time_kind(t), []).append(i)
-            for kind, idx in groups.items():
-                indexes = [rr.TimeColumn("frame", sequence=[frames[i] for i in idx])]
-                if kind is not None:
-                    indexes.append(rr.TimeColumn("time", **{kind: [times[i] for i in idx]}))
-                self.rec.send_columns(entity, indexes=indexes,
-                                      columns=rr.Scalars.columns(scalars=np.array([values[i] for i in idx],
-                                                                                  dtype=np.float64)))
-            if entity not in self._styled:
-                self._styled.add(entity)
-                style = self.style(entity)
-                if style is not None:
-                    self.rec.log(entity, style, static=True)
 
 
 class RerunLogger:
@@ -422,7 +187,7 @@ class RerunLogger:
         self.depth = depth
         self.depth_encoding = depth_encoding
         self.jpeg_quality = int(jpeg_quality)
-        self._series = _SeriesBuffer(rec, series_every)
+        self._series = SeriesBuffer(rec, series_every)
         self._intrinsics: Intrinsics | None = None
         self._cam_piece: list[np.ndarray] = []
         self._cam_piece_index = 0
@@ -446,7 +211,7 @@ class RerunLogger:
         self.rec.set_time("frame", sequence=int(frame))
         if time_s is None:
             return  # unknown (a message about a frame never read): the frame index only
-        self.rec.set_time("time", **{_time_kind(time_s): float(time_s)})
+        self.rec.set_time("time", **{time_kind(time_s): float(time_s)})
 
     def text(self, message: str, *, level: str = "INFO", frame: int | None = None,
              time_s: float | None = None, entity: str | None = None) -> None:
@@ -513,7 +278,7 @@ class RerunLogger:
             if "image" in grid:
                 self.rec.log(LAYER_GRID_IMAGE, rr.Image(np.ascontiguousarray(grid["image"])))
         for key, ms in (layers.get("timings_ms") or {}).items():
-            self._series.add(f"{TIMINGS}/{_entity_part('layers.' + key)}", ms)
+            self._series.add(f"{TIMINGS}/{entity_part('layers.' + key)}", ms)
 
     def _log_camera(self, result: FrameResult) -> None:
         f = result.frame
@@ -575,7 +340,7 @@ class RerunLogger:
         for name, dets in result.detections.items():
             # The raw and fused boxes lie on the tracked ones: their text is there on hover and
             # selection, only the tracked boxes draw theirs (one label per object in the image).
-            rec.log(f"{DETECTIONS}/{_entity_part(name)}", _boxes2d(dets, [_det_label(d) for d in dets],
+            rec.log(f"{DETECTIONS}/{entity_part(name)}", _boxes2d(dets, [_det_label(d) for d in dets],
                                                                    show_labels=False))
         rec.log(FUSED, _boxes2d(result.fused, [_det_label(d) for d in result.fused], show_labels=False))
         tracked = result.tracked
@@ -656,7 +421,7 @@ class RerunLogger:
                 updates=np.array([o.updates for o in objs], dtype=np.int64),
                 points=np.array([o.n_points for o in objs], dtype=np.int64),
                 dynamic=np.array([o.dynamic for o in objs], dtype=bool),
-                top_classes=[_top_text(o) for o in objs],
+                top_classes=[top_text(o) for o in objs],
                 details=[object_label(o) for o in objs]))
         self._log_inspector(result)
         strips, labels = [], []
@@ -680,29 +445,12 @@ class RerunLogger:
                 self.rec.log(f"{OBJECTS}/{o.id}/log", rr.TextLog(f"deleted at frame {d.frame}", level="WARN"))
 
     def _log_inspector(self, result: FrameResult) -> None:
-        """Per object, its series under ``world/map/objects/<id>`` (buffered, sent as columns:
-        a few list appends per object and frame here); events only on frames where the map
-        expected or associated it. The pinned object (``inspect``) also gets a text line."""
-        add = self._series.add
-        for o in result.objects:
-            base = f"{OBJECTS}/{o.id}"
-            add(f"{base}/persistence", o.persistence)
-            add(f"{base}/points", o.n_points)
-            self._series.add_vector(f"{base}/size", o.size)
-            for name, p in top_classes(o.class_probs, 3) if o.class_probs is not None else []:
-                add(f"{base}/class/{_entity_part(name)}", p)
-            if o.associated or o.expected:
-                add(f"{base}/event", 1.0 if o.associated else 0.0)
-            if o.id == self.inspect and (o.associated or o.expected):
-                what = "updated" if o.associated else "missed"
-                self.rec.log(f"{base}/log", rr.TextLog(
-                    f"{what}: {object_label(o)}, {o.updates} updates, {o.n_points} points, "
-                    f"size {o.size[0]:.2f} x {o.size[1]:.2f} x {o.size[2]:.2f} m",
-                    level="INFO" if o.associated else "WARN"))
+        log_inspector(self.rec, self._series, result, self.inspect)
+
 
     def _log_series(self, result: FrameResult, extra: dict[str, float]) -> None:
         for key, ms in result.timings_ms.items():
-            self._series.add(f"{TIMINGS}/{_entity_part(key)}", ms)
+            self._series.add(f"{TIMINGS}/{entity_part(key)}", ms)
         dynamic = sum(1 for o in result.objects if o.dynamic)
         self._skipped_total += len(result.skipped)
         counts: dict[str, float] = {
@@ -715,205 +463,8 @@ class RerunLogger:
             counts[f"detections.{name}"] = len(dets)
         counts.update(extra)
         for key, v in counts.items():
-            self._series.add(f"{COUNTS}/{_entity_part(key)}", v)
+            self._series.add(f"{COUNTS}/{entity_part(key)}", v)
 
     def _log_warnings(self, result: FrameResult) -> None:
         for s in result.skipped:
             self.rec.log(WARNINGS, rr.TextLog(f"skipped frame {s.frame} ({s.path}): {s.reason}", level="WARN"))
-
-
-# ---- sinks -----------------------------------------------------------------------------------
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _connect_url(addr: str) -> str:
-    """``9876``, ``host:port`` or a full ``rerun+http://host:port/proxy`` URL."""
-    addr = addr.strip()
-    if "://" in addr:
-        return addr
-    if addr.isdigit():
-        return f"rerun+http://127.0.0.1:{addr}/proxy"
-    return f"rerun+http://{addr}/proxy"
-
-
-def _check_listening(url: str, given: str) -> None:
-    """Fail at once, with a message, when nothing listens where --connect points."""
-    import socket
-    from urllib.parse import urlsplit
-
-    from semmap_core.errors import SemmapError
-
-    parts = urlsplit(url.replace("rerun+", "", 1))
-    host, port = parts.hostname or "127.0.0.1", parts.port or 9876
-    try:
-        with socket.create_connection((host, port), timeout=3.0):
-            pass
-    except OSError as exc:
-        raise SemmapError(f"--connect {given}: no Rerun viewer listening at {host}:{port} ({exc.strerror or exc}); "
-                          f"start one with `rerun` or use --spawn / --serve") from None
-
-
-def has_display() -> bool:
-    import os
-    import sys
-
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
-
-
-# The web viewer's parent in its session: runs ``python -m rerun ARGS`` and, when semmap is gone
-# without stopping it (SIGKILL, SIGHUP: no cleanup ran), stops its whole session itself.
-_WEB_WATCHDOG = """
-import os, signal, subprocess, sys, time
-parent = int(sys.argv[1])
-viewer = subprocess.Popen([sys.executable, "-m", "rerun", *sys.argv[2:]], stdin=subprocess.DEVNULL,
-                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-while viewer.poll() is None:
-    if os.getppid() != parent:
-        os.killpg(0, signal.SIGTERM)
-    time.sleep(0.5)
-"""
-
-# Web viewers started and not yet stopped: stopped at interpreter exit too, so an exit path that
-# never reaches Viewer.close() (an exception before it exists in the caller) leaves no orphan.
-_WEB_VIEWERS: set = set()
-
-
-def _stop_web_viewers_at_exit() -> None:
-    import os
-    import signal
-
-    for proc in list(_WEB_VIEWERS):
-        try:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=5)
-        except Exception:
-            pass
-
-
-atexit.register(_stop_web_viewers_at_exit)
-
-
-class Viewer:
-    """The recording stream and its sinks: a file (``save``), a web viewer served on 127.0.0.1
-    (``serve``), the native viewer (``spawn``) and/or a running viewer (``connect``).
-
-    ``close()`` flushes and disconnects, which writes the .rrd footer: call it also after an
-    interruption so the file stays valid. ``write_footer=False`` keeps memory flat on endless
-    runs; such a file still plays in the viewer (``rerun rrd optimize`` adds the footer later). ``url`` is the web viewer's address when serving.
-    """
-
-    def __init__(self, *, save: str | None = None, serve: bool = False, spawn: bool = False,
-                 connect: str | None = None, web_port: int = 0, grpc_port: int = 0,
-                 server_memory_limit: str = "1GiB", recording_id: str | None = None,
-                 application_id: str = "semmap", write_footer: bool = True, inspect: int | None = None):
-        import os
-        import uuid
-
-        from semmap_core.errors import SemmapError
-
-        from .blueprint import default_blueprint
-
-        if spawn and os.environ.get("SEMMAP_NO_VIEWER"):
-            raise SemmapError("--spawn: starting a viewer is disabled here (SEMMAP_NO_VIEWER is set)")
-        live = bool(serve or spawn or connect)
-        # The .rrd footer (a manifest that `rerun rrd verify` and random access need) keeps one
-        # entry per chunk in memory until the file is closed: measured 45 MB per 1,000 frames
-        # with Rerun's default 200 ms batches. With no live viewer to feed, batches of 2 s
-        # (16 MiB at most) make 5x fewer chunks (9.6 MB / 1,000 frames); ``write_footer=False``
-        # (live cameras, very long recordings) makes it flat. The byte limit is per entity: raw
-        # 640x480 depth (600 KB a frame) reaches it in ~27 frames (9 depth chunks in 240 frames).
-        batcher = None if live else rr.ChunkBatcherConfig(flush_tick=2.0, flush_num_bytes=16 << 20)
-        self.inspect = inspect
-        self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()),
-                                      batcher_config=batcher)
-        self.url: str | None = None
-        self.grpc_url: str | None = None
-        self._web = None
-        connect_url = None
-        if connect:  # checked before anything is started: nothing to stop when it fails
-            connect_url = _connect_url(connect)
-            _check_listening(connect_url, connect)
-        try:
-            self._set_sinks(save, serve, spawn, connect_url, web_port, grpc_port, server_memory_limit,
-                            write_footer, default_blueprint)
-        except BaseException as exc:
-            # Whatever was started (the web viewer in its own session) must not outlive the failure.
-            self.rec.disconnect()
-            if self._web is not None:
-                self._stop_web_viewer()
-            if isinstance(exc, RuntimeError):  # Rerun's own errors, e.g. a file it cannot create
-                raise SemmapError(f"Rerun sink{f' {save}' if save else ''}: {exc}") from None
-            raise
-
-    def _set_sinks(self, save, serve, spawn, connect_url, web_port, grpc_port, server_memory_limit,
-                   write_footer, default_blueprint) -> None:
-        sinks: list = []
-        if save:
-            sinks.append(rr.FileSink(str(save), write_footer=write_footer))
-        if serve:
-            # The SDK's own serve_web_viewer binds 0.0.0.0; the gRPC server is hosted here on the
-            # loopback address and the web viewer assets by the rerun CLI with --bind 127.0.0.1.
-            gport = grpc_port or _free_port()
-            sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=gport,
-                                           server_memory_limit=server_memory_limit))
-            self.grpc_url = f"rerun+http://127.0.0.1:{gport}/proxy"
-            self._start_web_viewer(web_port or _free_port())
-        if spawn:
-            port = _free_port()
-            self.rec.spawn(port=port, connect=False)
-            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
-        if connect_url:
-            sinks.append(rr.GrpcSink(connect_url))
-        self.enabled = bool(sinks)
-        if sinks:
-            self.rec.set_sinks(*sinks, default_blueprint=default_blueprint(self.inspect))
-
-    def _start_web_viewer(self, port: int) -> None:
-        import subprocess
-        import sys
-        import urllib.parse
-
-        import os
-
-        self._web = subprocess.Popen(
-            [sys.executable, "-c", _WEB_WATCHDOG, str(os.getpid()), "--serve-web", "--bind", "127.0.0.1",
-             "--web-viewer-port", str(port), self.grpc_url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-            start_new_session=True)  # Ctrl-C reaches semmap only; semmap stops the viewer itself
-        _WEB_VIEWERS.add(self._web)
-        self.url = f"http://127.0.0.1:{port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
-
-    def close(self) -> None:
-        """Flush everything and finalise the sinks (the .rrd footer); stop the web viewer."""
-        from semmap_core.errors import SemmapError
-
-        try:
-            self.rec.flush(timeout_sec=60.0)
-        except RuntimeError as exc:  # e.g. a viewer that went away
-            raise SemmapError(f"Rerun sink: {exc}") from None
-        finally:
-            self.rec.disconnect()
-            if self._web is not None:
-                self._stop_web_viewer()
-
-    def _stop_web_viewer(self) -> None:
-        import os
-        import signal
-
-        # ``python -m rerun`` runs the viewer binary as its child: stop the whole process group
-        # (its own session, see _start_web_viewer), or the binary outlives semmap.
-        try:
-            os.killpg(self._web.pid, signal.SIGTERM)
-            self._web.wait(timeout=5)
-        except Exception:
-            try:
-                os.killpg(self._web.pid, signal.SIGKILL)
-            except Exception:
-                pass
-        _WEB_VIEWERS.discard(self._web)
-        self._web = None

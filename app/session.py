@@ -233,7 +233,9 @@ def execute(opts: RunOptions, *, console: Console | None = None, store: Any = No
 
         from semmap_app import logger_process
         from semmap_app.param_store import ParamStore
-        from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger, Viewer, known_up
+        from semmap_app.rerun_logger import SERIES_EVERY_FILE, SERIES_EVERY_LIVE, RerunLogger
+        from semmap_app.upright import known_up
+        from semmap_app.viewer import Viewer
         from semmap_app.runner import FrameRange, Runner
 
         rng = FrameRange.parse(opts.frames)

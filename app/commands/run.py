@@ -29,7 +29,7 @@ def _sink_default(opts: RunOptions, console: Console, *, demo: bool) -> None:
     machine the web viewer; tests (SEMMAP_NO_VIEWER) never open one."""
     if opts.save or opts.serve or opts.spawn or opts.connect or os.environ.get("SEMMAP_NO_VIEWER"):
         return
-    from semmap_app.rerun_logger import has_display  # imports rerun: ~0.5 s, only when needed
+    from semmap_app.viewer import has_display  # imports rerun: ~0.5 s, only when needed
 
     if has_display():
         opts.spawn = True
