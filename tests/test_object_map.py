@@ -9,7 +9,8 @@ from semmap_core.config import PipelineConfig
 from semmap_core.frame import NO_TRACK, Detection, Frame, Intrinsics, Segment
 from semmap_core.geometry import invert_pose, transform_points
 from semmap_core.mapping import ObjectMap
-from semmap_core.mapping.expectation import FrustumRays, expect
+from semmap_core.mapping.expectation import FrustumRays
+from semmap_core.mapping.expectation import expect as expect_objects
 from semmap_core.mapping.store import FrameView
 from semmap_core.mapping.update import create, to_map
 
@@ -290,7 +291,7 @@ def test_grid_expectation_equals_brute_force():
         T = pose(rng.uniform(-5, 5, 3), rng.uniform(-np.pi, np.pi))
         f = frame(trial, 1.0, T=T, depth=0.0)
         f.depth[:] = 100.0  # nothing occludes
-        exp = expect(m.store, c, FrameView(f, T, 1.0), FrustumRays()).expected
+        exp = expect_objects(m.store, c, FrameView(f, T, 1.0), FrustumRays()).expected
         # brute force over every object
         brute = []
         for o in m.store.objects.values():

@@ -10,7 +10,8 @@ import pytest
 from semmap_core.classes import MOVING_OBJECT, NUM_CLASSES, class_id
 from semmap_core.config import PipelineConfig, SemanticsConfig
 from semmap_core.frame import Detection, Frame, Intrinsics
-from semmap_core.mapping.merger import FORGET_STEPS, RENDER_WIDTH, OverSegmentationMerger
+from semmap_core.mapping.labels import RENDER_WIDTH
+from semmap_core.mapping.merger import FORGET_STEPS, OverSegmentationMerger
 from semmap_core.semantics import (class_similarity, detection_distribution, fuse_class_probs, merge_class_probs,
                                    semantic_state_bytes, top_classes)
 

@@ -9,27 +9,19 @@ import numpy as np
 
 from ..classes import NUM_CLASSES, SUPPORT_CLASSES, class_id
 from ..frame import Detection, Frame
-from ..geometry import intersection_xyxy, invert_pose, iou_aabb, overlap_aabb, transform_points
+from ..geometry import intersection_xyxy, iou_aabb, overlap_aabb
 from ..kernels import common as kc
-from ..kernels import mapping as mk
 from ..semantics import detection_distribution, is_motion_only, top_score
+from . import labels as label_image
 
 
-# Label image width: eq. 6 is a ratio of pixel counts, which needs no full-resolution render.
-RENDER_WIDTH = 80
 # Visible area (image pixels) an object needs to be judged "inside a box": a sliver says nothing.
 MIN_AREA_PX = 200
 # Pair counts of an object not passed to ``step`` for this many calls are forgotten (30 s at 30 Hz).
 FORGET_STEPS = 900
-# Points rendered per object at most: at 80 label pixels across a few hundred cover any footprint.
-RENDER_MAX_POINTS = 250
-# Largest splat half-width (label pixels) of one stored point.
-MAX_SPLAT = 3
 # An object is rendered for a box only when this share of its projected bounds overlaps the box
 # (low: the bounds of an object partly hidden are larger than its visible part).
 CANDIDATE_OVERLAP = 0.25
-# The 8 corners of a box as selectors of its 3 edges (x, y, z).
-_CORNER_SEL = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], dtype=np.float64)
 
 
 def _unit_rows(m: np.ndarray) -> np.ndarray:
@@ -120,121 +112,14 @@ class OverSegmentationMerger:
         self._render_pts.clear()
         self._close.clear()
 
-    # -- rendering ------------------------------------------------------------------------------
     @staticmethod
     def scale(intr: Any) -> int:
         """Down-scaling factor k of the label image (label pixel = k x k image pixels)."""
-        return max(1, int(np.ceil(intr.width / RENDER_WIDTH)))
-
-    def _object_points(self, obj: Any) -> tuple[np.ndarray, float]:
-        """Map-frame points to splat for one object and their splat half-size in metres."""
-        pts = getattr(obj, "points", None)
-        if pts is not None and len(pts):
-            c = self._render_pts.get(int(obj.id))
-            if c is not None and c[0] is pts:
-                return c[1], c[2]
-            pw = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
-            leaf = self.voxel_size
-            if len(pw) > RENDER_MAX_POINTS:
-                # Thin by a coarser voxel grid (one point per occupied coarse cell, splatted at the
-                # coarse cell's size): unlike an even stride it keeps the footprint gap-free, and
-                # eq. 6 is a ratio of pixel counts that a uniform coarsening barely moves.
-                pw = np.ascontiguousarray(pw)
-                for factor in (2, 3, 4, 6, 8):
-                    leaf = factor * self.voxel_size
-                    first = mk.first_in_voxels(pw, float(leaf))
-                    if len(first) <= RENDER_MAX_POINTS:
-                        break
-                pw = pw[first]
-            self._render_pts[int(obj.id)] = (pts, pw, 0.5 * leaf)
-            return pw, 0.5 * leaf
-        # No stored points: the box's footprint, as a grid of points over its volume.
-        pos = np.asarray(obj.position, dtype=np.float64)
-        size = np.maximum(np.asarray(obj.size, dtype=np.float64), 1e-3)
-        n = np.clip(np.ceil(size / max(self.voxel_size, 1e-3)), 2, 8).astype(int)
-        axes = [np.linspace(pos[i] - size[i] / 2, pos[i] + size[i] / 2, n[i]) for i in range(3)]
-        pw = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        return pw, 0.5 * float(np.max(size / (n - 1)))
+        return label_image.scale(intr)
 
     def render(self, objects: Sequence[Any], frame: Frame) -> tuple[np.ndarray, int]:
-        """Label image of the static objects seen from ``frame``'s pose: (h, w) int64 object ids,
-        -1 where no object; and the down-scaling factor k (label pixel = k x k image pixels)."""
-        intr = frame.intrinsics
-        k = self.scale(intr)
-        w, h = int(np.ceil(intr.width / k)), int(np.ceil(intr.height / k))
-        labels = np.full(h * w, -1, dtype=np.int64)
-        if frame.world_from_camera is None:
-            return labels.reshape(h, w), k
-        world, halves, oids = [], [], []
-        for obj in objects:
-            if getattr(obj, "dynamic", False):
-                continue
-            pw, half_m = self._object_points(obj)
-            world.append(pw)
-            halves.append(half_m)
-            oids.append(int(obj.id))
-        if not world:
-            return labels.reshape(h, w), k
-        n_pts = [len(pw) for pw in world]
-        cam_from_world = invert_pose(np.asarray(frame.world_from_camera, dtype=np.float64))
-        pc = transform_points(cam_from_world, np.concatenate(world))
-        half_m = np.repeat(np.array(halves), n_pts)
-        owner = np.repeat(np.array(oids, dtype=np.int64), n_pts)
-        z = pc[:, 2]
-        front = z > 0.05
-        if not front.all():
-            pc, z, half_m, owner = pc[front], z[front], half_m[front], owner[front]
-        fx, fy, cx, cy = intr.fx / k, intr.fy / k, intr.cx / k, intr.cy / k
-        u = np.floor(pc[:, 0] / z * fx + cx).astype(np.int64)
-        v = np.floor(pc[:, 1] / z * fy + cy).astype(np.int64)
-        half = np.clip(np.rint(half_m * fx / z - 0.5), 0, MAX_SPLAT).astype(np.int64)
-        on = (u >= -half) & (u < w + half) & (v >= -half) & (v < h + half)
-        u, v, z, half, owner = u[on], v[on], z[on], half[on], owner[on]
-        if not len(u):
-            return labels.reshape(h, w), k
-        # Splats (at this resolution nearly all half-widths are 0 or 1) into a z-buffer: the nearest
-        # splat of each label pixel wins (ties between objects are rare and either answer is
-        # right); compiled (kernels.mapping.splat_labels)
-        labels, zbuf = mk.splat_labels(u, v, np.ascontiguousarray(z, dtype=np.float64), half, owner, w, h)
-        # Hidden behind something the map does not hold (the measured depth at the label pixel's
-        # centre is nearer than the object by more than 3 voxels).
-        px_idx = np.flatnonzero(labels >= 0)
-        depth = np.asarray(frame.depth)
-        py = np.minimum((px_idx // w) * k + k // 2, depth.shape[0] - 1)
-        px = np.minimum((px_idx % w) * k + k // 2, depth.shape[1] - 1)
-        measured = depth[py, px]
-        hidden = (measured > 0) & (zbuf[px_idx] > measured + 3.0 * self.voxel_size)
-        labels[px_idx[hidden]] = -1
-        return labels.reshape(h, w), k
-
-    def _box_bounds(self, objects: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 3) lo and hi of each object's box grown by one voxel. With the default
-        ``association.box_rule`` "evidence" the box is the bounds of the stored points (voxel
-        centres) to within half a voxel; this only preselects what to render, so the box is
-        used rather than a min / max over every object's points in every frame."""
-        pos = np.array([o.position for o in objects], dtype=np.float64).reshape(-1, 3)
-        half = np.array([o.size for o in objects], dtype=np.float64).reshape(-1, 3) / 2 + self.voxel_size
-        return pos - half, pos + half
-
-    def _projected_bounds(self, objects: Sequence[Any], frame: Frame) -> np.ndarray:
-        """(N, 4) xyxy image bounds of each object's grown box (``_box_bounds``); the whole image
-        plane (infinite) when part of it is behind the camera."""
-        T = np.asarray(frame.world_from_camera, dtype=np.float64)
-        R, t = T[:3, :3].T, -(T[:3, :3].T @ T[:3, 3])  # camera_from_world
-        intr = frame.intrinsics
-        lo, hi = self._box_bounds(objects)
-        # Camera coordinates of the 8 corners: R (lo + s (hi - lo)) + t for the selectors s.
-        base = lo @ R.T + t  # (N, 3)
-        ext = (hi - lo)[:, :, None] * R.T[None]  # (N, 3 axes, 3 coords): each axis' edge vector
-        cc = base[:, None, :] + np.einsum("sa,nac->nsc", _CORNER_SEL, ext)  # (N, 8, 3)
-        z = cc[..., 2]
-        behind = (z <= 0.05).any(1)
-        zz = np.where(z > 0.05, z, 1.0)
-        u = cc[..., 0] / zz * intr.fx + intr.cx
-        v = cc[..., 1] / zz * intr.fy + intr.cy
-        out = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], axis=1)
-        out[behind] = [-np.inf, -np.inf, np.inf, np.inf]
-        return out
+        """Label image of the static objects seen from ``frame`` (``labels.render``) and its factor k."""
+        return label_image.render(objects, frame, self.voxel_size, self._render_pts)
 
     def _grown(self, det: Detection) -> tuple[float, float, float, float]:
         """The box of eq. 7 grown by ``box_margin`` of its size on each side."""
@@ -272,20 +157,12 @@ class OverSegmentationMerger:
         return has[:, None] & (gv[:, None] < f * strongest[None, :])
 
     # -- eqs. 5-8 -------------------------------------------------------------------------------
-    def pairs_in_boxes(self, objects: Sequence[Any], detections: Sequence[Detection],
-                       frame: Frame) -> set[tuple[int, int]]:
-        """The set Psi (eq. 6) of this frame, over all boxes of B_high (eq. 5), as sorted id pairs."""
-        cfg = self.cfg
-        self.last_label_image = None
-        boxes = [d for d in detections if top_score(d) > cfg.sigma_high and not is_motion_only(d)]
-        if not boxes or frame.world_from_camera is None:
-            return set()
-        static = [o for o in objects if not getattr(o, "dynamic", False)]
-        if len(static) < 2:
-            return set()
-        intr = frame.intrinsics
-        grown = np.array([self._grown(d) for d in boxes])  # (B, 4)
-        bounds = self._projected_bounds(static, frame)  # (N, 4)
+    def _candidates(self, static: Sequence[Any], boxes: Sequence[Detection], grown: np.ndarray,
+                    frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Before rendering: (N, B) candidates (projected bounds overlap the grown box and the class
+        check passes), (N, B) class-similar, (N, N) weak-pair overlap, (B,) boxes that could hold a pair."""
+        cfg, intr = self.cfg, frame.intrinsics
+        bounds = label_image.projected_bounds(static, frame, self.voxel_size)  # (N, 4)
         # Bounds clipped to the image (only on-image pixels are rendered) and their overlap with
         # every box, as a fraction of the clipped bounds' area.
         cb = np.minimum(np.maximum(bounds, 0.0), [intr.width, intr.height, intr.width, intr.height])  # np.clip, ~3x faster
@@ -308,18 +185,16 @@ class OverSegmentationMerger:
                 weak &= (overlap.astype(np.int64) @ sim.astype(np.int64)) > 0  # a similar object it overlaps is in the box
             cand = sim | weak
         useful = (sim.sum(axis=0) >= 2) | ((sim.sum(axis=0) >= 1) & weak.any(axis=0))  # boxes that could hold a pair
-        if not useful.any():
-            return set()
-        keep_b = np.flatnonzero(useful)
-        rows = np.flatnonzero(cand[:, keep_b].any(axis=1))
-        static = [static[i] for i in rows]
-        cand, sim, overlap = cand[rows], sim[rows], overlap[np.ix_(rows, rows)]
-        labels, k = self.render(static, frame)
-        self.last_label_image = labels
+        return cand, sim, overlap, useful
+
+    @staticmethod
+    def _label_counts(labels: np.ndarray, static: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The rendered ids seen in ``labels``, their pixel counts, and the label image as indices
+        into those ids (len(ids) where none); None when no object is seen."""
         flat = labels.ravel()
         seen = flat >= 0
         if not seen.any():
-            return set()
+            return None
         # np.unique's (ids, inverse, counts) of the seen labels without sorting the pixels: every
         # label is one of the rendered objects' ids
         rendered = np.sort(np.array([int(o.id) for o in static], dtype=np.int64))
@@ -329,7 +204,33 @@ class OverSegmentationMerger:
         ids, inv, totals = rendered[present], (np.cumsum(present) - 1)[pos], per[present]
         compact = np.full(flat.shape, len(ids), dtype=np.int64)  # label image as indices into ids
         compact[seen] = inv
-        compact = compact.reshape(labels.shape)
+        return ids, totals, compact.reshape(labels.shape)
+
+    def pairs_in_boxes(self, objects: Sequence[Any], detections: Sequence[Detection],
+                       frame: Frame) -> set[tuple[int, int]]:
+        """The set Psi (eq. 6) of this frame, over all boxes of B_high (eq. 5), as sorted id pairs."""
+        cfg = self.cfg
+        self.last_label_image = None
+        boxes = [d for d in detections if top_score(d) > cfg.sigma_high and not is_motion_only(d)]
+        if not boxes or frame.world_from_camera is None:
+            return set()
+        static = [o for o in objects if not getattr(o, "dynamic", False)]
+        if len(static) < 2:
+            return set()
+        grown = np.array([self._grown(d) for d in boxes])  # (B, 4)
+        cand, sim, overlap, useful = self._candidates(static, boxes, grown, frame)
+        if not useful.any():
+            return set()
+        keep_b = np.flatnonzero(useful)
+        rows = np.flatnonzero(cand[:, keep_b].any(axis=1))
+        static = [static[i] for i in rows]
+        cand, sim, overlap = cand[rows], sim[rows], overlap[np.ix_(rows, rows)]
+        labels, k = self.render(static, frame)
+        self.last_label_image = labels
+        counted = self._label_counts(labels, static)
+        if counted is None:
+            return set()
+        ids, totals, compact = counted
         h, w = labels.shape
         big = totals * (k * k) >= MIN_AREA_PX
         row_of = {int(o.id): r for r, o in enumerate(static)}
