@@ -23,6 +23,7 @@ import hashlib
 import itertools
 import json
 import math
+import os
 import re
 import socket
 import tempfile
@@ -189,6 +190,20 @@ def _ray():
     return ray
 
 
+# Ray's switch for a single-machine instance on the loopback address (its default on macOS and
+# Windows); ray.init's own ``_node_ip_address="127.0.0.1"`` is turned back into the LAN address.
+_RAY_LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def _loopback_only(ray) -> None:
+    """Make the local Ray instance about to start listen on 127.0.0.1 only (not on every
+    interface): its processes inherit the variable, this one reads the constant it set."""
+    os.environ[_RAY_LOOPBACK_ENV] = "0"
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    if constants is not None and hasattr(constants, "ENABLE_RAY_CLUSTER"):
+        constants.ENABLE_RAY_CLUSTER = False
+
+
 def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
     """Join Ray: an existing session (reused as it is), the cluster at ``address`` (``auto`` or
     ``ray://host:10001``), or a new local one. True when this call started it (and should shut it down)."""
@@ -200,6 +215,7 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
         if address:
             ray.init(address=address, **kw)
         else:
+            _loopback_only(ray)
             ray.init(num_cpus=num_cpus, **kw)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise SemmapError(f"cannot start or reach Ray{f' at {address}' if address else ''}: {exc}") from None

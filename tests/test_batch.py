@@ -98,3 +98,35 @@ def test_batch_passes_the_robot_log_options(tmp_path, monkeypatch, capsys):
                         "--color-topic", "/camera/left/image_raw/compressed")
     df = pd.read_csv(out / "results.csv")
     assert code == 0 and list(df.status) == ["ok"] and list(df.frames) == [6] and "f1" not in df  # no truth: no scores
+
+
+def test_a_local_ray_started_by_connect_listens_on_loopback_only():
+    """A fresh process (this module's session is already up): the instance connect() starts has
+    its node on 127.0.0.1 and no Ray process of it listens on another address."""
+    import shutil
+    import subprocess
+    import sys
+    import textwrap
+
+    if not (shutil.which("ss") and shutil.which("pgrep")):
+        pytest.skip("needs ss and pgrep to list the listening sockets")
+    code = textwrap.dedent("""
+        import os, subprocess
+        import ray
+        from semmap_app.batch import connect
+        assert connect(None, 1)
+        print("node", ray.nodes()[0]["NodeManagerAddress"])
+        out = subprocess.run(["ss", "-ltnp"], capture_output=True, text=True).stdout
+        pids = set(subprocess.run(["pgrep", "-g", str(os.getpgrp())], capture_output=True, text=True).stdout.split())
+        for line in out.splitlines()[1:]:
+            if any(f"pid={p}," in line for p in pids):
+                print("listen", line.split()[3].rsplit(":", 1)[0])
+        ray.shutdown()
+    """)
+    env = {k: v for k, v in __import__("os").environ.items() if not k.startswith("RAY_")}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                         start_new_session=True)
+    lines = res.stdout.split("\n")
+    assert "node 127.0.0.1" in lines, res.stdout + res.stderr
+    listens = {ln.split()[1] for ln in lines if ln.startswith("listen")}
+    assert listens and listens <= {"127.0.0.1", "[::ffff:127.0.0.1]"}, listens
