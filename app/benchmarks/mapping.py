@@ -1,6 +1,7 @@
 """Mapping core speed: tracking + segmentation + map update per frame on ``sim://office`` (sim
-detectors, detector and fusion time excluded), and the map update at 5,000 vs 100 objects on
-``sim://stress``.
+detectors) and on the shared 7-Scenes kitchen (YOLOX + motion boxes computed beforehand; skipped
+with a note when the data or the model is absent), detector and fusion time excluded; and the map
+update at 5,000 vs 100 objects on ``sim://stress``.
 
 The size comparison replays the same frames and the same segments into two maps that differ only
 in how many objects they already hold: the ~100 objects nearest the camera path (everything the
@@ -10,13 +11,16 @@ index the extra objects, all out of view, should not cost anything; the target i
 from __future__ import annotations
 
 import copy
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 
 from semmap_app.benchmarks import Figure, median_p95
 
 AREA = "mapping"
+_SHARED = Path(os.environ.get("SEMMAP_SHARED", Path(__file__).resolve().parents[2].parent / "shared"))
 
 
 def _frames(uri: str, n: int):
@@ -92,15 +96,9 @@ def _core_stages(quick: bool) -> list[Figure]:
 # Our speed measures (the compiled kernels, the pixel stride of large boxes) stay on.
 STEPS: dict[str, tuple[str, object, object]] = {name: (key, off, on) for name, key, off, on in (
     ("ground_removal", "segmentation.ground_removal", False, True),
-    ("wall_removal", "segmentation.wall_removal", False, True),
     ("context_ring", "segmentation.context_margin", 0.0, 0.1),
     ("exclusive", "segmentation.exclusive", False, True),
-    ("split_touching", "segmentation.split_touching", False, True),
-    ("floor_standing", "segmentation.floor_standing", False, True),
-    ("min_depth", "segmentation.min_depth", False, True),
-    ("support_split", "segmentation.support_split", False, True),
     ("trim_above_top", "segmentation.trim_above_top", False, True),
-    ("explained", "segmentation.explained", 0.0, 0.8),
     ("range_margin", "segmentation.range_margin", 0.0, 0.5),
     ("evidence_box", "association.box_rule", "mean", "evidence"),
     ("merge_duplicates", "association.merge_duplicates", False, True),
@@ -198,5 +196,49 @@ def _map_size(quick: bool) -> list[Figure]:
     return figs
 
 
+def _kitchen_inputs(n: int):
+    """The kitchen's first ``n`` frames and their fused YOLOX + motion boxes, or a reason to skip."""
+    from semmap_core.config import PipelineConfig
+    from semmap_core.detectors import build_detectors
+    from semmap_core.fusion import fuse
+    from semmap_core.models import cache_dir
+
+    kitchen = _SHARED / "data" / "7scenes-redkitchen"
+    model = next((m for m in (_SHARED / "models" / "yolox-nano" / "yolox_nano.onnx", cache_dir() / "yolox_nano.onnx")
+                  if m.is_file()), None)
+    if not kitchen.is_dir() or model is None:
+        return None, f"skipped: {kitchen if not kitchen.is_dir() else 'yolox_nano.onnx'} not found"
+    cfg = PipelineConfig().with_value("detectors.yolox.model", str(model))
+    frames = _frames(str(kitchen), n)
+    dets = build_detectors("yolox,motion", cfg)
+    fused = [fuse({d.name: d.detect(f) for d in dets}, cfg.fusion) for f in frames]
+    for d in dets:
+        d.close()
+    return (cfg, frames, fused), ""
+
+
+def _kitchen(quick: bool) -> list[Figure]:
+    """tracking + segmentation + map per frame on the real kitchen with YOLOX + motion boxes."""
+    from semmap_core.mapping import ObjectMap
+    from semmap_core.segmentation import Segmenter
+    from semmap_core.tracking import Sort
+
+    inputs, why = _kitchen_inputs(60 if quick else 400)
+    name = "tracking+segmentation+map, 7-Scenes kitchen"
+    if inputs is None:
+        return [Figure(AREA, f"{name} median", float("nan"), "ms", why)]
+    cfg, frames, fused = inputs
+    sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
+    tot = []
+    for f, dets in zip(frames, fused):
+        t0 = time.perf_counter()
+        segs = seg.segment(f, sort.update(dets))
+        omap.update(segs, f, floor=seg.ground)
+        tot.append((time.perf_counter() - t0) * 1e3)
+    note = (f"7-Scenes redkitchen, {len(frames)} frames, YOLOX + motion boxes computed beforehand; "
+            "target median <= 3 ms")
+    return median_p95(AREA, name, tot, note)
+
+
 def run(quick: bool) -> list[Figure]:
-    return _core_stages(quick) + _map_size(quick)
+    return _core_stages(quick) + _kitchen(quick) + _map_size(quick)
