@@ -1,5 +1,5 @@
 """The robot-log reader's options shared by ``semmap run``, ``info`` and ``eval`` (topics and the
-pose frame, see ``semmap_core/sources/rosbag.py``); other readers ignore them."""
+pose frame, see ``semmap_core/sources/rosbag/``); other readers ignore them."""
 from __future__ import annotations
 
 from typing import Optional

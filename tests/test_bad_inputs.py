@@ -231,7 +231,7 @@ def test_manifest_first_last_outside_the_frames_names_them(tmp_path, monkeypatch
     assert "first = 10" in text and "numbered 0 to 5" in text
 
 
-# ---- robot logs (ROS .bag / .mcap, semmap_core/sources/rosbag.py) ---------------------------------
+# ---- robot logs (ROS .bag / .mcap, semmap_core/sources/rosbag/) ---------------------------------
 ROBOT_LOG_FAULTS = {  # a whole-log fault: exit 2, the file and the fault named
     "unknown colour encoding": (dict(color="yuv422"), "yuv422"),
     "missing CameraInfo": (dict(info=False), "CameraInfo"),

@@ -1,4 +1,4 @@
-"""Robot-log reader (semmap_core/sources/rosbag.py): the shared ROS2 .mcap and ROS1 .bag logs of
+"""Robot-log reader (semmap_core/sources/rosbag/): the shared ROS2 .mcap and ROS1 .bag logs of
 the kitchen give the 7-Scenes frames and map; small logs written here with rosbags' writers cover
 the containers, encodings, pose sources and topic choice (bad logs: tests/test_bad_inputs.py)."""
 from __future__ import annotations
