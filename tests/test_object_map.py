@@ -799,3 +799,19 @@ def test_a_changed_p_miss_reaches_existing_objects():
     kept = misses(None)
     assert kept is None or kept > 40  # the paper's P_M 0.6
     assert misses(0.2) is not None and misses(0.2) < 15
+
+
+def test_a_config_naming_a_removed_map_step_warns_once_and_loads(tmp_path, caplog):
+    import logging
+
+    from semmap_core import config as config_module
+
+    p = tmp_path / "old.toml"
+    p.write_text("[association]\nin_front_of = true\nmax_distance = 0.8\n[persistence]\nmax_extent_scale = 1.0\n")
+    config_module._warned_retired.clear()
+    with caplog.at_level(logging.WARNING, logger="semmap.config"):
+        c = PipelineConfig.load(p)
+        PipelineConfig.load(p)
+    assert c.association.max_distance == 0.8 and not hasattr(c.association, "in_front_of")
+    warned = [r.getMessage() for r in caplog.records if "removed after the step audit" in r.getMessage()]
+    assert len(warned) == 2 and any("association.in_front_of" in w for w in warned), warned
