@@ -644,15 +644,14 @@ class SemanticsConfig(Section):
              "(merge_weak_iou): the same thing mapped twice, once from a few wrong segmentations (a chair object "
              "made of a table's top); 0 = off", ge=0.0, le=1.0, step=0.05)
     merge_weak_iou: float = param(
-        0.3, "merge_weak_fraction: smallest 3D-box IoU of a weak object and the class-similar one it pairs with. "
-             "Without it (0) the cups and laptops on a table paired with the table (at merge_weak_fraction 0.25 the "
-             "office lost a small object on two of four seeds; at 0.1, recall 0.973 -> 0.959 on seeds 1-10)",
+        0.3, "merge_weak_fraction: smallest 3D-box IoU of a weak object and the class-similar one it pairs with "
+             "(without it the cups and laptops on a table pair with the table); 0 = any overlap",
         ge=0.0, le=1.0, step=0.05)
     merge_weak_inside: float = param(
         0.8, "merge_weak_fraction: a weak object whose 3D box lies this much (share of its volume) inside the box of "
              "a class-similar object also pairs with it, unless that object is support furniture "
-             "(classes.SUPPORT_CLASSES: cups stand on tables): the top of a chair's back seen over a table and "
-             "taken for a plant lies inside the chair's box but overlaps it by an IoU of 0.07; 0 = off",
+             "(classes.SUPPORT_CLASSES: cups stand on tables): the top of a chair's back taken for a plant lies "
+             "inside the chair's box but overlaps it little; 0 = off",
         ge=0.0, le=1.0, step=0.05)
     merge_apart: int = param(
         2, "Frames in which two objects were updated by two detections of similar classes (merge_similarity) "
