@@ -11,7 +11,8 @@ the others miss). Frames are then paired by device timestamp: colour is the refe
 within half a frame period joins it, and the pose stream is interpolated at the colour timestamp.
 
 Depth is aligned to colour with the depth->colour extrinsics of the stream profiles (our own
-numpy reprojection, ``_io.reproject_depth``); when the recording stores no extrinsics and both
+numpy reprojection, ``_io.reproject_depth``; ``align_depth``: at the colour camera's pixel density
+or the depth camera's, whichever is lower, so HD colour with smaller depth gets no holes); when the recording stores no extrinsics and both
 streams have the same intrinsics (software-device recordings such as the shared bag), depth is
 taken as already registered. Lens distortion coefficients are ignored (D4xx depth has none and
 the colour coefficients are usually zero); a warning says so when they are not.
@@ -103,6 +104,27 @@ def color_to_rgb(data: np.ndarray, fmt: str) -> np.ndarray:
     raise ValueError(f"unsupported colour format {fmt}")
 
 
+def align_depth(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
+                color_from_depth: np.ndarray) -> np.ndarray:
+    """Depth (metres, depth camera) in the colour camera, colour-sized, no holes from sampling.
+
+    ``reproject_depth`` splats each depth pixel onto one colour pixel: when the colour camera
+    has more pixels per degree than the depth camera (1280x720 colour with 848x480 depth), most
+    colour pixels get none. The splat is then done at a scaled-down colour pinhole with at most
+    the depth camera's pixel density and enlarged to the colour size by nearest neighbour (each
+    colour pixel takes the depth seen along nearly its own ray, never a mix of two surfaces)."""
+    s = min(1.0, depth_intr.fx / color_intr.fx, depth_intr.fy / color_intr.fy)
+    if s >= 1.0:
+        return reproject_depth(depth, depth_intr, color_intr, color_from_depth)
+    w, h = max(1, int(np.floor(color_intr.width * s))), max(1, int(np.floor(color_intr.height * s)))
+    sx, sy = w / color_intr.width, h / color_intr.height
+    # pixel centres: small pixel u' covers colour pixels around (u' + 0.5) / s - 0.5
+    small = Intrinsics(w, h, color_intr.fx * sx, color_intr.fy * sy, (color_intr.cx + 0.5) * sx - 0.5,
+                       (color_intr.cy + 0.5) * sy - 0.5)
+    out = reproject_depth(depth, depth_intr, small, color_from_depth)
+    return cv2.resize(out, (color_intr.width, color_intr.height), interpolation=cv2.INTER_NEAREST)
+
+
 class _Streams:
     """Intrinsics, extrinsics and depth units of one device, and the frame -> Frame conversion."""
 
@@ -140,7 +162,7 @@ class _Streams:
         rgb = color_to_rgb(color, self.color_format)
         depth = depth_raw.astype(np.float32) / np.float32(self.units_per_metre)
         if not self.registered:
-            depth = reproject_depth(depth, self.depth_intr, self.color_intr, self.color_from_depth)
+            depth = align_depth(depth, self.depth_intr, self.color_intr, self.color_from_depth)
         return Frame(index=index, timestamp=timestamp, rgb=rgb, depth=depth, intrinsics=self.color_intr,
                      world_from_camera=pose)
 
