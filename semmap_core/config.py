@@ -389,11 +389,14 @@ class SegmentationConfig(Section):
                                 ge=0.0, le=1.0, step=0.01)
     max_range: float = param(5.0, "Detections whose object is farther than this are dropped (paper 5 m)",
                              ge=0.1, le=50.0, unit="m", step=0.1)
-    range_margin: float = param(0.5, "A kept detection's points are taken up to max_range plus this (0 = the paper's "
-                                     "cut, which shortens a couch whose centre is within range; see segmentation.py)",
+    range_margin: float = param(0.5, "A kept detection's points are taken up to max_range plus this, so an object "
+                                     "whose centre is in range is not cut at the range sphere (0 = the paper's cut)",
                                 ge=0.0, le=10.0, unit="m", step=0.1)
     max_box_pixels: int = param(8192, "Large boxes are sampled on a pixel grid to about this many depth pixels "
                                       "(0 = every pixel, as the paper)", ge=0, le=10**7, unit="px", step=256)
+    working_width: int = param(640, "Boxes are sampled every round(image width / this) pixels at least, so a wider "
+                                    "image costs what one this wide does (0 = every pixel)", ge=0, le=10000,
+                               unit="px", step=32)
     far_fraction: float = param(0.5, "A detection is dropped as beyond max_range when more than this fraction of its "
                                      "box's valid depth is (1 = only when all of it is)", ge=0.0, le=1.0, step=0.05)
     center_window: float = param(0.1, "Window around the 2D box centre, as a fraction of the box size, "
@@ -415,18 +418,10 @@ class SegmentationConfig(Section):
     floor_jump: float = param(0.3, "A frame's floor plane this much above the floor seen so far is a table top or a "
                                    "counter: the known floor is used instead (needs poses)", ge=0.01, le=5.0,
                               unit="m", step=0.05)
-    wall_removal: bool = Field(False, description="Remove walls (large vertical planes with nothing seen behind "
-                                                 "them, fitted every third frame with detections and kept in the map frame) from every box "
-                                                 "before clustering (not in the paper: furniture against a wall links "
-                                                 "to it)")
-    wall_distance: float = param(0.04, "Wall slab half-width: points this close to a wall are removed", ge=0.001,
-                                 le=0.5, unit="m", step=0.005)
-    wall_min_fraction: float = param(0.08, "Smallest fraction of the frame's depth samples on a plane for it to be "
-                                           "a wall", ge=0.0, le=1.0, step=0.01)
-    wall_min_width: float = param(1.5, "Smallest horizontal extent of a wall's points in one frame", ge=0.0, le=50.0,
-                                  unit="m", step=0.1)
-    wall_min_height: float = param(1.0, "Smallest vertical extent of a wall's points in one frame", ge=0.0, le=50.0,
-                                   unit="m", step=0.1)
+    floor_max_turn: float = param(3.0, "A frame's floor plane tilted more than this from the floor seen so far is not "
+                                       "used (needs poses)", ge=0.1, le=90.0, unit="deg", step=0.5)
+    floor_reset: int = param(5, "This many fits in a row that agree with each other but are refused for their tilt "
+                                "replace the floor seen so far", ge=1, le=1000, unit="frames", step=1)
     context_margin: float = param(0.1, "Context ring: the box is grown by this fraction of its size on each side "
                                        "and the ring's points clustered too, to see which clusters carry on past the "
                                        "box (0 = off, the paper)", ge=0.0, le=1.0, step=0.01)
@@ -436,43 +431,21 @@ class SegmentationConfig(Section):
                                         ge=0.0, le=2.0, step=0.05)
     exclusive: bool = Field(True, description="One cluster, one object: when two detections (boxes not nearly "
                                               "equal) chose the same cluster, the one whose box fits it best keeps it "
-                                              "and the other takes its next cluster or is dropped (not in the paper)")
-    split_touching: bool = Field(False, description="Two objects side by side, linked into one cluster (a plant 2 cm "
-                                                   "from a couch's end): where two detections' boxes overlap, each "
-                                                   "segment's points there go to the segment whose points outside the "
-                                                   "overlap reach them first along the cloud (not in the paper)")
-    floor_standing: bool = Field(False, description="Furniture that stands on the floor (segmentation.FLOOR_CLASSES: "
-                                                   "tables, chairs, couches...) gets its box extended down to the floor "
-                                                   "plane and its centre half-way up (not in the paper: only a table's "
-                                                   "top is seen, so its segment sits high)")
-    min_depth: bool = Field(False, description="floor_standing furniture seen from one side only is extended away "
-                                              "from the camera to its class's smallest depth (segmentation.MIN_DEPTH: "
-                                              "a fridge's front is not the fridge; not in the paper)")
-    support_split: bool = Field(False, description="When the chosen cluster still carries on past the box (a table top "
-                                                  "under a cup), remove its horizontal plane and cluster again (not in "
-                                                  "the paper)")
-    support_continuation: float = param(0.5, "support_split: the chosen cluster's continuation that triggers it",
-                                        ge=0.0, le=1.0, step=0.05)
-    support_continuation_floor: float = param(0.2, "support_split for furniture that stands on the floor and is no "
-                                                   "support itself (a chair, a fridge): its threshold (a table top "
-                                                   "crossing the box of a chair seen behind the table carries on "
-                                                   "past the box less than a table under a cup)",
-                                              ge=0.0, le=1.0, step=0.05)
-    support_min_fraction: float = param(0.3, "support_split: fraction of the cluster's voxels that must lie in one "
-                                             "horizontal plane", ge=0.0, le=1.0, step=0.05)
+                                              "and the other is dropped (not in the paper)")
+    same_box_iou: float = param(0.7, "exclusive: two detections whose boxes overlap by more than this IoU are one "
+                                     "object under two classes and do not compete for a cluster",
+                                ge=0.0, le=1.0, step=0.05)
     trim_above_top: bool = Field(True, description="Remove from a table's segment what stands on its top "
-                                                    "(segmentation.TOP_CLASSES; not in the paper)")
+                                                    "(classes.TOP_CLASSES; not in the paper)")
+    top_min_height: float = param(0.3, "trim_above_top: a table's top is the most populated height band higher than "
+                                       "this above the floor", ge=0.0, le=3.0, unit="m", step=0.05)
+    top_band: float = param(0.02, "trim_above_top: height band width in which the top is looked for",
+                            ge=0.005, le=0.5, unit="m", step=0.005)
     size_prior: bool = Field(False, description="Pass over clusters longer than the detected class can be "
-                                                "(segmentation.MAX_EXTENT) when another cluster fits (not in the paper: "
-                                                "a table top wins eq. 1 in the box of a chair behind it). Off by "
-                                                "default: on sim://office (450 frames, seeds 1, 2) it lowered precision "
-                                                "0.76 -> 0.69 and raised the position error 0.16 -> 0.18-0.21 m")
+                                                "(classes.MAX_EXTENT) when another cluster fits (not in the paper: "
+                                                "a table top wins eq. 1 in the box of a chair behind it)")
     size_prior_scale: float = param(1.0, "size_prior: the class limits are multiplied by this", ge=0.1, le=10.0,
                                     step=0.05)
-    explained: float = param(0.0, "In the box of support furniture (a table, a couch), a cluster with this share of "
-                                  "its voxels projecting inside the box of another, smaller detection of the frame "
-                                  "is that detection's object: eq. 1 passes it over when another cluster is left (a "
-                                  "chair in front of a table; not in the paper); 0 = off", ge=0.0, le=1.0, step=0.05)
 
 
 class AssociationConfig(Section):
@@ -771,6 +744,19 @@ RETIRED_KEYS: dict[str, str] = {
     "association.missed_overlap_margin": "removed after the step audit (docs/decisions.md)",
     "association.in_front_of": "removed after the step audit (docs/decisions.md)",
     "persistence.max_extent_scale": "removed after the step audit (docs/decisions.md)",
+    "segmentation.wall_removal": "removed after the step audit (docs/decisions.md)",
+    "segmentation.wall_distance": "removed after the step audit (docs/decisions.md)",
+    "segmentation.wall_min_fraction": "removed after the step audit (docs/decisions.md)",
+    "segmentation.wall_min_width": "removed after the step audit (docs/decisions.md)",
+    "segmentation.wall_min_height": "removed after the step audit (docs/decisions.md)",
+    "segmentation.split_touching": "removed after the step audit (docs/decisions.md)",
+    "segmentation.floor_standing": "removed after the step audit (docs/decisions.md)",
+    "segmentation.min_depth": "removed after the step audit (docs/decisions.md)",
+    "segmentation.support_split": "removed after the step audit (docs/decisions.md)",
+    "segmentation.support_continuation": "removed after the step audit (docs/decisions.md)",
+    "segmentation.support_continuation_floor": "removed after the step audit (docs/decisions.md)",
+    "segmentation.support_min_fraction": "removed after the step audit (docs/decisions.md)",
+    "segmentation.explained": "removed after the step audit (docs/decisions.md)",
 }
 _warned_retired: set[str] = set()
 

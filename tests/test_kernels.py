@@ -47,48 +47,24 @@ def test_nearest_within_equals_brute_force():
     assert kc.nearest_within(np.zeros((0, 3)), queries, 0.1).tolist() == [-1] * len(queries)
 
 
-def test_geodesic_owner_equals_dijkstra_on_the_link_graph():
-    from scipy.sparse.csgraph import dijkstra
-
-    rng = np.random.default_rng(7)
-    for _ in range(25):
-        pts = rng.random((90, 3))
-        owner = np.where(rng.random(90) < 0.3, rng.integers(0, 2, 90), -1)
-        got = ks.geodesic_owner(pts, owner, 0.25)
-        d = cdist(pts, pts)
-        w = np.where(d < 0.25, d, 0.0)
-        w[:, owner >= 0] = 0.0  # a seed is never passed through: it is a start of its own
-        seeds = np.flatnonzero(owner >= 0)
-        dist = dijkstra(w, directed=True, indices=seeds)
-        want = np.where(np.isfinite(dist.min(0)), owner[seeds][dist.argmin(0)], -1)
-        want[seeds] = owner[seeds]
-        assert np.array_equal(got, want)
-    assert np.array_equal(ks.geodesic_owner(pts, np.full(90, -1), 0.25), np.full(90, -1))  # no seed
-
-
 def test_box_cloud_equals_backprojection():
     rng = np.random.default_rng(8)
     depth = rng.uniform(0.5, 7.0, size=(480, 640)).astype(np.float32)
     depth[rng.random(depth.shape) < 0.1] = 0.0
     outer, box, r = np.array([90, 80, 400, 300]), np.array([120, 100, 380, 280]), 5.0
     n, off = np.array([0.0, 0.6, 0.8]), 2.0
-    walls = np.array([[0.8, 0.0, 0.6, 2.5], [0.0, 0.0, 1.0, 4.0]])  # two slabs, 0.1 m half-width
     for stride in (1, 3):
-        cols, inside, n_far, n_valid, n_wall = ks.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
-                                                         r, box, n, off, walls, 0.1)
+        cols, inside, n_far, n_valid = ks.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, stride,
+                                                    r, box, n, off)
         pts, pix = backproject(depth, INTR, outer.astype(float), max_range=r, stride=stride)
-        on_wall = (np.abs(pts @ walls[:, :3].T - walls[:, 3]) < 0.1).any(axis=1)
-        assert on_wall.sum() > 0.03 * len(pts)  # the slabs do remove points
-        keep = ((pts * pts).sum(axis=1) <= r * r) & (pts @ n < off) & ~on_wall
-        u, v = pix % 640, pix // 640
-        in_box = (u >= 120) & (u < 380) & (v >= 100) & (v < 280)
-        assert n_wall == (((pts * pts).sum(axis=1) <= r * r) & (pts @ n < off) & on_wall & in_box).sum()
+        keep = ((pts * pts).sum(axis=1) <= r * r) & (pts @ n < off)
+        assert 0 < keep.sum() < 0.9 * len(pts)  # the plane does remove points
         np.testing.assert_array_equal(cols.T, pts[keep])
         u, v = pix[keep] % 640, pix[keep] // 640
         np.testing.assert_array_equal(inside, (u >= 120) & (u < 380) & (v >= 100) & (v < 280))
         sub = depth[100:280:stride, 120:380:stride]
         assert (n_far, n_valid) == (np.count_nonzero(sub > r), np.count_nonzero(sub > 0))
-    cols, _, _, _, _ = ks.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, _, _ = ks.box_cloud(depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, outer, 1, r, box, np.zeros(3), 0.0)
     pts = backproject(depth, INTR, outer.astype(float), max_range=r)[0]
     assert cols.shape[1] == np.count_nonzero((pts * pts).sum(axis=1) <= r * r)  # no plane: only the radius
 
@@ -137,31 +113,13 @@ def test_segment_box_status(depth_m, status):
     depth[100:200, 100:200] = depth_m
     box = np.array([110.0, 110.0, 190.0, 190.0])
     outer = np.array([102.0, 102.0, 198.0, 198.0])
-    got, cols, inside, center, scored = ks.segment_box(
-        depth, INTR.fx, INTR.fy, INTR.cx, INTR.cy, box, outer, 1, 5.5, np.zeros(3), 0.0, np.zeros((0, 4)), 0.04,
-        0.9, 0.5, 0.1, 5.0, 0.05, 0.1, 3, 100000, 0.75, 0.3)
-    assert got == status
-    if status == 0:
-        assert inside.sum() == 80 * 80 and cols.shape[1] == 96 * 96
-        assert len(scored[7]) == 1 and abs(center[2] - 2.0) < 1e-6  # one cluster, the patch
+    res = ks.segment_box(depth, ks.Pinhole(INTR.fx, INTR.fy, INTR.cx, INTR.cy), box, outer, 1, np.zeros(3), 0.0,
+                         ks.BoxParams(5.5, 0.5, 0.1, 5.0, 0.05, 0.1, 3, 100000, 0.75, 0.3))
+    assert res.status == status
+    if status == ks.OK:
+        assert res.inside.sum() == 80 * 80 and res.cols.shape[1] == 96 * 96
+        assert len(res.scored.scores) == 1 and abs(res.center3d[2] - 2.0) < 1e-6  # one cluster, the patch
 
-
-def test_explained_clusters_equal_the_array_code():
-    rng = np.random.default_rng(5)
-    cent = np.column_stack([rng.uniform(-1, 1, 400), rng.uniform(-1, 1, 400),
-                            rng.uniform(1, 4, 400)]).astype(np.float32)
-    members = rng.permutation(400).astype(np.int64)
-    offsets = np.array([0, 30, 100, 101, 250, 400], dtype=np.int64)
-    boxes = np.array([[250.0, 150.0, 400.0, 330.0], [0.0, 0.0, 640.0, 100.0]])
-    z = np.maximum(cent[:, 2].astype(np.float64), 1e-6)
-    u, v = cent[:, 0] / z * INTR.fx + INTR.cx, cent[:, 1] / z * INTR.fy + INTR.cy
-    inb = (u >= boxes[:, :1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4])  # (M, V)
-    for need in (0.0, 0.3, 0.8, 1.0):
-        want = [bool((inb[:, members[a:b]].mean(axis=1) >= need).any()) for a, b in zip(offsets[:-1], offsets[1:])]
-        got = ks.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy, need)
-        assert got.tolist() == want
-    assert 0 < sum(ks.explained_clusters(cent, members, offsets, 5, boxes, INTR.fx, INTR.fy, INTR.cx, INTR.cy,
-                                              0.3)) < 5  # the case mixes explained and not
 
 def test_non_finite_points_are_refused_or_ignored():
     from semmap_core.segmentation import euclidean_clusters, voxel_downsample
@@ -186,7 +144,7 @@ def test_range_limit_is_float32_as_before():
     depth = np.zeros((5, 5), dtype=np.float32)
     depth[2, 2] = 3.4  # on the optical axis: x = y = 0
     px = np.array([0, 0, 5, 5])
-    cols, _, n_far, n_valid, _ = ks.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0, np.zeros((0, 4)), 0.0)
+    cols, _, n_far, n_valid = ks.box_cloud(depth, 100.0, 100.0, 2.0, 2.0, px, 1, 3.4, px, np.zeros(3), 0.0)
     z = depth[2:3, 2]
     assert (n_far, n_valid) == (np.count_nonzero(z > 3.4), 1) == (0, 1)
     assert cols.shape[1] == np.count_nonzero(z * z <= 3.4 * 3.4)

@@ -29,8 +29,6 @@ from semmap_core.recording import open_source
 # 30's, on the varied layout: tests/test_quality_sim.py).
 URI = "sim://office?seed=7&frames=300&size=160x120&layout=fixed"
 ISSUE4_STEPS = {
-    "segmentation.wall_removal": True, "segmentation.split_touching": True, "segmentation.floor_standing": True,
-    "segmentation.min_depth": True, "segmentation.support_split": True, "segmentation.explained": 0.8,
     "association.explained_by_map": 0.8, "association.behind_occluder": True,
 }
 

@@ -149,6 +149,41 @@ def test_picks_the_object_not_the_background():
     assert 0.3 < s.box_fit < 80 * 100 / (120 * 140)
 
 
+
+def test_an_hd_frame_is_sampled_like_a_working_width_one():
+    # the scene above at 2x the pixels (each pixel 2 x 2, the pinhole scaled alike): the box is
+    # sampled every 2nd pixel, so it costs what the 640 px frame does and gives the same segment
+    from semmap_core.segmentation import steps
+
+    depth = np.full((480, 640), 4.0, np.float32)
+    depth[200:300, 280:360] = 2.0
+    hd = np.repeat(np.repeat(depth, 2, axis=0), 2, axis=1)
+    intr2 = Intrinsics(1280, 960, 2 * INTR.fx, 2 * INTR.fy, 2 * INTR.cx + 0.5, 2 * INTR.cy + 0.5)
+    box = np.array([260.0, 180.0, 380.0, 320.0])
+    cfg = SegmentationConfig(max_box_pixels=0)
+    s, = Segmenter(cfg).segment(_frame(depth), [_det(box)])
+    frame2 = Frame(index=0, timestamp=1.5, rgb=np.zeros((960, 1280, 3), np.uint8), depth=hd, intrinsics=intr2)
+    s2, = Segmenter(cfg).segment(frame2, [_det(2 * box)])
+    assert steps.box_stride(2 * box, 1280, cfg) == 2 and steps.box_stride(box, 640, cfg) == 1
+    assert np.linalg.norm(s2.center - s.center) < 0.01 and s2.chosen == s.chosen
+    assert abs(len(s2.points) - len(s.points)) <= 0.1 * len(s.points)
+    # working_width 0: every pixel of the HD box (4x the points before the voxel grid)
+    assert steps.box_stride(2 * box, 1280, cfg.model_copy(update={"working_width": 0})) == 1
+
+
+def test_a_config_naming_a_removed_step_loads_with_one_warning(tmp_path, caplog):
+    from semmap_core import config
+
+    path = tmp_path / "old.toml"
+    path.write_text("[segmentation]\nwall_removal = true\nexplained = 0.8\nvoxel_size = 0.04\n")
+    config._warned_retired.discard("segmentation.wall_removal")
+    with caplog.at_level("WARNING", logger="semmap.config"):
+        cfg = config.PipelineConfig.load(path)
+        config.PipelineConfig.load(path)
+    assert cfg.segmentation.voxel_size == 0.04 and not hasattr(cfg.segmentation, "wall_removal")
+    said = [r.getMessage() for r in caplog.records if "segmentation.wall_removal" in r.getMessage()]
+    assert len(said) == 1 and "docs/decisions.md" in said[0] and str(path) in said[0]
+
 def test_distance_term_prefers_the_cluster_at_the_box_centre():
     # two equal flat patches at the same depth, one under the box centre (x = 350), one at its edge
     depth = np.zeros((480, 640), np.float32)
@@ -327,7 +362,7 @@ def test_floor_in_the_box_is_removed_before_clustering(axis):
     T = _pose(1.2, 20.0)
     frame = _posed_frame(T)
     det = _det(_object_box(T))
-    seg = Segmenter(SegmentationConfig(ground_axis=axis, floor_standing=False))
+    seg = Segmenter(SegmentationConfig(ground_axis=axis))
     s = seg.segment(frame, [det])[0]
     n, c = seg.ground
     assert n @ (T[:3, :3].T @ np.array([0, 0, -1.0])) > 0.999 and c == pytest.approx(1.2, abs=0.01)
@@ -367,7 +402,7 @@ def test_rolled_camera_needs_the_world_up_axis():
     assert n @ (T[:3, :3].T @ np.array([0, 0, -1.0])) > 0.999 and c == pytest.approx(1.2, abs=0.01)
 
 
-# ---- scenes of boxes: floor tracking, context ring, support split, floor-standing furniture ------
+# ---- scenes of boxes: floor tracking, context ring, one cluster one object, table trim ------------
 def _raycast(T: np.ndarray, boxes: list[tuple]) -> tuple[np.ndarray, np.ndarray]:
     """Depth (z, metres) and box index per pixel of world AABBs ``(lo, hi)`` seen from pose T."""
     h, w = INTR.height, INTR.width
@@ -421,49 +456,6 @@ def test_floor_is_kept_when_a_frame_shows_only_a_table_top():
     assert seg.ground_plane(posefree)[1] == pytest.approx(0.45, abs=0.01)
 
 
-def test_cup_on_a_table_is_split_from_the_table_top():
-    T = _pose(1.4, 25.0)
-    frame, which = _scene_frame(T, [FLOOR, TABLE_TOP, CUP])
-    x0, y0, x1, y1 = _box_of(which, 2)
-    g = 0.3 * np.array([x1 - x0, y1 - y0])  # a detector's box, a little loose around the cup
-    det = Detection(box=np.array([x0 - g[0], y0 - g[1], x1 + g[0], y1 + g[1]]), score=0.9, class_id=41,
-                    source="sim")  # cup
-    world = lambda s: s.points @ T[:3, :3].T + T[:3, 3]  # noqa: E731
-    paper = Segmenter(SegmentationConfig(context_margin=0.0, support_split=False)).segment(frame, [det])[0]
-    assert (world(paper)[:, 2] < 0.755).sum() >= 3  # the table top came along
-    s = Segmenter(SegmentationConfig(support_split=True)).segment(frame, [det])[0]
-    pw = world(s)
-    assert pw[:, 2].min() > 0.75 and np.ptp(pw[:, 1]) < 0.15  # the cup alone
-    centre = T[:3, :3] @ s.center + T[:3, 3]
-    assert np.linalg.norm(centre[:2] - [2.0, 0.0]) < 0.06 and 0.75 < centre[2] < 0.87
-    assert s.continuation < 0.5
-
-
-def test_table_top_crossing_the_box_of_a_chair_behind_it_is_split_off():
-    # a chair seen across a table (side on: its back a thin strip, its seat hidden by the top, its
-    # legs seen under the top); the top crosses the chair's box and carries on past it on one side
-    # (continuation 0.4): eq. 1 picks the top, the larger cluster
-    from semmap_core.classes import class_id
-
-    T = _pose(1.4, 25.0)
-    top = ((1.6, -1.2, 0.72), (2.4, 0.14, 0.75))
-    chair = [((2.45, -0.22, 0.45), (2.88, -0.19, 0.95)), ((2.45, -0.22, 0.43), (2.88, 0.22, 0.46))]
-    chair += [((x - 0.02, y - 0.02, 0.0), (x + 0.02, y + 0.02, 0.43)) for x in (2.47, 2.86) for y in (-0.2, 0.2)]
-    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 3.0))
-    frame, which = _scene_frame(T, [FLOOR, top, wall] + chair)
-    vs, us = np.nonzero(which >= 3)
-    box = np.array([us.min(), vs.min(), us.max() + 1, vs.max() + 1], dtype=float)
-
-    def x_of(cls, **kw):
-        det = Detection(box=box, score=0.9, class_id=class_id(cls), source="sim")
-        s = Segmenter(SegmentationConfig(support_split=True, **kw)).segment(frame, [det])[0]
-        return (T[:3, :3] @ s.center + T[:3, 3])[0]
-
-    assert x_of("chair", support_continuation_floor=0.5) < 2.4  # the general threshold: the top
-    assert 2.45 < x_of("chair") < 2.9  # furniture on the floor: the top is split off, the chair stays
-    assert x_of("potted plant") < 2.4  # not floor furniture: a plant may stand on the table
-
-
 def test_context_ring_prefers_the_object_to_a_surface_that_carries_on():
     # a box on the floor in front of a wide wall; the detector's box is tight around the object,
     # the wall fills the rest of it and carries on past it
@@ -484,46 +476,6 @@ def test_context_ring_prefers_the_object_to_a_surface_that_carries_on():
     wall = paper.chosen
     assert s.scores[wall] == pytest.approx(paper.scores[wall] - 0.3, abs=0.02)
     assert s.scores[1 - wall] == pytest.approx(paper.scores[1 - wall], abs=1e-9)
-
-
-def test_floor_standing_furniture_reaches_the_floor():
-    T = _pose(1.6, 30.0)  # the floor's normal within ground_max_tilt of the image's down
-    top = ((1.6, -0.6, 0.72), (2.4, 0.6, 0.75))
-    frame, which = _scene_frame(T, [FLOOR, top])
-    det = Detection(box=np.array(_box_of(which, 1)), score=0.9, class_id=60, source="sim")  # dining table
-    seg = Segmenter(SegmentationConfig(floor_standing=True))
-    s = seg.segment(frame, [det])[0]
-    centre = T[:3, :3] @ s.center + T[:3, 3]
-    assert centre[2] == pytest.approx(0.375, abs=0.03)  # half-way between floor and top
-    pw = s.points @ T[:3, :3].T + T[:3, 3]
-    assert pw[:, 2].min() < 0.03 and pw[:, 2].max() > 0.7  # footprint added under the top
-    off = Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [det])[0]
-    assert (T[:3, :3] @ off.center + T[:3, 3])[2] > 0.7
-    # a cup is not furniture: left where it is seen
-    cup = Detection(box=det.box, score=0.9, class_id=41, source="sim")
-    assert (T[:3, :3] @ seg.segment(frame, [cup])[0].center + T[:3, 3])[2] > 0.7
-
-
-def test_furniture_seen_from_one_side_gets_its_least_depth():
-    from semmap_core.classes import class_id
-
-    T = _pose(1.6, 20.0)  # looking along +x at a fridge's front; its top (1.8 m) is above the camera
-    fridge = ((2.4, -0.35, 0.0), (3.1, 0.35, 1.8))
-    frame, which = _scene_frame(T, [FLOOR, fridge])
-    det = Detection(box=np.array(_box_of(which, 1)), score=0.9, class_id=class_id("refrigerator"), source="sim")
-
-    def x_of(s):
-        return (T[:3, :3] @ s.center + T[:3, 3])[0]
-
-    off = Segmenter(SegmentationConfig(floor_standing=True, min_depth=False)).segment(frame, [det])[0]
-    on = Segmenter(SegmentationConfig(floor_standing=True, min_depth=True)).segment(frame, [det])[0]
-    assert x_of(off) == pytest.approx(2.4, abs=0.05)  # only the front face is seen
-    assert x_of(on) == pytest.approx(2.4 + 0.3, abs=0.05)  # half the least depth (0.6 m) behind it
-    pw = on.points @ T[:3, :3].T + T[:3, 3]
-    assert pw[:, 0].max() >= 2.95 and on.box_max[2] - on.box_min[2] >= 0.5  # camera z: about the view axis
-    # a class without a least depth (a tv's screen is thin) is left as seen
-    tv = Detection(box=det.box, score=0.9, class_id=class_id("tv"), source="sim")
-    assert x_of(Segmenter(SegmentationConfig(floor_standing=True, min_depth=True)).segment(frame, [tv])[0]) == pytest.approx(2.4, abs=0.05)
 
 
 def test_pixel_grid_sampling_keeps_the_segments_quality():
@@ -597,33 +549,16 @@ def test_one_cluster_one_object():
     # a chair-like box in front of a wide table top; the table's box holds the chair, which wins
     # eq. 1 in both boxes: the table's detection (whose box fits that cluster worse) is dropped
     _, frame, chair, table = _chair_before_table()
-    # (trim_above_top off: the table's segment here is the chair, whose top the trim would cut;
-    # explained off: it would pass the chair over, see the test below)
-    both = Segmenter(SegmentationConfig(exclusive=False, floor_standing=False, trim_above_top=False,
-                                        explained=0.0)).segment(frame, [chair, table])
+    # (trim_above_top off: the table's segment here is the chair, whose top the trim would cut)
+    both = Segmenter(SegmentationConfig(exclusive=False, trim_above_top=False)).segment(frame, [chair, table])
     assert len(both) == 2 and np.linalg.norm(both[0].center - both[1].center) < 0.05  # the chair twice
-    seg = Segmenter(SegmentationConfig(floor_standing=False, trim_above_top=False, explained=0.0))
+    seg = Segmenter(SegmentationConfig(trim_above_top=False))
     out = seg.segment(frame, [table, chair])
     assert [s.detection.class_id for s in out] == [56]
     assert seg.dropped[0][0] is table and "better-fitting" in seg.dropped[0][1]
     # two boxes of one object (two classes, nearly the same box) are both kept
     couch = Detection(box=np.asarray(chair.box) + [2, 0, -2, 0], score=0.5, class_id=57, source="sim")
-    assert len(Segmenter(SegmentationConfig(floor_standing=False)).segment(frame, [chair, couch])) == 2
-
-
-def test_a_cluster_inside_a_smaller_detections_box_is_passed_over():
-    # the scene above: the chair in front fills the table's box and wins eq. 1 there; lying inside
-    # the chair's own (smaller) box, it is the chair's object, and the table's box takes the top
-    T, frame, chair, table = _chair_before_table()
-    cfg = SegmentationConfig(floor_standing=False, trim_above_top=False, explained=0.8)
-    out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [table, chair])}
-    assert sorted(out) == [56, 60]
-    world = {c: T[:3, :3] @ s.center + T[:3, 3] for c, s in out.items()}
-    assert 2.0 < world[56][0] < 2.3 and world[56][2] < 0.9  # the chair
-    assert world[60][0] > 2.38 and abs(world[60][2] - 0.725) < 0.05  # on the table top (seen as strips here)
-    # alone (no smaller box explains the chair), the table's box still gives the chair
-    alone = Segmenter(cfg).segment(frame, [table])
-    assert len(alone) == 1 and np.linalg.norm(alone[0].center - out[56].center) < 0.05
+    assert len(Segmenter(SegmentationConfig()).segment(frame, [chair, couch])) == 2
 
 
 def test_a_tilted_first_floor_is_replaced_by_consistent_fits():
@@ -638,119 +573,17 @@ def test_a_tilted_first_floor_is_replaced_by_consistent_fits():
         return R.T @ n_world, c_w - n_world @ t
 
     tilted = down_w + np.array([np.tan(np.radians(10.0)), 0.0, 0.0])
-    seg._track_floor(plane(tilted, 0.0), T)  # the first fit is 10 degrees off
+    seg.floor.update(plane(tilted, 0.0), T, seg.cfg)  # the first fit is 10 degrees off
     true = plane(down_w, 0.0)
     for k in range(4):  # refused for their tilt: the known (tilted) floor is returned
-        n, _ = seg._track_floor(true, T)
+        n, _ = seg.floor.update(true, T, seg.cfg)
         assert (R @ n) @ down_w < np.cos(np.radians(8.0))
-    n, c = seg._track_floor(true, T)  # the fifth consistent fit replaces it
+    n, c = seg.floor.update(true, T, seg.cfg)  # the fifth consistent fit replaces it
     assert (R @ n) @ down_w > np.cos(np.radians(0.5)) and c == pytest.approx(1.2, abs=1e-6)
     # table tops (higher than the floor by more than floor_jump) never replace it, however many
     for k in range(10):
-        n, c = seg._track_floor(plane(down_w, 0.75), T)
+        n, c = seg.floor.update(plane(down_w, 0.75), T, seg.cfg)
         assert c == pytest.approx(1.2, abs=1e-6)
-
-
-# ---- walls ---------------------------------------------------------------------------------------
-def test_fit_walls_finds_the_wall_and_not_a_front_with_the_wall_behind_it():
-    from semmap_core.walls import fit_walls
-    rng = np.random.default_rng(3)
-    down = np.array([0.0, 1.0, 0.0])  # camera frame, the floor 1.2 m below the camera
-    wall = np.column_stack([rng.uniform(-2.5, 2.5, 1500), rng.uniform(-1.0, 1.15, 1500), np.full(1500, 4.0)])
-    # a 3 m wide, 1.2 m tall stack of boxes 1.5 m in front of the wall: the wall shows above it
-    stack = np.column_stack([rng.uniform(-1.5, 1.5, 900), rng.uniform(0.0, 1.15, 900), np.full(900, 2.5)])
-    wall = wall[~((np.abs(wall[:, 0]) < 1.5 * 4.0 / 2.5) & (wall[:, 1] > 0.0))]  # hidden by the stack
-    pts = np.vstack([wall, stack]) + rng.normal(0, 0.005, (len(wall) + len(stack), 3))
-    heights = 1.2 - pts[:, 1]
-    walls = fit_walls(pts, down, heights, 0.04, 0.08, 1.5, 1.0, seed=1)
-    assert len(walls) == 1
-    n, c = walls[0]
-    assert n @ np.array([0, 0, 1.0]) > 0.999 and c == pytest.approx(4.0, abs=0.01)  # normal away from the camera
-    # the stack's front alone (nothing seen behind it) would pass for a wall: the test behind it decides
-    assert len(fit_walls(stack, down, 1.2 - stack[:, 1], 0.04, 0.08, 1.5, 1.0, seed=1)) == 1
-
-
-def test_furniture_against_a_wall_is_segmented_without_the_wall():
-    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
-    fridge = ((3.3, -0.35, 0.0), (3.97, 0.35, 1.8))  # 3 cm from the wall: single linkage joins them
-    T = _pose(1.2, 20.0)
-    T[1, 3] = 1.5  # off to one side, so the fridge's side face is seen down to the wall
-    ends = {}
-    for removal in (False, True):
-        seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=removal))
-        for index in range(4):  # a wall is used once seen in two fits (calls 0 and 3: every third with a pose)
-            frame, which = _scene_frame(T, [FLOOR, wall, fridge], index)
-            b = _box_of(which, 2)
-            det_box = [b[0] - 15, b[1] - 15, b[2] + 15, b[3] + 15]  # a detector's box, a little loose
-            s, = seg.segment(frame, [Detection(box=np.array(det_box), score=0.9, class_id=72, source="t")])
-        pts_w = transform_points(T, s.points)
-        ends[removal] = (pts_w[:, 0].max(), len(seg.walls))
-    assert ends[False][1] == 0 and ends[False][0] > 4.0  # the wall's slab in the fridge's segment
-    assert ends[True][1] == 1 and ends[True][0] < 3.99  # gone with the wall removed
-
-
-def test_wall_tracker_keeps_walls_and_refutes_faces_the_camera_gets_behind():
-    from semmap_core.walls import WallTracker
-    wall = (np.array([0.0, 0.0, 1.0]), 4.0)  # camera frame: the plane z = 4 ahead
-    T = np.eye(4)
-    tr = WallTracker(confirm=2)
-    assert len(tr.update([wall], T)) == 0  # one fit: not yet a wall
-    rows = tr.update([wall], T)
-    np.testing.assert_allclose(rows, [[0.0, 0.0, 1.0, 4.0]], atol=1e-9)
-    T2 = np.eye(4)
-    T2[:3, 3] = [0.0, 0.0, 1.5]  # 1.5 m nearer: the same wall, 2.5 m ahead, without a fit
-    np.testing.assert_allclose(tr.update([], T2), [[0.0, 0.0, 1.0, 2.5]], atol=1e-9)
-    # a frame showing points 1 m behind the plane: it was the front of something, not a wall
-    behind = np.column_stack([np.zeros(50), np.zeros(50), np.full(50, 3.5)])  # z = 5 in the map
-    assert len(tr.update([], T2, behind)) == 0 and tr.walls[0][3]
-    assert len(tr.update([wall], T)) == 0  # and it stays refuted
-    # the camera passing behind a plane refutes it too
-    tr2 = WallTracker(confirm=2)
-    tr2.update([wall], T), tr2.update([wall], T)
-    T3 = np.eye(4)
-    T3[:3, 3] = [0.0, 0.0, 4.5]
-    assert len(tr2.update([], T3)) == 0
-    # without a pose, only the frame's own fits
-    np.testing.assert_allclose(WallTracker().update([wall], None), [[0.0, 0.0, 1.0, 4.0]])
-
-
-def test_wall_tracker_matches_fits_far_from_the_origin_and_makes_room_when_full():
-    from semmap_core.walls import WallTracker
-    tr = WallTracker(confirm=2, max_walls=3)
-    T = np.eye(4)
-    T[:3, 3] = [20.0, 0.0, 0.0]  # 20 m from the map's origin
-    for deg in (-2.0, 2.0, 0.0):  # one wall 4 m ahead, fitted 2 degrees off either way
-        a = np.radians(deg)
-        tr.update([(np.array([np.sin(a), 0.0, np.cos(a)]), 4.0)], T)
-    assert len(tr.walls) == 1 and tr.walls[0][2] == 3
-    for k in range(5):  # planes seen once each: the oldest one-hit plane makes room
-        tr.update([(np.array([1.0, 0.0, 0.0]), 1.0 + k)], T)
-    assert len(tr.walls) == 3 and tr.walls[0][2] == 3 and tr.walls[-1][1] == pytest.approx(25.0)
-
-
-def test_an_object_on_a_wall_keeps_the_wall_points():
-    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
-    clock = ((3.965, -0.16, 1.5), (4.0, 0.16, 1.82))  # 3.5 cm deep, inside the wall's slab
-    T = _pose(1.6, 10.0)
-    seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=True))
-    for index in range(4):  # walls are fitted on calls 0 and 3
-        frame, which = _scene_frame(T, [FLOOR, wall, clock], index)
-        out = seg.segment(frame, [Detection(box=np.array(_box_of(which, 2)), score=0.9, class_id=74, source="t")])
-    assert len(seg.walls) == 1 and len(out) == 1  # the wall is known and the clock still segmented
-
-
-def test_walls_are_fitted_by_call_count_not_frame_index():
-    # a player that drops frames may pass only indices 1, 4, 7, ... (never a multiple of 3):
-    # the walls must still be fitted and confirmed
-    wall = ((4.0, -5.0, 0.0), (4.1, 5.0, 2.8))
-    fridge = ((3.3, -0.35, 0.0), (3.97, 0.35, 1.8))
-    T = _pose(1.2, 20.0)
-    seg = Segmenter(SegmentationConfig(ground_axis="+z", wall_removal=True))
-    for index in (1, 4, 7, 10):
-        frame, which = _scene_frame(T, [FLOOR, wall, fridge], index)
-        b = _box_of(which, 2)
-        seg.segment(frame, [Detection(box=np.array(b, dtype=float), score=0.9, class_id=72, source="t")])
-    assert len(seg.walls) == 1
 
 
 def test_what_stands_on_a_table_is_trimmed_from_its_segment():
@@ -770,76 +603,3 @@ def test_what_stands_on_a_table_is_trimmed_from_its_segment():
         s, = Segmenter(SegmentationConfig(ground_axis="+z", trim_above_top=trim)).segment(frame, [det])
         tops[trim] = transform_points(T, s.points)[:, 2].max()
     assert tops[False] > 1.0 and tops[True] < 0.8, tops
-
-
-def test_two_touching_objects_each_keep_their_own_points():
-    # a couch-like block and a plant-like block 2.5 cm apart (linked into one cluster at the 0.1 m
-    # tolerance), each with its detector box a little larger than its pixels, so the boxes overlap
-    T = _pose(1.2, 20.0)
-    couch_blk = ((2.5, -1.2, 0.0), (3.3, -0.025, 0.85))
-    plant_blk = ((2.6, 0.0, 0.0), (3.1, 0.5, 0.85))
-    frame, which = _scene_frame(T, [FLOOR, couch_blk, plant_blk])
-    grow = np.array([-30.0, -12.0, 30.0, 12.0])
-    couch = Detection(box=np.array(_box_of(which, 1)) + grow, score=0.9, class_id=57, source="sim")
-    plant = Detection(box=np.array(_box_of(which, 2)) + grow, score=0.9, class_id=58, source="sim")
-
-    def world_y(cfg):
-        out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [couch, plant])}
-        assert sorted(out) == [57, 58]
-        return {c: (T[:3, :3] @ np.asarray(s.points, float).T).T[:, 1] + T[1, 3] for c, s in out.items()}
-
-    base = SegmentationConfig(floor_standing=False, split_touching=False)
-    linked = world_y(base)
-    assert np.mean(linked[58] < -0.02) > 0.15  # the plant's segment took a strip of the couch
-    split = world_y(base.model_copy(update={"split_touching": True}))
-    assert np.mean(split[58] < -0.02) < 0.02 and split[57].max() < 0.0  # each its own side of the gap
-    assert len(split[58]) > 0.8 * np.count_nonzero(linked[58] > -0.0125)  # the plant kept its own points
-
-
-def _support_plane_array(hgt, band, min_fraction, cols, inside, n, distance, limit):
-    # the support split's tests as numpy array code (Segmenter._split_support before the kernel)
-    bins = np.floor(hgt / band).astype(np.int64)
-    b0 = int(bins.min())
-    near = np.abs(bins - (b0 + int(np.argmax(np.bincount(bins - b0))))) <= 1
-    if near.sum() < min_fraction * len(hgt):
-        return None
-    level = float(np.median(hgt[near]))
-    h_all = n @ cols
-    if not inside.all():
-        on = np.abs(h_all - level) < distance
-        if (on & ~inside).sum() / max(1, on.sum()) < limit * (1.0 - inside.mean()):
-            return None
-    above = np.abs(h_all - level) >= distance
-    if not (above & inside).any():
-        return None
-    return np.compress(above, cols, axis=1), inside[above], int(inside.sum())
-
-
-def test_support_plane_kernel_equals_array_code():
-    from semmap_core.kernels import segmentation as ks
-
-    rng = np.random.default_rng(21)
-    splits = refusals = 0
-    for trial in range(300):
-        n_all = int(rng.integers(5, 3000))
-        cols = rng.normal(0.0, rng.uniform(0.02, 1.0), size=(3, n_all)).astype(np.float32)
-        if trial % 3 == 0:  # a plane with things above and below it, as a table top with a cup
-            cols[1, : n_all // 2] = np.float32(0.7)
-        inside = rng.random(n_all) < (1.0 if trial % 4 == 0 else rng.uniform(0.3, 1.0))
-        n = rng.normal(size=3) if trial % 2 else np.array([0.0, 1.0, 0.0])
-        n /= np.linalg.norm(n)
-        pts = cols.T[rng.random(n_all) < 0.5].astype(np.float64)
-        if not len(pts):
-            continue
-        hgt = pts @ n
-        args = (hgt, 0.02, rng.uniform(0.0, 0.6), cols, inside, n, 0.04, rng.uniform(0.0, 0.6))
-        want = _support_plane_array(*args)
-        split, off_cols, off_inside, n_box = ks.support_plane(*args)
-        assert split == (want is not None)
-        if want is None:
-            refusals += 1
-            continue
-        splits += 1
-        assert np.array_equal(off_cols, want[0]) and off_cols.dtype == np.float32
-        assert np.array_equal(off_inside, want[1]) and n_box == want[2]
-    assert splits > 30 and refusals > 30  # both outcomes were exercised

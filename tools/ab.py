@@ -4,7 +4,7 @@ The real recording's detections (YOLOX + motion) and each simulated seed's (sim 
 computed once, then every variant maps them: the difference between variants is the mapping alone.
 
     python tools/ab.py --real ../shared/data/7scenes-redkitchen --sim-seeds 1,2,3 --sim-frames 300 \
-        --variant paper=@paper --variant nofloor=segmentation.floor_standing=false
+        --variant paper=@paper --variant noring=segmentation.context_margin=0
     python tools/ab.py --real ... --sim-seeds ... --steps --markdown docs/steps.md   # the step audit
 
 A variant is ``name=key=value,key=value`` (values parsed as JSON, else kept as text); ``@paper`` stands
@@ -155,8 +155,7 @@ def run(args) -> dict:
 
 
 def _with_on(key: str, on) -> dict:
-    # min_depth works on floor_standing furniture only: switching it on needs floor_standing too
-    return {key: on, **({"segmentation.floor_standing": True} if key == "segmentation.min_depth" else {})}
+    return {key: on}
 
 
 def _fmt(v) -> str:

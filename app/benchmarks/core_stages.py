@@ -184,7 +184,7 @@ def _o3d_seg(pts: np.ndarray, leaf: float, tol: float) -> float:
 
 
 def _ours_seg(pts: np.ndarray, leaf: float, tol: float):
-    from semmap_core.segmentation import _cluster_labels, _voxelize
+    from semmap_core.segmentation.core import _cluster_labels, _voxelize
 
     cent = _voxelize(pts, leaf)[0]
     return _cluster_labels(cent, tol)

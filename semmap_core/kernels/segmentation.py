@@ -1,19 +1,71 @@
 """The segmentation's compiled loops: a box's cloud (``box_cloud``), the centre window's mean
-(``window_mean``), the floor and wall fits' RANSAC scoring (``plane_counts``, ``ground_hypothesis``), touching
-objects parted (``geodesic_owner``, ``split_touching``), the cluster table (``cluster_table``), one box's clusters
-and eq. 1 scores (``score_clusters``), the support split's plane tests (``support_plane``), a box's cloud, drop
-tests, 3D centre and first clustering in one call (``segment_box``, ``box_center``), which clusters a smaller
-detection's box explains (``explained_clusters``), a cluster's bounds (``cluster_bounds``), shared voxels
-(``common_count``) and projected bounds for the one-cluster check (``projected_bounds``).
+(``window_mean``), the floor fit's RANSAC scoring (``plane_counts``, ``ground_hypothesis``), the cluster table
+(``cluster_table``), one box's clusters and eq. 1 scores (``score_clusters``), a box's cloud, drop tests, 3D
+centre and clustering in one call (``segment_box``, ``box_center``), a cluster's bounds (``cluster_bounds``),
+shared voxels (``common_count``) and projected bounds for the one-cluster check (``projected_bounds``).
+Records at the boundary: ``Pinhole`` and ``BoxParams`` in, ``BoxSegmentation`` / ``ScoredClusters`` out.
 """
 from __future__ import annotations
 
-import heapq
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
-from .common import _JIT, _grid, _neighbour_ranges, components, nearest_within, pcl_voxel_keys, voxels_of_keys
+from .common import _JIT, components, nearest_within, pcl_voxel_keys, voxels_of_keys
+
+
+class Pinhole(NamedTuple):
+    """Camera intrinsics as the kernels take them (pixels)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+class BoxParams(NamedTuple):
+    """``segment_box``'s settings (``segmentation.core.box_params`` builds them from the config)."""
+
+    cloud_range: float  # m: points are taken up to this range (max_range + range_margin)
+    far_fraction: float  # the box is beyond the range when more than this share of its depth is
+    center_window: float  # window around the 2D centre, share of the box, for the 3D centre
+    max_range: float  # m
+    leaf: float  # m, voxel size
+    tolerance: float  # m, cluster tolerance
+    min_size: int  # points
+    max_size: int  # points
+    weight: float  # w of eq. 1
+    penalty: float  # continuation penalty
+
+
+class ScoredClusters(NamedTuple):
+    """One box's clusters and eq. 1 scores (``score_clusters``; ``cluster_table``'s layout)."""
+
+    box_cols: np.ndarray  # (3, N) float32: the box's points
+    cent: np.ndarray  # (M, 3) float32: their voxel centroids
+    point_voxel: np.ndarray  # (N,) each point's voxel
+    cluster_of: np.ndarray  # (M,) each voxel's cluster (k = in none kept)
+    members: np.ndarray  # voxel indices, cluster c's are members[offsets[c]:offsets[c + 1]]
+    offsets: np.ndarray  # (k + 1,)
+    centres: np.ndarray  # (k, 3) float64: mean of each cluster's voxel centroids
+    scores: np.ndarray  # (k,) eq. 1
+    continuation: np.ndarray  # (k,) in [0, 1]: how far each cluster carries on past the box
+
+
+class BoxSegmentation(NamedTuple):
+    """``segment_box``'s result: ``status`` (OK, BEYOND_RANGE, NO_POINTS, CENTRE_BEYOND_RANGE), the
+    cloud of the outer box (``cols`` (3, N), ``inside``: in the box itself), the box's 3D centre and
+    its ``ScoredClusters`` (a placeholder unless OK)."""
+
+    status: int
+    cols: np.ndarray
+    inside: np.ndarray
+    center3d: np.ndarray
+    scored: ScoredClusters
+
+
+OK, BEYOND_RANGE, NO_POINTS, CENTRE_BEYOND_RANGE = 0, 1, 2, 3
 
 
 @nb.njit(**_JIT)
@@ -23,18 +75,16 @@ def _camera_xy(u, v, z, fx, fy, cx, cy):
 
 
 @nb.njit(**_JIT)
-def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, ground_off, walls, wall_dist):
+def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, ground_off):
     """The points of one detection's outer box (its box plus the context ring).
 
     ``outer`` and ``box`` are whole-pixel bounds (x0, y0, x1, y1), clipped to the image; pixels
     are taken every ``stride`` from the outer box's corner. A pixel is kept when 0 < z <= max_range,
     its point lies within the ``max_range`` ball (float32 squared norm, as before) and, when
-    ``ground`` is not all zero, above the plane: ground . p < ground_off, and outside the slab
-    |n . p - c| < wall_dist of each wall, a row (n, c) of ``walls`` (K, 4).
-    Returns ``(cols (3, N) float32, inside (N,) bool, n_far, n_valid, n_wall)``: ``inside`` marks
-    the points of the box itself; n_far / n_valid count the box's pixels (grid from the box's own
-    corner) with z > max_range and z > 0, for the "object beyond the range" test; n_wall counts
-    the points of the box itself removed as a wall's.
+    ``ground`` is not all zero, above the plane: ground . p < ground_off.
+    Returns ``(cols (3, N) float32, inside (N,) bool, n_far, n_valid)``: ``inside`` marks the
+    points of the box itself; n_far / n_valid count the box's pixels (grid from the box's own
+    corner) with z > max_range and z > 0, for the "object beyond the range" test.
     """
     x0, y0, x1, y1 = outer[0], outer[1], outer[2], outer[3]
     bx0, by0, bx1, by1 = box[0], box[1], box[2], box[3]
@@ -48,7 +98,6 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
     r2 = np.float32(max_range * max_range)
     use_ground = ground[0] != 0.0 or ground[1] != 0.0 or ground[2] != 0.0
     n = 0
-    n_wall = 0
     for v in range(y0, y1, stride):
         for u in range(x0, x1, stride):
             z = depth[v, u]
@@ -58,15 +107,6 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
             if not x * x + y * y + z * z <= r2:  # float32 sum; False for nan
                 continue
             if use_ground and not (ground[0] * x + ground[1] * y + ground[2] * z < ground_off):
-                continue
-            on_wall = False
-            for k in range(walls.shape[0]):
-                if abs(walls[k, 0] * x + walls[k, 1] * y + walls[k, 2] * z - walls[k, 3]) < wall_dist:
-                    on_wall = True
-                    break
-            if on_wall:
-                if bx0 <= u < bx1 and by0 <= v < by1:
-                    n_wall += 1
                 continue
             cols[0, n] = x
             cols[1, n] = y
@@ -82,7 +122,7 @@ def box_cloud(depth, fx, fy, cx, cy, outer, stride, max_range, box, ground, grou
                 n_valid += 1
                 if z > r:
                     n_far += 1
-    return np.ascontiguousarray(cols[:, :n]), inside[:n].copy(), n_far, n_valid, n_wall
+    return np.ascontiguousarray(cols[:, :n]), inside[:n].copy(), n_far, n_valid
 
 
 @nb.njit(**_JIT)
@@ -131,8 +171,8 @@ def window_mean(depth, fx, fy, cx, cy, window, max_range):
 def plane_counts(points, normals, offsets, distance):
     """For each plane hypothesis (unit ``normals`` (H, 3), ``offsets`` (H,)) over float64 (N, 3)
     ``points``: how many lie more than ``distance`` on the normal's side (n . p - c > distance)
-    and how many within it (|n . p - c| < distance). The RANSAC scoring of the floor and wall
-    fits without the (N, H) distance matrix."""
+    and how many within it (|n . p - c| < distance). The RANSAC scoring of the floor fit
+    without the (N, H) distance matrix."""
     h = normals.shape[0]
     below = np.zeros(h, dtype=np.int64)
     support = np.zeros(h, dtype=np.int64)
@@ -208,136 +248,6 @@ def ground_hypothesis(points, idx, down, cos_tilt, distance, min_fraction):
 
 
 @nb.njit(**_JIT)
-def geodesic_owner(points, owner, tolerance):
-    """Each point's owner by the nearer of the seeds along the point set: ``owner`` (N,) gives the
-    seeds' owner (>= 0) and -1 for the points to decide; those get the owner of the seed with the
-    shortest path to them through points linked at distance < ``tolerance`` (path length = sum of
-    the links' lengths), or stay -1 when no seed reaches them. A shortest path leaves the seeds
-    once, so each free point starts at its nearest seed within the tolerance and a Dijkstra runs
-    over the free points alone (they are the few in a strip; the seeds are the many)."""
-    out = owner.copy()
-    free = np.flatnonzero(owner < 0)
-    seeds = np.flatnonzero(owner >= 0)
-    if len(free) == 0 or len(seeds) == 0:
-        return out
-    fp = np.ascontiguousarray(points[free])
-    first = nearest_within(np.ascontiguousarray(points[seeds]), fp, tolerance)
-    f = len(free)
-    dist = np.full(f, np.inf)
-    lab = np.full(f, -1, dtype=np.int64)
-    heap = [(0.0, np.int64(0))]
-    heap.pop()
-    for k in range(f):
-        if first[k] >= 0:
-            sp = points[seeds[first[k]]]
-            e = 0.0
-            for c in range(3):
-                e += (fp[k, c] - sp[c]) ** 2
-            dist[k] = np.sqrt(e)
-            lab[k] = owner[seeds[first[k]]]
-            heapq.heappush(heap, (dist[k], np.int64(k)))
-    if len(heap) == 0:
-        return out
-    order, skeys, lo, edge, d = _grid(fp, tolerance)
-    ranges = _neighbour_ranges(skeys, skeys, d)
-    pos = np.empty(f, dtype=np.int64)
-    pos[order] = np.arange(f)
-    t2 = tolerance * tolerance
-    done = np.zeros(f, dtype=np.bool_)
-    while len(heap) > 0:
-        di, i = heapq.heappop(heap)
-        if done[i]:
-            continue
-        done[i] = True
-        pi = pos[i]
-        for r in range(9):
-            for s in range(ranges[pi, r, 0], ranges[pi, r, 1]):
-                j = order[s]
-                if done[j]:
-                    continue
-                ex = fp[i, 0] - fp[j, 0]
-                ey = fp[i, 1] - fp[j, 1]
-                ez = fp[i, 2] - fp[j, 2]
-                e = ex * ex + ey * ey + ez * ez
-                if e < t2:
-                    nd = di + np.sqrt(e)
-                    if nd < dist[j]:
-                        dist[j] = nd
-                        lab[j] = lab[i]
-                        heapq.heappush(heap, (nd, j))
-    for k in range(f):
-        out[free[k]] = lab[k]
-    return out
-
-
-@nb.njit(**_JIT)
-def _mark_contested(owner, at, u, v, k0, k1, box, label):
-    """For the points k0..k1 (image coordinates u, v): owner[at + k - k0] = -1 (contested) where
-    the point projects into ``box`` (xyxy), else ``label``; returns how many are contested."""
-    n = 0
-    for k in range(k0, k1):
-        inside = box[0] <= u[k] <= box[2] and box[1] <= v[k] <= box[3]
-        owner[at + k - k0] = -1 if inside else label
-        n += inside
-    return n
-
-
-@nb.njit(**_JIT)
-def split_touching(points, offsets, boxes, fx, fy, cx, cy, pairs, tolerance):
-    """``Segmenter._split_touching``'s loop: segment s holds the camera-frame points
-    points[offsets[s]:offsets[s + 1]] and the detection box boxes[s] (xyxy); for each pair (i, j)
-    of ``pairs``, i's points projecting into box j and j's into box i are contested, the rest are
-    the two cores, and a contested point is removed from its segment when the other core reaches
-    it first (``geodesic_owner`` on the two segments' points). Pairs that do not touch (no point
-    of one within ``tolerance`` of the other), or where one segment lies wholly in the other's box,
-    are skipped. Returns the (N,) keep mask."""
-    n = points.shape[0]
-    keep = np.ones(n, dtype=np.bool_)
-    u = np.empty(n)
-    v = np.empty(n)
-    for k in range(n):
-        z = max(points[k, 2], 1e-6)
-        u[k] = points[k, 0] / z * fx + cx
-        v[k] = points[k, 1] / z * fy + cy
-    for p in range(pairs.shape[0]):
-        a, b = pairs[p, 0], pairs[p, 1]
-        a0, a1, b0, b1 = offsets[a], offsets[a + 1], offsets[b], offsets[b + 1]
-        m = (a1 - a0) + (b1 - b0)
-        owner = np.empty(m, dtype=np.int64)
-        n_ca = _mark_contested(owner, 0, u, v, a0, a1, boxes[b], 0)
-        n_cb = _mark_contested(owner, a1 - a0, u, v, b0, b1, boxes[a], 1)
-        if n_ca + n_cb == 0 or n_ca == a1 - a0 or n_cb == b1 - b0:
-            continue
-        pa = points[a0:a1]
-        pb = points[b0:b1]
-        gap = 0.0
-        for c in range(3):
-            g = max(0.0, max(pa[:, c].min() - pb[:, c].max(), pb[:, c].min() - pa[:, c].max()))
-            gap += g * g
-        if gap >= tolerance * tolerance:
-            continue
-        near = nearest_within(pa, pb, tolerance)
-        touching = False
-        for k in range(len(near)):
-            if near[k] >= 0:
-                touching = True
-                break
-        if not touching:
-            continue
-        both = np.empty((m, 3))
-        both[:a1 - a0] = pa
-        both[a1 - a0:] = pb
-        got = geodesic_owner(both, owner, tolerance)
-        for k in range(a1 - a0):
-            if got[k] == 1:
-                keep[a0 + k] = False
-        for k in range(b1 - b0):
-            if got[a1 - a0 + k] == 0:
-                keep[b0 + k] = False
-    return keep
-
-
-@nb.njit(**_JIT)
 def cluster_table(labels, points, weights, min_size, max_size):
     """The clusters of component ``labels`` (each the smallest index of its component) with
     min_size <= size <= max_size, largest first, ties by smallest index (PCL leaves tie order
@@ -407,13 +317,12 @@ def common_count(a, b):
 
 @nb.njit(**_JIT)
 def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, weight, penalty, n_box):
-    """Segmentation of one box (the body of ``Segmenter._pick``, see there for the reading of eq. 1):
+    """Segmentation of one box (see ``segmentation.core`` for the reading of eq. 1):
     voxel grid of the box's points (``cols`` (3, N) where ``inside``), clusters of its voxels,
     each cluster's eq. 1 score w * q_L / n_box + (1 - w) * closeness - penalty * continuation,
     with continuation from the ring's points (the others): their voxels count for the cluster
     of the nearest box voxel within the tolerance.
-    Needs at least one box point. Returns ``(box_cols, cent, point_voxel, cluster_of, members,
-    offsets, centres, scores, continuation)`` (``cluster_table``'s layout for the clusters)."""
+    Needs at least one box point. Returns a ``ScoredClusters``."""
     n = cols.shape[1]
     n_in = 0
     for i in range(n):
@@ -467,76 +376,7 @@ def score_clusters(cols, inside, leaf, tolerance, min_size, max_size, center3d, 
         else:
             closeness = 1.0
         scores[c] = weight * q_l[c] / n_box + (1.0 - weight) * closeness - penalty * continuation[c]
-    return box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation
-
-
-@nb.njit(**_JIT)
-def support_plane(hgt, band, min_fraction, cols, inside, n, distance, limit):
-    """The tests of ``Segmenter._split_support`` after its first pick, in one pass each: the
-    chosen cluster's heights ``hgt`` (float64, along the support normal ``n``) in ``band`` bins,
-    the dominant bin +-1 (it must hold ``min_fraction`` of them), its median height ``level``;
-    the box's points (``cols`` (3, N) float32, ``inside``: in the box, the rest is the ring)
-    within ``distance`` of that level must carry on past the box (``limit`` x the ring's share
-    of the points) when there is a ring, and some box point must lie off the plane.
-    Returns ``(split, off_cols, off_inside, n_box)``: the points off the plane (to cluster
-    again) and the box's point count; ``split`` false (and nothing to cluster) when a test fails.
-    Same arithmetic as the array code: floor(hgt / band), np.bincount's lowest mode, a sort
-    median, n . p summed left to right in float64, counts over counts."""
-    none = (False, cols[:, :0], inside[:0], 0)
-    m = len(hgt)
-    bins = np.empty(m, dtype=np.int64)
-    for i in range(m):
-        bins[i] = np.int64(np.floor(hgt[i] / band))
-    b0 = bins.min()
-    tally = np.zeros(bins.max() - b0 + 1, dtype=np.int64)
-    for i in range(m):
-        tally[bins[i] - b0] += 1
-    mode = b0 + np.argmax(tally)
-    sel = np.empty(m)
-    k = 0
-    for i in range(m):
-        if abs(bins[i] - mode) <= 1:
-            sel[k] = hgt[i]
-            k += 1
-    if k < min_fraction * m:
-        return none
-    s = np.sort(sel[:k])
-    level = s[k // 2] if k % 2 else (s[k // 2 - 1] + s[k // 2]) / 2.0
-    n_all = cols.shape[1]
-    h_all = np.empty(n_all)
-    n_in = 0
-    for i in range(n_all):
-        h_all[i] = 0.0 + n[0] * np.float64(cols[0, i]) + n[1] * np.float64(cols[1, i]) + n[2] * np.float64(cols[2, i])
-        if inside[i]:
-            n_in += 1
-    on = 0  # points on the plane, and how many of them are in the ring
-    on_ring = 0
-    n_off = 0  # points off the plane, and whether one is in the box
-    off_in = False
-    for i in range(n_all):
-        e = abs(h_all[i] - level)
-        if e < distance:
-            on += 1
-            if not inside[i]:
-                on_ring += 1
-        elif e >= distance:
-            n_off += 1
-            if inside[i]:
-                off_in = True
-    if n_in < n_all and on_ring / max(1, on) < limit * (1.0 - n_in / n_all):
-        return none  # with a ring, the plane itself must carry on past the box
-    if not off_in:
-        return none
-    off_cols = np.empty((3, n_off), dtype=cols.dtype)
-    off_inside = np.empty(n_off, dtype=np.bool_)
-    j = 0
-    for i in range(n_all):
-        if abs(h_all[i] - level) >= distance:
-            for a in range(3):
-                off_cols[a, j] = cols[a, i]
-            off_inside[j] = inside[i]
-            j += 1
-    return True, off_cols, off_inside, n_in
+    return ScoredClusters(box_cols, cent, point_voxel, cluster_of, members, offsets, centres, scores, continuation)
 
 
 @nb.njit(**_JIT)
@@ -554,8 +394,8 @@ def _pixel_bounds(x0, y0, x1, y1, w, h):
 
 @nb.njit(**_JIT)
 def box_center(depth, fx, fy, cx, cy, box, center_window, max_range):
-    """The box's 3D centre (``Segmenter``'s reading of eq. 1): the mean point of a window of ``center_window`` x the box around
-    the float ``box``'s 2D centre (at least 1 px each side, clipped to the box), doubled until it
+    """The box's 3D centre (``segmentation.core``'s reading of eq. 1): the mean point of a window of
+    ``center_window`` x the box around the float ``box``'s 2D centre (at least 1 px each side, clipped to the box), doubled until it
     holds valid depth. Returns ``(ok, mean)``; not ok when the median range there is beyond
     ``max_range`` or the whole box has no valid depth."""
     h, w = depth.shape[0], depth.shape[1]
@@ -576,74 +416,38 @@ def box_center(depth, fx, fy, cx, cy, box, center_window, max_range):
 
 
 @nb.njit(**_JIT)
-def segment_box(depth, fx, fy, cx, cy, box, outer, stride, cloud_range, ground, ground_off, walls, wall_dist,
-                on_wall, far_fraction, center_window, max_range, leaf, tolerance, min_size, max_size, weight,
-                penalty):
-    """The compiled part of ``Segmenter.segment_one`` for one detection (float xyxy ``box`` and its
-    grown ``outer`` box): its cloud (``box_cloud``; without the walls when more than ``on_wall``
-    of the box is wall), the "beyond the range" and "no points" tests, the box's 3D centre
-    (``box_center``) and its clusters and eq. 1 scores (``score_clusters``), in one call: the
-    Python between these steps cost ~0.1 ms a box. (Running a frame's boxes on two threads, largest
-    first, with the arguments prepared on the calling thread, was slower in the stage: 6.2 -> 6.7 ms
-    a frame median on office seed 11, though the calls alone went 2.46 -> 1.92 ms.)
-    Returns ``(status, cols, inside, center3d, scored)``: status 0 = segmented, 1 = most of
-    the box's depth is beyond the range, 2 = no box point, 3 = the object at the box centre is
-    beyond the range (or no valid depth near it); ``scored`` is ``score_clusters``' tuple (for
-    status 0; a placeholder otherwise)."""
+def segment_box(depth, cam, box, outer, stride, ground, ground_off, p):
+    """One detection's compiled segmentation (float xyxy ``box`` and its grown ``outer`` box;
+    ``cam`` a ``Pinhole``, ``p`` a ``BoxParams``; the floor plane ``ground`` . x < ``ground_off``
+    kept, ``ground`` all zero: no floor): its cloud (``box_cloud`` up to ``p.cloud_range``), the
+    "beyond the range" and "no points" tests, the box's 3D centre (``box_center``) and its clusters
+    and eq. 1 scores (``score_clusters``), in one call: the Python between these steps cost ~0.1 ms
+    a box. (Running a frame's boxes on two threads, largest first, with the arguments prepared on
+    the calling thread, was slower in the stage: 6.2 -> 6.7 ms a frame median on office seed 11,
+    though the calls alone went 2.46 -> 1.92 ms.) Returns a ``BoxSegmentation``."""
+    fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
     h, w = depth.shape[0], depth.shape[1]
     opx = _pixel_bounds(outer[0], outer[1], outer[2], outer[3], w, h)
     bpx = _pixel_bounds(box[0], box[1], box[2], box[3], w, h)
-    cols, inside, n_far, n_valid, n_wall = box_cloud(depth, fx, fy, cx, cy, opx, stride, cloud_range, bpx, ground,
-                                                     ground_off, walls, wall_dist)
+    cols, inside, n_far, n_valid = box_cloud(depth, fx, fy, cx, cy, opx, stride, p.cloud_range, bpx, ground,
+                                             ground_off)
     n_in = np.count_nonzero(inside)
-    if n_wall > on_wall * (n_wall + n_in):
-        # nearly all of the box is wall: the object hangs on it and keeps the wall's points
-        cols, inside, n_far, n_valid, n_wall = box_cloud(depth, fx, fy, cx, cy, opx, stride, cloud_range, bpx,
-                                                         ground, ground_off, np.zeros((0, 4)), 0.0)
-        n_in = np.count_nonzero(inside)
-    status = 0
-    if n_far > far_fraction * n_valid:
-        status = 1
+    status = OK
+    if n_far > p.far_fraction * n_valid:
+        status = BEYOND_RANGE
     elif n_in == 0:
-        status = 2
-    ok, center3d = box_center(depth, fx, fy, cx, cy, box, center_window, max_range) if status == 0 \
+        status = NO_POINTS
+    ok, center3d = box_center(depth, fx, fy, cx, cy, box, p.center_window, p.max_range) if status == OK \
         else (False, np.zeros(3))
-    if status == 0 and not ok:
-        status = 3
+    if status == OK and not ok:
+        status = CENTRE_BEYOND_RANGE
     # One call site (a second one doubled the compile time): a dropped box clusters a one-point
     # placeholder of the same types.
-    c, ins, lo_size, hi_size, q_p = cols, inside, min_size, max_size, float(n_in)
-    if status != 0:
+    c, ins, lo_size, hi_size, q_p = cols, inside, p.min_size, p.max_size, float(n_in)
+    if status != OK:
         c, ins, lo_size, hi_size, q_p = np.zeros((3, 1), dtype=np.float32), np.ones(1, dtype=np.bool_), 1, 1, 1.0
-    scored = score_clusters(c, ins, leaf, tolerance, lo_size, hi_size, center3d, weight, penalty, q_p)
-    return status, cols, inside, center3d, scored
-
-
-@nb.njit(**_JIT)
-def explained_clusters(cent, members, offsets, k, boxes, fx, fy, cx, cy, need):
-    """(k,) bool: cluster c (voxel centroids ``cent[members[offsets[c]:offsets[c + 1]]]``, camera
-    frame) has a share ``need`` or more of its voxels projecting into one of ``boxes`` (M, 4), edges
-    included (``Segmenter._pick``'s ``explained``)."""
-    n = cent.shape[0]
-    u = np.empty(n)
-    v = np.empty(n)
-    for i in range(n):
-        z = max(np.float64(cent[i, 2]), 1e-6)
-        u[i] = np.float64(cent[i, 0]) / z * fx + cx
-        v[i] = np.float64(cent[i, 1]) / z * fy + cy
-    out = np.zeros(k, dtype=np.bool_)
-    for c in range(k):
-        size = offsets[c + 1] - offsets[c]
-        for b in range(boxes.shape[0]):
-            hits = 0
-            for t in range(offsets[c], offsets[c + 1]):
-                j = members[t]
-                if boxes[b, 0] <= u[j] <= boxes[b, 2] and boxes[b, 1] <= v[j] <= boxes[b, 3]:
-                    hits += 1
-            if hits / size >= need:
-                out[c] = True
-                break
-    return out
+    scored = score_clusters(c, ins, p.leaf, p.tolerance, lo_size, hi_size, center3d, p.weight, p.penalty, q_p)
+    return BoxSegmentation(status, cols, inside, center3d, scored)
 
 
 @nb.njit(**_JIT)
