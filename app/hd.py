@@ -91,17 +91,19 @@ class UpscaledSource(Source):
         self.inner.close()
 
 
-def write_hd_copy(recording: str | Path, out: str | Path, frames: range, size: tuple[int, int] = HD_SIZE) -> Path:
+def write_hd_copy(recording: str | Path, out: str | Path, frames: range, size: tuple[int, int] = HD_SIZE,
+                  factor: int = 2) -> Path:
     """Write frames ``frames`` of ``recording`` upscaled as a 7-Scenes folder (``out/frames/``:
     colour JPEG quality 95, depth uint16 mm PNG, pose; ``out/camera-intrinsics.txt``), numbered
-    as in the recording, for the commands that take a path (``semmap eval --truth``). Returns ``out``."""
+    as in the recording, for the commands that take a path (``semmap eval --truth``); ``factor`` 1
+    crops only (the same view at the recording's resolution). Returns ``out``."""
     from semmap_core.recording import open_source
 
     out = Path(out)
     folder = out / "frames"
     folder.mkdir(parents=True, exist_ok=True)
     with open_source(str(recording), poses="recording") as src:
-        hd = UpscaledSource(src, size)
+        hd = UpscaledSource(src, size, factor)
         k = hd.intrinsics
         np.savetxt(out / "camera-intrinsics.txt", np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]]))
         for f in hd:
