@@ -225,7 +225,10 @@ def test_drops_boxes_without_depth_or_beyond_range():
     out = seg.segment(_frame(depth), [_det([90, 90, 150, 150]), _det([400, 10, 500, 60]),
                                       _det([290, 290, 350, 350]), _det([5, 5, 5, 40])])
     assert len(out) == 1 and out[0].detection.box[0] == 290
-    reasons = [r for _, r in seg.dropped]
+    from semmap_core.segmentation import Dropped
+
+    assert all(isinstance(d, Dropped) for d in seg.dropped)
+    reasons = [d.reason for d in seg.dropped]
     assert len(reasons) == 3
     assert any("max_range" in r for r in reasons) and any("no valid depth" in r for r in reasons)
     assert seg.segment(_frame(depth), []) == []
