@@ -97,7 +97,9 @@ def test_static_map_bars(run):
     assert not out_of_view, out_of_view
     assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
     assert s["precision"] >= 0.90, s
-    assert s["position_error_m"] <= 0.12, s  # a regression guard (level 0.097 m), not the bar
+    # a regression guard, not the bar: 0.115 m since the audit's removed steps left the pinned set
+    # (0.068 m with them; precision and recall 1.0 both ways)
+    assert s["position_error_m"] <= 0.12, s
 
 
 def test_walking_persons_are_dynamic_in_the_map(run):
