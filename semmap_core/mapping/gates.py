@@ -114,7 +114,7 @@ def apart(cfg: PipelineConfig, objs: list[MapObject], P: np.ndarray, S: np.ndarr
     m = cfg.association.overlap_margin
     if m < 0 or d.detection.dynamic:
         return np.zeros(len(objs), bool)
-    static = np.array([not o.dynamic for o in objs], bool)
+    static = ~objs[0]._cols.dyn[[o._slot for o in objs]]
     return static & np.any(np.abs(P - d.position) > (S + d.size) / 2 + m, axis=1)
 
 

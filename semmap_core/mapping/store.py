@@ -10,7 +10,7 @@ the last floor seen. Stages are functions of (store, config, frame view); none r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -134,31 +134,79 @@ class Evidence:
         return len(self.keys)
 
 
-@dataclass
-class MapObject:
-    """One object of the map (the paper's o_n plus what Nakajima & Saito's semantics need)."""
+class Columns:
+    """The objects' centres, sizes, class ids, dynamic flags and last-seen times as arrays, one row
+    (slot) per object: the stages read them for many objects at once."""
 
-    id: int
-    class_id: int
-    dynamic: bool
-    track_id: int
-    position: np.ndarray  # (3,) map frame
-    size: np.ndarray  # (3,) axis-aligned extent
-    updates: int
-    filter: object  # persistence.PersistenceFilter
-    persistence: float
-    first_seen: float
-    last_seen: float
-    trajectory: Trajectory = field(default_factory=Trajectory)
-    points: np.ndarray = field(default_factory=lambda: np.empty((0, 3), np.float32))  # map frame
-    class_probs: np.ndarray | None = None
-    gamma: float = 0.0
-    evidence: Evidence = field(default_factory=Evidence)  # static objects' voxel hit counts
-    misses: int = 0  # expected-but-missed frames since the last association
-    missed_views: int = 0  # expected-but-missed frames in all (presence-evidence ones included)
-    apart_anchor: np.ndarray | None = None  # static: its position when its apart counts began
-    expected: bool = False
-    associated: bool = False
+    def __init__(self, capacity: int = 64) -> None:
+        self.pos = np.zeros((capacity, 3))
+        self.size = np.zeros((capacity, 3))
+        self.cls = np.zeros(capacity, np.int64)
+        self.dyn = np.zeros(capacity, bool)
+        self.last = np.zeros(capacity)
+        self._free = list(range(capacity - 1, -1, -1))
+
+    def alloc(self) -> int:
+        if not self._free:  # double the capacity; rows keep their slots
+            n = len(self.cls)
+            for name in ("pos", "size", "cls", "dyn", "last"):
+                old = getattr(self, name)
+                grown = np.zeros((2 * n,) + old.shape[1:], old.dtype)
+                grown[:n] = old
+                setattr(self, name, grown)
+            self._free = list(range(2 * n - 1, n - 1, -1))
+        return self._free.pop()
+
+    def release(self, slot: int) -> None:
+        self._free.append(slot)
+
+
+def _column(name: str, doc: str, copy: bool):
+    def get(self):
+        v = getattr(self._cols, name)[self._slot]
+        return v.copy() if copy else v.item()
+
+    def set_(self, value):
+        getattr(self._cols, name)[self._slot] = value
+
+    return property(get, set_, doc=doc)
+
+
+class MapObject:
+    """One object of the map (the paper's o_n plus what Nakajima & Saito's semantics need). Its
+    centre, size, class, dynamic flag and last-seen time live in a ``Columns`` row: the store's
+    while it is in the map, a private one before and after."""
+
+    position = _column("pos", "(3,) centre, map frame (a copy)", True)
+    size = _column("size", "(3,) axis-aligned extent (a copy)", True)
+    class_id = _column("cls", "class id", False)
+    dynamic = _column("dyn", "dynamic flag", False)
+    last_seen = _column("last", "time of the last association (s)", False)
+
+    def __init__(self, id: int, class_id: int, dynamic: bool, track_id: int, position: np.ndarray,
+                 size: np.ndarray, updates: int, filter: object, persistence: float, first_seen: float,
+                 last_seen: float, points: np.ndarray | None = None, class_probs: np.ndarray | None = None,
+                 gamma: float = 0.0, misses: int = 0, missed_views: int = 0) -> None:
+        self._cols, self._slot = Columns(1), 0
+        self.id, self.track_id, self.updates = id, track_id, updates
+        self.position, self.size, self.class_id, self.dynamic, self.last_seen = position, size, class_id, dynamic, last_seen
+        self.filter = filter  # persistence.PersistenceFilter
+        self.persistence, self.first_seen = persistence, first_seen
+        self.trajectory = Trajectory()
+        self.points = np.empty((0, 3), np.float32) if points is None else points  # map frame
+        self.class_probs, self.gamma = class_probs, gamma
+        self.evidence = Evidence()  # static objects' voxel hit counts
+        self.misses = misses  # expected-but-missed frames since the last association
+        self.missed_views = missed_views  # expected-but-missed frames in all (presence-evidence ones included)
+        self.apart_anchor: np.ndarray | None = None  # static: its position when its apart counts began
+        self.expected = False
+        self.associated = False
+
+    def move_to(self, cols: Columns, slot: int) -> None:
+        """Move this object's row into ``cols`` at ``slot``."""
+        row = (self.position, self.size, self.class_id, self.dynamic, self.last_seen)
+        self._cols, self._slot = cols, slot
+        self.position, self.size, self.class_id, self.dynamic, self.last_seen = row
 
 
 @dataclass
@@ -268,6 +316,7 @@ class MapStore:
         self.floor_w: tuple[np.ndarray, float] | None = None  # the last floor seen (map frame, n down)
         self.flagged: set[int] = set()  # ids whose view shows expected/associated from last frame
         self.supports = {class_id(name) for name in SUPPORT_CLASSES}  # keep all footprint groups
+        self.cols = Columns()
 
     def regrid(self, cfg: PipelineConfig) -> None:
         """A new grid when the config's cell edge changed."""
@@ -277,6 +326,7 @@ class MapStore:
                 self.grid.insert(o.id, o.position)
 
     def add(self, o: MapObject) -> None:
+        o.move_to(self.cols, self.cols.alloc())
         self.objects[o.id] = o
         self.grid.insert(o.id, o.position)
         if o.dynamic:
@@ -302,6 +352,9 @@ class MapStore:
     def remove(self, oid: int) -> ObjectView | None:
         """Take an object out; its last view when it was reported."""
         o = self.objects.pop(oid)
+        slot = o._slot
+        o.move_to(Columns(1), 0)  # a removed object keeps its values
+        self.cols.release(slot)
         self.grid.remove(oid)
         self.dynamic.discard(oid)
         if o.track_id != NO_TRACK and self.by_track.get(o.track_id) == oid:
@@ -322,5 +375,9 @@ def view_of(o: MapObject) -> ObjectView:
 
 
 def centres_sizes(objs: list[MapObject]) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) centres and sizes of ``objs``."""
-    return np.array([o.position for o in objs]), np.array([o.size for o in objs])
+    """(N, 3) centres and sizes of ``objs`` (objects in one store: rows of its columns)."""
+    if not objs:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    cols = objs[0]._cols
+    slots = np.fromiter((o._slot for o in objs), np.int64, len(objs))
+    return cols.pos[slots], cols.size[slots]

@@ -99,7 +99,8 @@ def create(store: MapStore, cfg: PipelineConfig, d: Det, t: float) -> MapObject:
     o = MapObject(id=oid, class_id=det.class_id, dynamic=det.dynamic, track_id=det.track_id,
                   position=d.position.copy(), size=d.size.copy(), updates=1, filter=f,
                   persistence=f.predict(t), first_seen=t, last_seen=t,
-                  points=cap_points(d.points, cfg), class_probs=probs, gamma=gamma, associated=True)
+                  points=cap_points(d.points, cfg), class_probs=probs, gamma=gamma)
+    o.associated = True
     if o.dynamic:
         o.trajectory.append(t, o.position)
     else:
