@@ -93,7 +93,7 @@ def _run_breaking(tmp_path: Path, path: Path, break_it, export: str = "export_ma
     path check) and makes the path unwritable."""
     from rich.console import Console
 
-    from semmap_app.commands.run import RunOptions, execute
+    from semmap_app.session import RunOptions, execute
 
     rec = g.sevenscenes(tmp_path / "rec", n=4)
     console = Console(record=True, width=400)

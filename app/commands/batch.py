@@ -99,7 +99,7 @@ def batch(
     """Run every (recording x parameter set) as a Ray task; write each map, its metrics, a results table
     (Parquet + CSV) and plots of each metric against each swept parameter."""
     from semmap_app import batch as b
-    from semmap_app.commands.run import default_detectors
+    from semmap_app.session import default_detectors
 
     console = Console()
     base, base_text = _base_config(config, model)
@@ -149,7 +149,7 @@ def sweep(
 ) -> None:
     """Search config parameters with Ray Tune for the best mean F1 over recordings with truth."""
     from semmap_app import batch as b
-    from semmap_app.commands.run import default_detectors
+    from semmap_app.session import default_detectors
 
     console = Console()
     base, _ = _base_config(config, model)

@@ -204,7 +204,7 @@ def eval_cmd(
     pose_frame: Optional[str] = so.pose_frame_option(),
 ) -> None:
     """Score the object map against the recording's truth (the simulator's, or --truth FILE) and print the metrics."""
-    from semmap_app.commands.run import default_detectors
+    from semmap_app.session import default_detectors
 
     truth = None
     if truth_file is not None:

@@ -13,8 +13,7 @@ from rich.console import Console
 from semmap_app import source_options as source_options_
 from semmap_app.cli import cli
 from semmap_app.commands.map_options import map_age_option, map_from_world_option
-from semmap_app.session import (DEMO_RECORDING, IMAGE_EVERY, RunOptions, RunOutcome, default_detectors,  # noqa: F401
-                                execute, load_config, recording_size)
+from semmap_app.session import DEMO_RECORDING, IMAGE_EVERY, RunOptions, RunOutcome, execute, load_config, recording_size
 
 
 def _print_recording(console: Console, opts: RunOptions, outcome: RunOutcome) -> None:
