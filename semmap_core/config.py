@@ -429,6 +429,10 @@ class SegmentationConfig(Section):
     continuation_penalty: float = param(0.3, "Subtracted from eq. 1's score of a cluster that carries on past the box "
                                              "as far as the background does (scaled by how far it does)",
                                         ge=0.0, le=2.0, step=0.05)
+    split_touching: bool = Field(True, description="Two objects linked into one cluster (chairs side by side, a plant "
+                                                  "beside a couch): where two detections' boxes overlap, each "
+                                                  "segment's points there go to the segment whose points outside the "
+                                                  "overlap reach them first along the cloud; runs before exclusive")
     exclusive: bool = Field(True, description="One cluster, one object: when two detections (boxes not nearly "
                                               "equal) chose the same cluster, the one whose box fits it best keeps it "
                                               "and the other is dropped (not in the paper)")
@@ -749,7 +753,6 @@ RETIRED_KEYS: dict[str, str] = {
     "segmentation.wall_min_fraction": "removed after the step audit (docs/decisions.md)",
     "segmentation.wall_min_width": "removed after the step audit (docs/decisions.md)",
     "segmentation.wall_min_height": "removed after the step audit (docs/decisions.md)",
-    "segmentation.split_touching": "removed after the step audit (docs/decisions.md)",
     "segmentation.floor_standing": "removed after the step audit (docs/decisions.md)",
     "segmentation.min_depth": "removed after the step audit (docs/decisions.md)",
     "segmentation.support_split": "removed after the step audit (docs/decisions.md)",

@@ -606,3 +606,48 @@ def test_what_stands_on_a_table_is_trimmed_from_its_segment():
         s, = Segmenter(SegmentationConfig(ground_axis="+z", trim_above_top=trim)).segment(frame, [det])
         tops[trim] = transform_points(T, s.points)[:, 2].max()
     assert tops[False] > 1.0 and tops[True] < 0.8, tops
+
+
+def _touching_scene():
+    # a couch-like block and a plant-like block 2.5 cm apart (linked into one cluster at the 0.1 m
+    # tolerance), each with its detector box a little larger than its pixels, so the boxes overlap
+    T = _pose(1.2, 20.0)
+    couch_blk = ((2.5, -1.2, 0.0), (3.3, -0.025, 0.85))
+    plant_blk = ((2.6, 0.0, 0.0), (3.1, 0.5, 0.85))
+    frame, which = _scene_frame(T, [FLOOR, couch_blk, plant_blk])
+    grow = np.array([-30.0, -12.0, 30.0, 12.0])
+    couch = Detection(box=np.array(_box_of(which, 1)) + grow, score=0.9, class_id=57, source="sim")
+    plant = Detection(box=np.array(_box_of(which, 2)) + grow, score=0.9, class_id=58, source="sim")
+    return T, frame, couch, plant
+
+
+def test_two_touching_objects_each_keep_their_own_points():
+    T, frame, couch, plant = _touching_scene()
+
+    def world_y(cfg):
+        out = {s.detection.class_id: s for s in Segmenter(cfg).segment(frame, [couch, plant])}
+        assert sorted(out) == [57, 58]
+        return {c: (T[:3, :3] @ np.asarray(s.points, float).T).T[:, 1] + T[1, 3] for c, s in out.items()}
+
+    base = SegmentationConfig(split_touching=False, exclusive=False)
+    linked = world_y(base)
+    assert np.mean(linked[58] < -0.02) > 0.15  # the plant's segment took a strip of the couch
+    split = world_y(base.model_copy(update={"split_touching": True}))
+    assert np.mean(split[58] < -0.02) < 0.02 and split[57].max() < 0.0  # each its own side of the gap
+    assert len(split[58]) > 0.8 * np.count_nonzero(linked[58] > -0.0125)  # the plant kept its own points
+
+
+def test_the_split_runs_before_exclusive_so_both_touching_objects_keep_a_segment():
+    # a low block (a seat) in front of a taller one, touching it: both boxes hold one linked cluster,
+    # so exclusive alone gives it to one detection and drops the other; parted first, both stay
+    T = _pose(1.2, 20.0)
+    front, back = ((2.5, -0.25, 0.0), (3.0, 0.25, 0.5)), ((3.025, -0.05, 0.0), (3.525, 0.45, 0.9))
+    frame, which = _scene_frame(T, [FLOOR, front, back])
+    grow = np.array([-8.0, -8.0, 8.0, 8.0])
+    dets = [Detection(box=np.array(_box_of(which, k)) + grow, score=0.9, class_id=56, source="sim") for k in (1, 2)]
+    alone = Segmenter(SegmentationConfig(split_touching=False))
+    assert len(alone.segment(frame, dets)) == 1 and len(alone.dropped) == 1
+    both = Segmenter(SegmentationConfig()).segment(frame, dets)
+    assert len(both) == 2
+    far = [transform_points(T, np.asarray(s.points, float))[:, 0] for s in both]
+    assert min(np.mean(x > 3.01) for x in far) < 0.05 < max(np.mean(x > 3.01) for x in far)  # one each side

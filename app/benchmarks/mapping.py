@@ -98,6 +98,7 @@ STEPS: dict[str, tuple[str, object, object]] = {name: (key, off, on) for name, k
     ("ground_removal", "segmentation.ground_removal", False, True),
     ("context_ring", "segmentation.context_margin", 0.0, 0.1),
     ("exclusive", "segmentation.exclusive", False, True),
+    ("split_touching", "segmentation.split_touching", False, True),
     ("trim_above_top", "segmentation.trim_above_top", False, True),
     ("range_margin", "segmentation.range_margin", 0.0, 0.5),
     ("evidence_box", "association.box_rule", "mean", "evidence"),

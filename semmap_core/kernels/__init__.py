@@ -63,6 +63,9 @@ def warm_up() -> float:
                     seg.BoxParams(5.0, 0.9, 0.1, 5.0, 0.05, 0.1, 1, 100, 0.75, 0.5))
     seg.projected_bounds(cent, 1.0, 1.0, 2.0, 2.0)
     common.aabb(cent)
+    from . import touching
+    touching.split_touching(pts, np.array([0, 1, len(pts)], dtype=np.int64), np.array([f4, f4]), 1.0, 1.0, 2.0, 2.0,
+                            np.array([[0, 1]], dtype=np.int64), 0.1)
     mapping.iou_sizes(pts, pts[0])
     mapping.seen_behind(pts, depth, 1.0, 1.0, 2.0, 2.0, 4, 4, 0.0, 0.1)
     common.aabb(pts)

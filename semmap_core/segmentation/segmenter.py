@@ -38,8 +38,8 @@ class Segmenter:
 
     def segment(self, frame: Frame, dets: list[Detection]) -> list[Segment]:
         """The paper's segmentation of each detection (``segment_one``), then the steps that weigh
-        the frame's segments against each other (``exclusive``) and the table trim, in that order
-        (``exclusive`` compares the clusters as chosen)."""
+        the frame's segments against each other (``split_touching``, then ``exclusive``) and the table
+        trim, in that order (``exclusive`` compares the clusters as chosen)."""
         cfg = self.cfg
         self.dropped = []
         self.ground = self.ground_plane(frame) if dets else None
@@ -51,6 +51,8 @@ class Segmenter:
             else:
                 seg.box_fit = steps.box_fit(frame, seg)
                 segs.append(seg)
+        if cfg.split_touching and len(segs) > 1:
+            steps.split_touching(frame, segs, cfg)  # before exclusive: a shared cluster is parted, not given away
         if cfg.exclusive and len(segs) > 1:
             segs, lost = steps.exclusive(segs, cfg)
             self.dropped += [Dropped(d, why) for d, why in lost]

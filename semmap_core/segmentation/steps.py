@@ -6,6 +6,7 @@ each, thresholds from ``SegmentationConfig`` (what each measured: docs/decisions
 - ``cloud_range``: the range margin, points taken a little past ``max_range``.
 - ``box_stride``: large boxes and large images sampled on a pixel grid.
 - ``size_prior``: clusters longer than the class can be passed over (off by default).
+- ``split_touching``: two touching objects' shared cluster parted where their boxes overlap.
 - ``box_fit`` and ``exclusive``: one cluster, one object.
 - ``trim_above_top``: what stands on a table removed from the table's segment.
 """
@@ -17,6 +18,7 @@ from ..frame import Detection, Frame, Segment
 from ..geometry import iou_pair, iou_xyxy
 from ..kernels import common as kc
 from ..kernels import segmentation as ks
+from ..kernels import touching as kt
 from .core import cluster_points, oriented_extent, pinhole
 from ..kernels.segmentation import ScoredClusters
 
@@ -66,6 +68,31 @@ def box_fit(frame: Frame, seg: Segment) -> float:
     """IoU of the detection's box with the image bounds of the segment's points."""
     uv, n = ks.projected_bounds(np.asarray(seg.points), *pinhole(frame.intrinsics))
     return iou_pair(uv, np.asarray(seg.detection.box, dtype=float)) if n else 0.0
+
+
+def split_touching(frame: Frame, segs: list[Segment], cfg) -> None:
+    """Two objects side by side that the cluster tolerance links into one cluster (chairs pushed
+    together, a plant beside a couch) get the same cluster in both boxes; ``exclusive`` would then
+    keep it for one detection and drop the other. For two detections whose boxes overlap (IoU up to
+    ``same_box_iou``), a segment's points projecting into the other box are contested and the rest
+    is its own core; each contested point goes to the segment whose core reaches it first along the
+    two segments' points (``kernels.touching``) and is removed from the other. A segment lying wholly
+    in the other's box (a cup on a table) has no core and is left to ``exclusive``. In place."""
+    boxes = np.array([np.asarray(s.detection.box, dtype=float) for s in segs])
+    if not np.isfinite(boxes).all():
+        return
+    iou = iou_xyxy(boxes, boxes)
+    pairs = np.ascontiguousarray(np.argwhere(np.triu((iou > 0.0) & (iou <= cfg.same_box_iou), 1)), dtype=np.int64)
+    if not len(pairs):
+        return
+    pts = [np.asarray(s.points, dtype=np.float64).reshape(-1, 3) for s in segs]
+    offsets = np.cumsum([0] + [len(p) for p in pts]).astype(np.int64)
+    keep_all = kt.split_touching(np.concatenate(pts), offsets, boxes, *pinhole(frame.intrinsics), pairs,
+                                 float(cfg.cluster_tolerance))
+    for k, s in enumerate(segs):
+        keep = keep_all[offsets[k]:offsets[k + 1]]
+        if not keep.all() and keep.sum() >= max(3, int(cfg.min_cluster_size)):
+            keep_points(s, keep, cfg.voxel_size)
 
 
 def exclusive(segs: list[Segment], cfg) -> tuple[list[Segment], list[tuple[Detection, str]]]:
