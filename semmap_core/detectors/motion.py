@@ -65,7 +65,7 @@ state agrees to float rounding. Places where this module differs from the refere
    the pinhole scaled alike for the static-world check, and the boxes are scaled back to the
    camera's pixels. The model's cost grows with pixels, and its pixel parameters (blocks, grid,
    KLT window, opening, ``min_area``) are the reference's for 640x480 images: at 1280x720 the
-   unscaled detector took 3x the time and flagged far more static texture (docs/decisions.md).
+   unscaled detector took about 5x the time and flagged far more static texture (docs/decisions.md).
 """
 from __future__ import annotations
 
