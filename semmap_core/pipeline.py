@@ -249,13 +249,13 @@ class Pipeline:
         if float(saved_leaf) != float(leaf) and any(len(s["evidence_keys"]) for s in states.values()):
             lines.append(f"{path}: saved with segmentation.voxel_size {saved_leaf} m, this run uses {leaf} m: "
                          f"the objects' voxel evidence is rebuilt at {leaf} m")
-        # only the settings a filter is made with (make_filter): the others apply to loaded objects too
+        # only the prior is made into a filter (make_filter); P_M and P_F are read from the live config
         saved_p = saved_cfg.get("persistence")
         now_p = self._config.persistence.model_dump(mode="json")
-        made = ("static_rate", "dynamic_rate", "prior", "p_miss", "p_false_alarm", "log_uniform_span")
+        made = ("static_rate", "dynamic_rate", "prior", "log_uniform_span")
         if states and isinstance(saved_p, dict) and any(saved_p.get(k, now_p[k]) != now_p[k] for k in made):
             lines.append(f"{path}: saved with other persistence settings: loaded objects keep their filters' "
-                         f"P_M, P_F and prior; new objects get this run's")
+                         f"survival prior; new objects get this run's")
         ids = [o.id for o in objects] + [d.object.id for d in deleted]
         next_id = max([int(doc.get("next_id") or 0)] + [i + 1 for i in ids])
         self._loaded = _LoadedMap(str(path), objects, states, next_id, map_end_time(doc),

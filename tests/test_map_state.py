@@ -256,10 +256,11 @@ def test_other_voxel_size_warns_and_rebuilds_the_evidence(live):
 
 def test_other_filter_settings_are_a_note(live):
     _, path, _ = live
-    notes = Pipeline(PipelineConfig().with_value("persistence.p_miss", 0.7), None).load_map(path)
-    assert len(notes) == 1 and "keep their filters' P_M, P_F and prior" in notes[0]
-    # a setting that loaded objects follow anyway (the deletion threshold) is no mismatch
+    notes = Pipeline(PipelineConfig().with_value("persistence.static_rate", 0.01), None).load_map(path)
+    assert len(notes) == 1 and "keep their filters' survival prior" in notes[0]
+    # settings that loaded objects follow anyway (the deletion threshold, P_M and P_F, read live) are no mismatch
     assert Pipeline(PipelineConfig().with_value("persistence.delete_below", 0.4), None).load_map(path) == []
+    assert Pipeline(PipelineConfig().with_value("persistence.p_miss", 0.7), None).load_map(path) == []
     with pytest.raises(ValueError, match="rigid"):
         Pipeline(PipelineConfig(), None).load_map(path, world_from_map=np.full((4, 4), 2.0))
 

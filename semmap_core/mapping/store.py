@@ -161,10 +161,19 @@ class Columns:
         self._free.append(slot)
 
 
-def _column(name: str, doc: str, copy: bool):
+def _row(name: str, doc: str):
     def get(self):
-        v = getattr(self._cols, name)[self._slot]
-        return v.copy() if copy else v.item()
+        return getattr(self._cols, name)[self._slot]
+
+    def set_(self, value):
+        getattr(self._cols, name)[self._slot] = value
+
+    return property(get, set_, doc=doc)
+
+
+def _scalar(name: str, kind: type, doc: str):
+    def get(self):
+        return kind(getattr(self._cols, name)[self._slot])
 
     def set_(self, value):
         getattr(self._cols, name)[self._slot] = value
@@ -177,11 +186,12 @@ class MapObject:
     centre, size, class, dynamic flag and last-seen time live in a ``Columns`` row: the store's
     while it is in the map, a private one before and after."""
 
-    position = _column("pos", "(3,) centre, map frame (a copy)", True)
-    size = _column("size", "(3,) axis-aligned extent (a copy)", True)
-    class_id = _column("cls", "class id", False)
-    dynamic = _column("dyn", "dynamic flag", False)
-    last_seen = _column("last", "time of the last association (s)", False)
+    # position and size are views of the row: copy one to keep it across an update
+    position = _row("pos", "(3,) centre, map frame")
+    size = _row("size", "(3,) axis-aligned extent")
+    class_id = _scalar("cls", int, "class id")
+    dynamic = _scalar("dyn", bool, "dynamic flag")
+    last_seen = _scalar("last", float, "time of the last association (s)")
 
     def __init__(self, id: int, class_id: int, dynamic: bool, track_id: int, position: np.ndarray,
                  size: np.ndarray, updates: int, filter: object, persistence: float, first_seen: float,
@@ -204,7 +214,7 @@ class MapObject:
 
     def move_to(self, cols: Columns, slot: int) -> None:
         """Move this object's row into ``cols`` at ``slot``."""
-        row = (self.position, self.size, self.class_id, self.dynamic, self.last_seen)
+        row = (self.position.copy(), self.size.copy(), self.class_id, self.dynamic, self.last_seen)
         self._cols, self._slot = cols, slot
         self.position, self.size, self.class_id, self.dynamic, self.last_seen = row
 
