@@ -106,13 +106,10 @@ def color_to_rgb(data: np.ndarray, fmt: str) -> np.ndarray:
 
 def align_depth(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
                 color_from_depth: np.ndarray) -> np.ndarray:
-    """Depth (metres, depth camera) in the colour camera, colour-sized, no holes from sampling.
-
-    ``reproject_depth`` splats each depth pixel onto one colour pixel: when the colour camera
-    has more pixels per degree than the depth camera (1280x720 colour with 848x480 depth), most
-    colour pixels get none. The splat is then done at a scaled-down colour pinhole with at most
-    the depth camera's pixel density and enlarged to the colour size by nearest neighbour (each
-    colour pixel takes the depth seen along nearly its own ray, never a mix of two surfaces)."""
+    """Depth (metres, depth camera) in the colour camera, colour-sized. ``reproject_depth`` splats
+    a depth pixel onto one colour pixel, so a colour camera with more pixels per degree (1280x720
+    colour, 848x480 depth) gets holes; the splat is then done at a colour pinhole scaled down to
+    the depth camera's density and enlarged by nearest neighbour (one surface per pixel)."""
     s = min(1.0, depth_intr.fx / color_intr.fx, depth_intr.fy / color_intr.fy)
     if s >= 1.0:
         return reproject_depth(depth, depth_intr, color_intr, color_from_depth)
