@@ -97,9 +97,9 @@ def test_static_map_bars(run):
     assert not out_of_view, out_of_view
     assert s["ghosts_ever"] == 0 and s["ghosts"] == 0, s
     assert s["precision"] >= 0.90, s
-    # a regression guard, not the bar: 0.115 m since the audit's removed steps left the pinned set
-    # (0.068 m with them; precision and recall 1.0 both ways)
-    assert s["position_error_m"] <= 0.12, s
+    # a regression guard, not the bar: 0.131 m (precision 0.947) since the audit's removed steps left
+    # the pinned set and split_touching is on by default (0.068 m, precision 1.0 before)
+    assert s["position_error_m"] <= 0.135, s
 
 
 def test_walking_persons_are_dynamic_in_the_map(run):

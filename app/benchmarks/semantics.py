@@ -73,7 +73,7 @@ def measure(uri: str) -> dict:
         src.close()
         pipe.close()
     keys = np.unique(np.concatenate([keys, *batch])) if batch else keys
-    objs = pipe.map._objects_list  # every object the map holds (reported and tentative)
+    objs = list(pipe.map.store.objects.values())  # every object the map holds (reported and tentative)
     per_obj = [(o.class_probs.nbytes if o.class_probs is not None else 0) + 8 for o in objs]
     pairs = len(pipe.map.merger.counts)
     item = np.dtype(np.float64).itemsize
