@@ -432,7 +432,8 @@ class SegmentationConfig(Section):
     split_touching: bool = Field(True, description="Two objects linked into one cluster (chairs side by side, a plant "
                                                   "beside a couch): where two detections' boxes overlap, each "
                                                   "segment's points there go to the segment whose points outside the "
-                                                  "overlap reach them first along the cloud; runs before exclusive")
+                                                  "overlap reach them first along the cloud; runs before exclusive "
+                                                  "(not in the paper)")
     exclusive: bool = Field(True, description="One cluster, one object: when two detections (boxes not nearly "
                                               "equal) chose the same cluster, the one whose box fits it best keeps it "
                                               "and the other is dropped (not in the paper)")
@@ -463,8 +464,8 @@ class AssociationConfig(Section):
                                          "projection is nearer by more than this", ge=0.0, le=5.0, unit="m",
                                     step=0.05)
     class_rule: Literal["equal", "semantic"] = Field(
-        "semantic", description="Class compatibility: 'equal' (main paper) or 'semantic' (cosine similarity of class "
-                                "distributions >= semantics.min_similarity)")
+        "equal", description="Class compatibility: 'equal' (main paper) or 'semantic' (cosine similarity of class "
+                             "distributions >= semantics.min_similarity; for a detector that often confuses classes)")
     min_visible_fraction: float = param(0.5, "An object is not expected when less than this fraction of its "
                                              "projected 3D box lies inside the image (not in the paper)",
                                         ge=0.0, le=1.0, step=0.05)

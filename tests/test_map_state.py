@@ -285,7 +285,9 @@ def test_map_from_world_moves_every_object(live, tmp_path):
         if not o["dynamic"] and len(pts):
             assert np.all(np.abs(pts - got.position) <= got.size / 2 + 0.05)
         moved = transform_points(T, np.asarray([o["position"]]))[0]
-        half = np.abs(T[:3, :3]) @ np.asarray(o["size"]) / 2 + 0.05
+        # a rotated voxel lands in a new voxel (up to one voxel off per side) and the regrouped
+        # counts may pass the support threshold one voxel further: two voxels of slack
+        half = np.abs(T[:3, :3]) @ np.asarray(o["size"]) / 2 + 0.1
         assert np.all(got.position - got.size / 2 >= moved - half) and np.all(got.position + got.size / 2 <= moved + half)
     n = np.asarray(doc["floor"][:3])
     assert np.allclose(m.store.floor_w[0], T[:3, :3] @ n)
