@@ -30,6 +30,8 @@ from semmap_core.recording import open_source
 URI = "sim://office?seed=7&frames=300&size=160x120&layout=fixed"
 ISSUE4_STEPS = {
     "association.explained_by_map": 0.8, "association.behind_occluder": True,
+    # the class rule built for the old detector's independent 5 % confusions
+    "association.class_rule": "semantic",
 }
 
 
