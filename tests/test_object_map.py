@@ -804,7 +804,7 @@ def test_a_changed_p_miss_reaches_existing_objects():
 def test_a_config_naming_a_removed_map_step_warns_once_and_loads(tmp_path, caplog):
     import logging
 
-    from semmap_core import config as config_module
+    from semmap_core.config import pipeline as config_module
 
     p = tmp_path / "old.toml"
     p.write_text("[association]\nin_front_of = true\nmax_distance = 0.8\n[persistence]\nmax_extent_scale = 1.0\n")

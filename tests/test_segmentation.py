@@ -176,7 +176,7 @@ def test_a_config_naming_a_removed_step_loads_with_one_warning(tmp_path, caplog)
 
     path = tmp_path / "old.toml"
     path.write_text("[segmentation]\nwall_removal = true\nexplained = 0.8\nvoxel_size = 0.04\n")
-    config._warned_retired.discard("segmentation.wall_removal")
+    config.pipeline._warned_retired.discard("segmentation.wall_removal")
     with caplog.at_level("WARNING", logger="semmap.config"):
         cfg = config.PipelineConfig.load(path)
         config.PipelineConfig.load(path)
