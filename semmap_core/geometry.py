@@ -59,6 +59,31 @@ def voxel_indices(keys: np.ndarray) -> np.ndarray:
     return np.stack([(keys >> 42) & m, (keys >> 21) & m, keys & m], axis=1) - _VOXEL_OFF
 
 
+def voxel_grid(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PCL VoxelGrid of finite points given as C-contiguous float32 columns (3, N): voxel (i, j, k) =
+    floor(p * (1 / leaf)) in float32, anchored at the origin. Returns ``(centroids (M, 3) float32 in
+    PCL order, counts (M,), point_voxel (N,))``: each point's voxel (an index into the centroids)."""
+    from .kernels import common as kc  # here, not at the top: geometry is imported where numba is not
+
+    keys = kc.pcl_voxel_keys(cols, leaf)
+    if len(keys) < cols.shape[1]:  # absurd extents for the leaf: rank the (k, j, i) rows instead
+        floors = np.floor(cols * (np.float32(1.0) / np.float32(leaf))).astype(np.float64)
+        keys = np.unique(floors[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
+    return kc.voxels_of_keys(keys, cols)
+
+
+def voxel_centroids(points: np.ndarray, leaf: float) -> np.ndarray:
+    """``voxel_grid``'s centroids (float32, PCL order) of (N, 3) points; non-finite points are ignored
+    (as PCL does)."""
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    finite = np.isfinite(pts)
+    if not finite.all():
+        pts = pts[finite.all(axis=1)]
+    if not len(pts):
+        return np.zeros((0, 3), dtype=np.float32)
+    return np.asarray(voxel_grid(np.ascontiguousarray(pts.T), leaf)[0], dtype=np.float32)
+
+
 def transform_points(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to (N, 3) points."""
     pts = np.asarray(pts)

@@ -17,7 +17,7 @@ from .. import semantics
 from ..classes import MOVING_OBJECT
 from ..config import PipelineConfig
 from ..frame import NO_TRACK, Detection, Segment
-from ..geometry import transform_points
+from ..geometry import transform_points, voxel_centroids
 from ..kernels import common as kc
 from . import filters, gates
 from .merger import OverSegmentationMerger
@@ -162,20 +162,3 @@ def cap_points(pts: np.ndarray, cfg: PipelineConfig, merge: bool = False) -> np.
     if len(pts) > cap:
         pts = pts[np.linspace(0, len(pts) - 1, cap).astype(int)]
     return pts
-
-
-def voxel_centroids(points: np.ndarray, leaf: float) -> np.ndarray:
-    """Centroid (float32) per origin-anchored voxel in PCL's order (PCL VoxelGrid, as
-    ``segmentation.voxel_downsample``), non-finite points ignored."""
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    finite = np.isfinite(pts)
-    if not finite.all():
-        pts = pts[finite.all(axis=1)]
-    if not len(pts):
-        return np.zeros((0, 3), dtype=np.float32)
-    cols = np.ascontiguousarray(pts.T)
-    keys = kc.pcl_voxel_keys(cols, leaf)
-    if len(keys) < cols.shape[1]:  # absurd extents for the leaf: rank the (k, j, i) rows instead
-        floors = np.floor(cols * (np.float32(1.0) / np.float32(leaf))).astype(np.float64)
-        keys = np.unique(floors[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
-    return np.asarray(kc.voxels_of_keys(keys, cols)[0], dtype=np.float32)

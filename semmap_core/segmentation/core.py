@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..frame import Detection, Frame, Intrinsics, Segment
+from ..geometry import voxel_centroids, voxel_grid
 from ..kernels import common as kc
 from ..kernels import segmentation as ks
 from ..kernels.segmentation import BoxParams, BoxSegmentation, Pinhole, ScoredClusters
@@ -45,20 +46,8 @@ from ..kernels.segmentation import BoxParams, BoxSegmentation, Pinhole, ScoredCl
 
 # ---- voxel grid ---------------------------------------------------------------------------------
 def _voxelize(points: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``_voxelize_cols`` of finite (N, 3) points."""
-    return _voxelize_cols(np.ascontiguousarray(np.asarray(points, dtype=np.float32).T), leaf)
-
-
-def _voxelize_cols(cols: np.ndarray, leaf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Voxel grid of finite points given as C-contiguous float32 columns (3, N).
-
-    Returns ``(centroids (M, 3) float32 in PCL order, counts (M,), point_voxel (N,))``: each
-    point's voxel (an index into the centroids)."""
-    keys = kc.pcl_voxel_keys(cols, leaf)
-    if len(keys) < cols.shape[1]:  # absurd extents for the leaf: rank the (k, j, i) rows instead
-        floors = np.floor(cols * (np.float32(1.0) / np.float32(leaf))).astype(np.float64)
-        keys = np.unique(floors[::-1].T, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
-    return kc.voxels_of_keys(keys, cols)
+    """``geometry.voxel_grid`` of finite (N, 3) points."""
+    return voxel_grid(np.ascontiguousarray(np.asarray(points, dtype=np.float32).T), leaf)
 
 
 def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
@@ -66,13 +55,7 @@ def voxel_downsample(points: np.ndarray, leaf: float) -> np.ndarray:
     voxels anchored at the origin, in PCL's order. Non-finite points are ignored (as PCL does)."""
     if not leaf > 0:
         raise ValueError(f"voxel leaf size must be > 0, got {leaf}")
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    finite = np.isfinite(pts)
-    if not finite.all():
-        pts = pts[finite.all(axis=1)]
-    if len(pts) == 0:
-        return np.zeros((0, 3), dtype=np.float32)
-    return _voxelize(pts, leaf)[0]
+    return voxel_centroids(points, leaf)
 
 
 # ---- euclidean clusters -------------------------------------------------------------------------
