@@ -245,3 +245,12 @@ def _hd_figures(quick: bool, recording: Path | None = None) -> list[Figure]:
 
 def run(quick: bool) -> list[Figure]:
     return _size_figures(quick) + _fps_figures(quick) + _hd_figures(quick) + _memory_figures(quick)
+
+
+if __name__ == "__main__":  # python -m semmap_app.benchmarks.app hd [--quick]: the HD figures alone
+    import sys
+
+    if sys.argv[1:2] != ["hd"]:
+        sys.exit("usage: python -m semmap_app.benchmarks.app hd [--quick]  (everything else: semmap bench app)")
+    for f in _hd_figures("--quick" in sys.argv):
+        print(f"{f.name}: {f.value:.2f} {f.unit} | {f.note}")
