@@ -63,8 +63,16 @@ class RGBDOdometry:
         self.steps = 0
         self.last_ms = 0.0
 
+    def _scale(self, width: int) -> int:
+        """The image reduction: ``downsample``, more for a camera wider than ``working_width`` (an HD
+        frame costs what a 640 px one does)."""
+        s = int(self.cfg.downsample)
+        if self.cfg.working_width > 0:
+            s = max(s, int(np.ceil(width / self.cfg.working_width)))
+        return s
+
     def _image(self, frame: Frame):
-        s = self.cfg.downsample
+        s = self._scale(frame.rgb.shape[1])
         rgb, depth = frame.rgb, frame.depth
         if s > 1:
             size = (frame.rgb.shape[1] // s, frame.rgb.shape[0] // s)
@@ -76,7 +84,7 @@ class RGBDOdometry:
                                         o3d.t.geometry.Image(np.ascontiguousarray(depth)))
 
     def _intrinsics(self, intr: Intrinsics):
-        s = float(self.cfg.downsample)
+        s = float(self._scale(intr.width))
         # Pixel centres: a pixel u of the reduced image covers [s*u, s*(u+1)) of the original.
         K = np.array([[intr.fx / s, 0, (intr.cx + 0.5) / s - 0.5],
                       [0, intr.fy / s, (intr.cy + 0.5) / s - 0.5],

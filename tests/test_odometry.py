@@ -115,3 +115,31 @@ def test_ate_is_zero_for_a_rigidly_moved_copy():
     shifted = [T.copy() for T in gt]
     shifted[0][:3, 3] += [0.1, 0, 0]
     assert absolute_trajectory_error(shifted, gt)["rmse_m"] > 0.01
+
+
+def _doubled(f):
+    import cv2
+    from dataclasses import replace
+
+    h, w = f.depth.shape
+    intr = f.intrinsics
+    big = replace(intr, width=2 * w, height=2 * h, fx=2 * intr.fx, fy=2 * intr.fy,
+                  cx=2 * intr.cx + 0.5, cy=2 * intr.cy + 0.5)
+    return replace(f, rgb=cv2.resize(f.rgb, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR),
+                   depth=cv2.resize(f.depth, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST), intrinsics=big,
+                   rgb_jpeg=None, depth_png=None)
+
+
+def test_an_hd_camera_is_tracked_at_the_working_width(frames):
+    """A 1280x960 copy of the frames is reduced to the working width (320 px, as 640x480 by the
+    default downsample) and tracked as well as the original: ATE within 5 mm of it."""
+    odo = RGBDOdometry()
+    big = [_doubled(f) for f in frames[:21]]
+    assert odo._image(big[0]).color.columns == 320 and odo._image(frames[0]).color.columns == 320
+    est = [odo.step(f) for f in big]
+    ref_odo = RGBDOdometry()
+    ref = [ref_odo.step(f) for f in frames[:21]]
+    gt = [f.world_from_camera for f in frames[:21]]
+    assert odo.failures == 0
+    hd, vga = absolute_trajectory_error(est, gt)["rmse_m"], absolute_trajectory_error(ref, gt)["rmse_m"]
+    assert hd < vga + 0.005, (hd, vga)

@@ -85,6 +85,9 @@ class OdometryConfig(Section):
 
     downsample: int = param(2, "Divide the image size by this before odometry (2: 640x480 -> 320x240)",
                             ge=1, le=8, step=1, rebuild=True)
+    working_width: int = param(320, "Odometry works on images at most this wide: the reduction is the larger of "
+                                    "downsample and width / working_width (1280 px: 4; 0: downsample alone)",
+                               ge=0, le=4096, unit="px", step=16, rebuild=True)
     iterations_fine: int = param(10, "Gauss-Newton iterations at the finest pyramid level", ge=0, le=100,
                                  step=1, rebuild=True)
     iterations_mid: int = param(5, "Gauss-Newton iterations at the middle pyramid level", ge=0, le=100,
