@@ -10,10 +10,13 @@ false-alarm probability, the filter keeps, for the first N observations,
 
 Everything is kept in logs (log l, log L, log p(Y)) so that 10^5 updates neither underflow nor lose
 precision; sums and differences use log-sum-exp forms that are exact for -inf (a probability of 0).
+``RowFilter`` is the same filter with its terms in a row of an array (the map keeps all its objects'
+filters in one array, ``mapping.store.Columns.filt``).
 """
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 from scipy.special import exp1
 
@@ -128,6 +131,38 @@ def _number(state: dict, key: str, log: bool = False) -> float:
     return float(v)
 
 
+def _step(log_l: float, log_L: float, log_s_last: float, y: bool, log_s_now: float, pm: float,
+          pf: float) -> tuple[float, float, float]:
+    # Mass of "vanished between t_{N-1} and t_N": l_{N-1} (S(t_{N-1}) - S(t_N)).
+    vanished = log_l + _logdiff(log_s_last, log_s_now)
+    log_L = _logsum(log_L, vanished) + (_log(pf) if y else _log1m(pf))
+    log_l = log_l + (_log1m(pm) if y else _log(pm))
+    log_evidence = _logsum(log_L, log_l + log_s_now)
+    return log_l, log_L, log_evidence
+
+
+def fold(prior: ExponentialPrior | LogUniformPrior, init_time: float, last_time: float, log_s_last: float,
+         log_l: float, log_L: float, detected: bool, t: float, pm: float,
+         pf: float) -> tuple[float, float, float, float, float]:
+    """One detector output folded into a filter's terms (``PersistenceFilter.update`` on plain
+    values, for filters kept in arrays): the new (t_N, log S(t_N), log l_N, log L_N, log p(Y))."""
+    t = max(float(t), last_time)
+    log_s_now = prior.log_survival(t - init_time)
+    state = _step(log_l, log_L, log_s_last, bool(detected), log_s_now, pm, pf)
+    if state[2] == _NEG_INF:
+        # P_M or P_F of exactly 0 or 1 can make this observation impossible under both
+        # hypotheses (p(Y) = 0, posterior 0/0). Then we read the probability as "almost": the
+        # same update with both clamped into [1e-15, 1 - 1e-15], which keeps everything finite.
+        state = _step(log_l, log_L, log_s_last, bool(detected), log_s_now, min(max(pm, _CLAMP), 1 - _CLAMP),
+                      min(max(pf, _CLAMP), 1 - _CLAMP))
+    return (t, log_s_now) + state
+
+
+def belief(log_l: float, log_evidence: float, log_s: float) -> float:
+    """predict's posterior l_N S(t) / p(Y) from its logs (at most 1)."""
+    return float(min(1.0, math.exp(log_l - log_evidence + log_s)))
+
+
 class PersistenceFilter:
     """Belief that one feature persists. Times are absolute seconds; the prior is evaluated at
     t - init_time as in the reference implementation."""
@@ -157,27 +192,10 @@ class PersistenceFilter:
         """
         pm = self.p_miss if p_miss is None else float(p_miss)
         pf = self.p_false_alarm if p_false_alarm is None else float(p_false_alarm)
-        t = max(float(t), self.last_time)
-        log_s_now = self.log_survival(t)
-        state = self._step(bool(detected), log_s_now, pm, pf)
-        if state[2] == _NEG_INF:
-            # P_M or P_F of exactly 0 or 1 can make this observation impossible under both
-            # hypotheses (p(Y) = 0, posterior 0/0). Then we read the probability as "almost": the
-            # same update with both clamped into [1e-15, 1 - 1e-15], which keeps everything finite.
-            state = self._step(bool(detected), log_s_now, min(max(pm, _CLAMP), 1 - _CLAMP),
-                               min(max(pf, _CLAMP), 1 - _CLAMP))
-        self._log_l, self._log_L, self._log_evidence = state
-        self.last_time = t
-        self._log_s_last = log_s_now
+        self.last_time, self._log_s_last, self._log_l, self._log_L, self._log_evidence = fold(
+            self.prior, self.init_time, self.last_time, self._log_s_last, self._log_l, self._log_L,
+            detected, t, pm, pf)
         self.updates += 1
-
-    def _step(self, y: bool, log_s_now: float, pm: float, pf: float) -> tuple[float, float, float]:
-        # Mass of "vanished between t_{N-1} and t_N": l_{N-1} (S(t_{N-1}) - S(t_N)).
-        vanished = self._log_l + _logdiff(self._log_s_last, log_s_now)
-        log_L = _logsum(self._log_L, vanished) + (_log(pf) if y else _log1m(pf))
-        log_l = self._log_l + (_log1m(pm) if y else _log(pm))
-        log_evidence = _logsum(log_L, log_l + log_s_now)
-        return log_l, log_L, log_evidence
 
     def predict(self, t: float) -> float:
         """Posterior probability that the feature is still present at time t (t before the last
@@ -185,7 +203,7 @@ class PersistenceFilter:
         t = max(float(t), self.last_time)
         if self.updates == 0:
             return math.exp(self.log_survival(t))
-        return float(min(1.0, math.exp(self._log_l - self._log_evidence + self.log_survival(t))))
+        return belief(self._log_l, self._log_evidence, self.log_survival(t))
 
     # ---- saved maps (map_io): the whole state, so that a loaded filter continues exactly
     def state(self) -> dict:
@@ -226,6 +244,100 @@ class PersistenceFilter:
         return f
 
 
+# A filter kept as a row of an array (``RowFilter``; the map's ``Columns.filt``): its times, logs,
+# P_M, P_F, update count and prior (kind 0: exponential with rate a; kind 1: log-uniform on [a, b]).
+F_INIT, F_LAST, F_LOG_S, F_LOG_L, F_LOG_LL, F_LOG_EV, F_PM, F_PF, F_N, F_KIND, F_A, F_B = range(12)
+FILTER_TERMS = 12
+
+
+@lru_cache(maxsize=256)
+def _prior(kind: int, a: float, b: float) -> ExponentialPrior | LogUniformPrior:
+    # priors never change once built, so rows with the same one share it
+    return ExponentialPrior(a) if kind == 0 else LogUniformPrior(a, b)
+
+
+def write_filter(cols, slot: int, f: PersistenceFilter) -> None:
+    """Copy the whole state of ``f`` into row ``slot`` of ``cols.filt``."""
+    p = f.prior
+    if isinstance(p, ExponentialPrior):
+        kind, a, b = 0, p.rate, 0.0
+    elif isinstance(p, LogUniformPrior):
+        kind, a, b = 1, p.lower, p.upper
+    else:
+        raise TypeError(f"a map object's filter needs an exponential or log-uniform prior, got {p!r}")
+    cols.filt[slot] = (f.init_time, f.last_time, f._log_s_last, f._log_l, f._log_L, f._log_evidence,
+                       f.p_miss, f.p_false_alarm, f.updates, kind, a, b)
+
+
+def _fterm(col: int, kind: type = float):
+    def get(self):
+        return kind(self._cols.filt[self._slot, col])
+
+    def set_(self, value):
+        self._cols.filt[self._slot, col] = value
+
+    return property(get, set_)
+
+
+class RowFilter(PersistenceFilter):
+    """A filter as a view of row ``slot`` of ``cols.filt`` (a map object's row of the map's
+    ``Columns``; ``cols.filt`` may be replaced by a grown array): the ``PersistenceFilter``
+    API (update, predict, state) on the row's terms. Update and predict run the standalone filter's
+    own recursion (``fold``, ``belief``) on the row's values, so both give bit-identical
+    results; a deep copy is a standalone filter with the same state."""
+
+    init_time = _fterm(F_INIT)
+    last_time = _fterm(F_LAST)
+    _log_s_last = _fterm(F_LOG_S)
+    _log_l = _fterm(F_LOG_L)
+    _log_L = _fterm(F_LOG_LL)
+    _log_evidence = _fterm(F_LOG_EV)
+    p_miss = _fterm(F_PM)
+    p_false_alarm = _fterm(F_PF)
+    updates = _fterm(F_N, int)
+
+    def __init__(self, cols, slot: int) -> None:  # a view: no state of its own
+        self._cols, self._slot = cols, slot
+
+    @property
+    def prior(self) -> ExponentialPrior | LogUniformPrior:
+        r = self._cols.filt[self._slot]
+        return _prior(int(r[F_KIND]), float(r[F_A]), float(r[F_B]))
+
+    def detached(self) -> PersistenceFilter:
+        """A standalone filter with this row's state."""
+        r = self._cols.filt[self._slot].tolist()
+        f = PersistenceFilter.__new__(PersistenceFilter)
+        (f.init_time, f.last_time, f._log_s_last, f._log_l, f._log_L, f._log_evidence,
+         f.p_miss, f.p_false_alarm) = r[:8]
+        f.updates, f.prior = int(r[F_N]), _prior(int(r[F_KIND]), r[F_A], r[F_B])
+        return f
+
+    def update(self, detected: bool, t: float, p_miss: float | None = None,
+               p_false_alarm: float | None = None) -> None:
+        self.update_predict(detected, t, p_miss, p_false_alarm)
+
+    def update_predict(self, detected: bool, t: float, p_miss: float | None = None,
+                       p_false_alarm: float | None = None) -> float:
+        """``update`` then ``predict(t)`` with one read and one write of the row (predict at the
+        update's time reuses its S(t_N))."""
+        r = self._cols.filt[self._slot]
+        init, last, log_s, log_l, log_L, _, pm, pf, n, kind, a, b = r.tolist()
+        new = fold(_prior(int(kind), a, b), init, last, log_s, log_l, log_L, detected, t,
+                   pm if p_miss is None else float(p_miss), pf if p_false_alarm is None else float(p_false_alarm))
+        r[F_LAST:F_N + 1] = new + (pm, pf, n + 1.0)
+        return belief(new[2], new[4], new[1])
+
+    def predict(self, t: float) -> float:
+        init, last, _, log_l, _, log_ev, _, _, n, kind, a, b = self._cols.filt[self._slot].tolist()
+        t = max(float(t), last)
+        log_s = _prior(int(kind), a, b).log_survival(t - init)
+        return math.exp(log_s) if n == 0 else belief(log_l, log_ev, log_s)
+
+    def __deepcopy__(self, memo: dict) -> PersistenceFilter:
+        return self.detached()
+
+
 def make_filter(cfg, dynamic: bool, t: float) -> PersistenceFilter:
     """The filter of a new map object created at time t, from the ``persistence`` config section.
 
@@ -244,4 +356,5 @@ def make_filter(cfg, dynamic: bool, t: float) -> PersistenceFilter:
     return PersistenceFilter(prior, cfg.p_miss, cfg.p_false_alarm, init_time=t)
 
 
-__all__ = ["ExponentialPrior", "LogUniformPrior", "PersistenceFilter", "make_filter", "prior_from_state"]
+__all__ = ["FILTER_TERMS", "ExponentialPrior", "LogUniformPrior", "PersistenceFilter", "RowFilter", "belief", "fold",
+           "make_filter", "prior_from_state", "write_filter"]

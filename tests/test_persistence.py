@@ -11,7 +11,7 @@ from semmap_core.config import PipelineConfig
 from semmap_core.persistence import ExponentialPrior, LogUniformPrior, PersistenceFilter, make_filter
 
 
-def _run_case(case):
+def _run_case(case, wrap=lambda f: f):
     pr = case["prior"]
     if pr[0] == "exp":
         prior = ExponentialPrior(float(pr[1]))
@@ -19,7 +19,7 @@ def _run_case(case):
     else:
         prior = LogUniformPrior(float(pr[1]), float(pr[2]))
         init = float(pr[3]) if len(pr) > 3 else 0.0
-    f = PersistenceFilter(prior, 0.5, 0.5, init_time=init)
+    f = wrap(PersistenceFilter(prior, 0.5, 0.5, init_time=init))
     out = []
     for line in case["stream"]:
         p = line.split()
@@ -40,6 +40,33 @@ def test_reproduces_reference_oracle(shared):
         assert len(got) == len(case["predict_cpp"])
         for a, b in zip(got, case["predict_cpp"]):
             assert a == pytest.approx(b, abs=1e-9), case["prior"]
+
+
+def test_map_rows_filter_bit_identical_to_standalone(shared):
+    """A map object's filter lives in the store's arrays (``RowFilter``): the same stream gives the
+    same predictions and state to the last bit, also across the columns' growth, and a deep copy
+    is a standalone filter that no longer follows the row."""
+    from semmap_core.mapping.store import Columns
+    from semmap_core.persistence import RowFilter, write_filter
+
+    cases = json.loads((shared / "oracles" / "persistence_filter.json").read_text())["cases"]
+    cols = Columns(1)
+    views = []
+
+    def into_row(f):
+        slot = cols.alloc()  # each case one more row: the arrays double while earlier rows live on
+        write_filter(cols, slot, f)
+        views.append(RowFilter(cols, slot))
+        return views[-1]
+
+    for case in cases:
+        assert _run_case(case, into_row) == _run_case(case)
+    alone = [copy.deepcopy(v) for v in views]
+    assert len(cols.cls) >= len(cases) > 1 and all(type(a) is PersistenceFilter for a in alone)
+    assert [a.state() for a in alone] == [v.state() for v in views]
+    t = views[0].last_time
+    views[0].update(False, t + 1.0, p_miss=0.1, p_false_alarm=0.1)
+    assert views[0].predict(t + 1.0) < alone[0].predict(t + 1.0) and views[0].updates == alone[0].updates + 1
 
 
 def test_predict_before_update_is_prior():

@@ -23,15 +23,14 @@ def new_filter(cfg: PipelineConfig, dynamic: bool, t: float) -> PersistenceFilte
 def detected(o: MapObject, cfg: PipelineConfig, t: float) -> None:
     """A true update (a detection is evidence of presence, expected or not)."""
     pc = cfg.persistence
-    o.filter.update(True, t, p_miss=pc.p_miss, p_false_alarm=pc.p_false_alarm)
-    o.persistence = o.filter.predict(t)
+    o.persistence = o.filter.update_predict(True, t, p_miss=pc.p_miss, p_false_alarm=pc.p_false_alarm)
 
 
 def missed(o: MapObject, cfg: PipelineConfig, t: float, empty: bool) -> None:
     """A false update: with ``p_miss_empty`` when the depth showed the place empty, else ``p_miss``."""
     pc = cfg.persistence
-    o.filter.update(False, t, p_miss=pc.p_miss_empty if empty else pc.p_miss, p_false_alarm=pc.p_false_alarm)
-    o.persistence = o.filter.predict(t)
+    o.persistence = o.filter.update_predict(False, t, p_miss=pc.p_miss_empty if empty else pc.p_miss,
+                                            p_false_alarm=pc.p_false_alarm)
     o.misses += 1
 
 

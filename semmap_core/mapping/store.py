@@ -20,6 +20,7 @@ from ..frame import NO_TRACK, Detection, Frame, Intrinsics
 from ..geometry import transform_points, voxel_indices, voxel_keys
 from ..kernels import common as kc
 from ..kernels import mapping as mk
+from ..persistence import FILTER_TERMS, PersistenceFilter, RowFilter, write_filter
 from ..results import ObjectView
 
 
@@ -135,8 +136,11 @@ class Evidence:
 
 
 class Columns:
-    """The objects' centres, sizes, class ids, dynamic flags and last-seen times as arrays, one row
-    (slot) per object: the stages read them for many objects at once."""
+    """The objects' centres, sizes, class ids, dynamic flags, last-seen times and persistence
+    filters' terms (``filt``, columns ``persistence.F_*``, read through ``RowFilter``) as arrays,
+    one row (slot) per object: the stages read them for many objects at once."""
+
+    _names = ("pos", "size", "cls", "dyn", "last", "filt")
 
     def __init__(self, capacity: int = 64) -> None:
         self.pos = np.zeros((capacity, 3))
@@ -144,12 +148,13 @@ class Columns:
         self.cls = np.zeros(capacity, np.int64)
         self.dyn = np.zeros(capacity, bool)
         self.last = np.zeros(capacity)
+        self.filt = np.zeros((capacity, FILTER_TERMS))
         self._free = list(range(capacity - 1, -1, -1))
 
     def alloc(self) -> int:
         if not self._free:  # double the capacity; rows keep their slots
             n = len(self.cls)
-            for name in ("pos", "size", "cls", "dyn", "last"):
+            for name in self._names:
                 old = getattr(self, name)
                 grown = np.zeros((2 * n,) + old.shape[1:], old.dtype)
                 grown[:n] = old
@@ -183,8 +188,8 @@ def _scalar(name: str, kind: type, doc: str):
 
 class MapObject:
     """One object of the map (the paper's o_n plus what Nakajima & Saito's semantics need). Its
-    centre, size, class, dynamic flag and last-seen time live in a ``Columns`` row: the store's
-    while it is in the map, a private one before and after."""
+    centre, size, class, dynamic flag, last-seen time and persistence filter live in a ``Columns``
+    row: the store's while it is in the map, a private one before and after."""
 
     # position and size are views of the row: copy one to keep it across an update
     position = _row("pos", "(3,) centre, map frame")
@@ -193,14 +198,24 @@ class MapObject:
     dynamic = _scalar("dyn", bool, "dynamic flag")
     last_seen = _scalar("last", float, "time of the last association (s)")
 
+    @property
+    def filter(self) -> RowFilter:
+        """The persistence filter, a view of the row (a new view each time: views do not follow a
+        move to another row); setting one copies its state into the row."""
+        return RowFilter(self._cols, self._slot)
+
+    @filter.setter
+    def filter(self, f: PersistenceFilter) -> None:
+        write_filter(self._cols, self._slot, f)
+
     def __init__(self, id: int, class_id: int, dynamic: bool, track_id: int, position: np.ndarray,
-                 size: np.ndarray, updates: int, filter: object, persistence: float, first_seen: float,
+                 size: np.ndarray, updates: int, filter: PersistenceFilter, persistence: float, first_seen: float,
                  last_seen: float, points: np.ndarray | None = None, class_probs: np.ndarray | None = None,
                  gamma: float = 0.0, misses: int = 0, missed_views: int = 0) -> None:
         self._cols, self._slot = Columns(1), 0
         self.id, self.track_id, self.updates = id, track_id, updates
         self.position, self.size, self.class_id, self.dynamic, self.last_seen = position, size, class_id, dynamic, last_seen
-        self.filter = filter  # persistence.PersistenceFilter
+        self.filter = filter  # persistence.PersistenceFilter, copied into the row
         self.persistence, self.first_seen = persistence, first_seen
         self.trajectory = Trajectory()
         self.points = np.empty((0, 3), np.float32) if points is None else points  # map frame
@@ -214,9 +229,10 @@ class MapObject:
 
     def move_to(self, cols: Columns, slot: int) -> None:
         """Move this object's row into ``cols`` at ``slot``."""
-        row = (self.position.copy(), self.size.copy(), self.class_id, self.dynamic, self.last_seen)
+        row = (self.position.copy(), self.size.copy(), self.class_id, self.dynamic, self.last_seen,
+               self._cols.filt[self._slot].copy())
         self._cols, self._slot = cols, slot
-        self.position, self.size, self.class_id, self.dynamic, self.last_seen = row
+        self.position, self.size, self.class_id, self.dynamic, self.last_seen, cols.filt[slot] = row
 
 
 @dataclass
