@@ -124,8 +124,8 @@ def run(args) -> dict:
             if value_at(PipelineConfig(), key) == on:
                 variants.append((f"-{step}", {key: off}))  # on by default: the default without it
             else:
-                variants.append((f"+{step}", _with_on(key, on)))  # off by default: the default with it
-            variants.append((f"paper+{step}", {**paper, **_with_on(key, on)}))
+                variants.append((f"+{step}", {key: on}))  # off by default: the default with it
+            variants.append((f"paper+{step}", {**paper, key: on}))
     results: dict = {name: {"real": None, "sim": []} for name, _ in variants}
     configs = {name: config_of(ch) for name, ch in variants}
     if args.real:
@@ -152,10 +152,6 @@ def run(args) -> dict:
         del data
     return {"variants": {n: ch for n, ch in variants}, "results": results,
             "real": args.real, "sim_seeds": args.sim_seeds, "sim_frames": args.sim_frames}
-
-
-def _with_on(key: str, on) -> dict:
-    return {key: on}
 
 
 def _fmt(v) -> str:
