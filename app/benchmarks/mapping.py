@@ -119,16 +119,12 @@ STEPS: dict[str, tuple[str, object, object]] = {name: (key, off, on) for name, k
 PAPER_STEPS_ONLY = {**{key: off for key, off, _ in STEPS.values()}, "semantics.merge_enabled": False}
 
 
-def _paper_steps(frames, fused) -> list[float]:
-    """ms per frame of tracking + segmentation + map with ``PAPER_STEPS_ONLY`` on the same frames."""
-    from semmap_core.config import PipelineConfig
+def _stage_times(cfg, frames, fused) -> list[float]:
+    """ms per frame of tracking + segmentation + map under ``cfg`` on frames with their fused boxes."""
     from semmap_core.mapping import ObjectMap
     from semmap_core.segmentation import Segmenter
     from semmap_core.tracking import Sort
 
-    cfg = PipelineConfig()
-    for key, value in PAPER_STEPS_ONLY.items():
-        cfg = cfg.with_value(key, value)
     sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
     out = []
     for f, dets in zip(frames, fused):
@@ -137,6 +133,16 @@ def _paper_steps(frames, fused) -> list[float]:
         omap.update(segs, f, floor=seg.ground)
         out.append((time.perf_counter() - t0) * 1e3)
     return out
+
+
+def _paper_steps(frames, fused) -> list[float]:
+    """``_stage_times`` with ``PAPER_STEPS_ONLY`` on the same frames."""
+    from semmap_core.config import PipelineConfig
+
+    cfg = PipelineConfig()
+    for key, value in PAPER_STEPS_ONLY.items():
+        cfg = cfg.with_value(key, value)
+    return _stage_times(cfg, frames, fused)
 
 
 def _map_size(quick: bool) -> list[Figure]:
@@ -220,25 +226,14 @@ def _kitchen_inputs(n: int):
 
 def _kitchen(quick: bool) -> list[Figure]:
     """tracking + segmentation + map per frame on the real kitchen with YOLOX + motion boxes."""
-    from semmap_core.mapping import ObjectMap
-    from semmap_core.segmentation import Segmenter
-    from semmap_core.tracking import Sort
-
     inputs, why = _kitchen_inputs(60 if quick else 400)
     name = "tracking+segmentation+map, 7-Scenes kitchen"
     if inputs is None:
         return [Figure(AREA, f"{name} median", float("nan"), "ms", why)]
     cfg, frames, fused = inputs
-    sort, seg, omap = Sort(cfg.tracking), Segmenter(cfg.segmentation), ObjectMap(cfg)
-    tot = []
-    for f, dets in zip(frames, fused):
-        t0 = time.perf_counter()
-        segs = seg.segment(f, sort.update(dets))
-        omap.update(segs, f, floor=seg.ground)
-        tot.append((time.perf_counter() - t0) * 1e3)
     note = (f"7-Scenes redkitchen, {len(frames)} frames, YOLOX + motion boxes computed beforehand; "
             "target median <= 3 ms")
-    return median_p95(AREA, name, tot, note)
+    return median_p95(AREA, name, _stage_times(cfg, frames, fused), note)
 
 
 def run(quick: bool) -> list[Figure]:
