@@ -77,7 +77,7 @@ import numpy as np
 
 from .. import classes
 from ..kernels import motion as km
-from ..config import MotionConfig, PipelineConfig
+from ..config import MotionConfig, PipelineConfig, rebuild_paths
 from ..frame import Detection, Frame, Intrinsics
 from .base import Detector
 
@@ -429,11 +429,11 @@ class MotionDetector(Detector):
         return boxes
 
     def set_config(self, cfg: MotionConfig | PipelineConfig) -> None:
-        """Thresholds apply from the next frame; block size or grid changes restart the model."""
+        """Thresholds apply from the next frame; a changed ``rebuild`` field (block size, grid,
+        working width) restarts the model."""
         if isinstance(cfg, PipelineConfig):
             cfg = cfg.detectors.motion
-        rebuild = (cfg.block_size != self.cfg.block_size or cfg.grid_step_x != self.cfg.grid_step_x
-                   or cfg.grid_step_y != self.cfg.grid_step_y or cfg.working_width != self.cfg.working_width)
+        rebuild = bool(rebuild_paths(self.cfg, cfg))
         self.cfg = cfg
         if self.model is not None:
             self.model.cfg = cfg
