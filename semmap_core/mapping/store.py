@@ -166,24 +166,18 @@ class Columns:
         self._free.append(slot)
 
 
-def _row(name: str, doc: str):
-    def get(self):
+def _column(name: str, doc: str, kind: type | None = None):
+    # kind None: the row itself (a view into the column); else the element as a Python value
+    def row(self):
         return getattr(self._cols, name)[self._slot]
 
-    def set_(self, value):
-        getattr(self._cols, name)[self._slot] = value
-
-    return property(get, set_, doc=doc)
-
-
-def _scalar(name: str, kind: type, doc: str):
     def get(self):
         return kind(getattr(self._cols, name)[self._slot])
 
     def set_(self, value):
         getattr(self._cols, name)[self._slot] = value
 
-    return property(get, set_, doc=doc)
+    return property(row if kind is None else get, set_, doc=doc)
 
 
 class MapObject:
@@ -192,11 +186,11 @@ class MapObject:
     row: the store's while it is in the map, a private one before and after."""
 
     # position and size are views of the row: copy one to keep it across an update
-    position = _row("pos", "(3,) centre, map frame")
-    size = _row("size", "(3,) axis-aligned extent")
-    class_id = _scalar("cls", int, "class id")
-    dynamic = _scalar("dyn", bool, "dynamic flag")
-    last_seen = _scalar("last", float, "time of the last association (s)")
+    position = _column("pos", "(3,) centre, map frame")
+    size = _column("size", "(3,) axis-aligned extent")
+    class_id = _column("cls", "class id", int)
+    dynamic = _column("dyn", "dynamic flag", bool)
+    last_seen = _column("last", "time of the last association (s)", float)
 
     @property
     def filter(self) -> RowFilter:
