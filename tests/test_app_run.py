@@ -4,7 +4,6 @@ the map export agrees with the viewer, bad frames are skipped and reported, Ctrl
 a valid .rrd and the map, and the web viewer binds 127.0.0.1 only."""
 from __future__ import annotations
 
-import gc
 import json
 import os
 import re
@@ -25,6 +24,7 @@ from typer.testing import CliRunner
 from semmap_app import rerun_logger as L
 from semmap_app.cli import cli
 from semmap_core.classes import class_name
+from rs_record import intrinsics, push, record
 from test_app_logger import at_frame, latest, read_rrd, texts, verify
 
 MODEL = "models/yolox-nano/yolox_nano.onnx"
@@ -175,9 +175,7 @@ def _write_realsense_db3(path: Path, kitchen: Path, n: int) -> None:
     W, H = 320, 240
     sd = rs.software_device()
     ds, cs = sd.add_sensor("Stereo Module"), sd.add_sensor("RGB Camera")
-    intr = rs.intrinsics()
-    intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = W, H, 292.5, 292.5, 160.0, 120.0
-    intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
+    intr = intrinsics(W, H, 292.5, 292.5, 160.0, 120.0)
     profiles = []
     for sensor, kind, fmt, bpp, uid in ((ds, rs.stream.depth, rs.format.z16, 2, 0), (cs, rs.stream.color, rs.format.rgb8, 3, 1)):
         v = rs.video_stream()
@@ -185,31 +183,18 @@ def _write_realsense_db3(path: Path, kitchen: Path, n: int) -> None:
         v.intrinsics = intr
         profiles.append(sensor.add_video_stream(v))
     ds.add_read_only_option(rs.option.depth_units, 0.001)
-    rec = rs.recorder(str(path), sd)
-    rec_sensors = rec.query_sensors()
-    for s in rec_sensors:
-        s.open(s.get_stream_profiles())
-        s.start(lambda f: None)
     keep = []
-    for i in range(n):
+
+    def frame(i):
         bgr = cv2.imread(str(kitchen / "frames" / f"frame-{i:06d}.color.jpg"))
         depth = cv2.imread(str(kitchen / "frames" / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
         rgb = np.ascontiguousarray(cv2.resize(bgr, (W, H))[:, :, ::-1])
         depth = np.ascontiguousarray(cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST))
-        keep += [rgb, depth]
-        for sensor, prof, arr, b in ((ds, profiles[0], depth, 2), (cs, profiles[1], rgb, 3)):
-            f = rs.software_video_frame()
-            f.pixels, f.stride, f.bpp = arr, W * b, b
-            f.timestamp, f.domain, f.frame_number = i * 1000 / 30, rs.timestamp_domain.hardware_clock, i
-            f.profile = prof.as_video_stream_profile()
-            sensor.on_video_frame(f)
-        time.sleep(0.02)
-    time.sleep(0.3)
-    for s in rec_sensors:
-        s.stop()
-        s.close()
-    del rec, rec_sensors
-    gc.collect()  # the recorder writes the file when released
+        keep.extend([rgb, depth])  # kept alive: the software frames point at these arrays
+        push(ds, profiles[0], depth, 2, i)
+        push(cs, profiles[1], rgb, 3, i)
+
+    record(path, sd, n, frame)
 
 
 def test_run_on_a_realsense_recording(shared, tmp_path):

@@ -3,12 +3,10 @@ intrinsics, a 15 mm baseline), recorded here with rs.software_device + rs.record
 must give colour-sized depth that measures, at every colour pixel, the surface seen there."""
 from __future__ import annotations
 
-import gc
-import time
-
 import numpy as np
 import pytest
 
+from rs_record import intrinsics, push, record
 from semmap_core.recording import open_source
 
 rs = pytest.importorskip("pyrealsense2")
@@ -17,13 +15,6 @@ COLOR = (1280, 720, 910.0, 910.0, 640.5, 360.5)  # w, h, fx, fy, cx, cy (D435-li
 DEPTH = (848, 480, 425.0, 425.0, 424.0, 240.0)
 BASELINE = 0.015  # m: the colour camera 15 mm to the depth camera's right (x)
 Z0, SLOPE = 2.0, 0.5  # the scene: a plane z = Z0 + SLOPE * x (depth camera frame, metres)
-
-
-def _intr(w, h, fx, fy, cx, cy):
-    i = rs.intrinsics()
-    i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = w, h, fx, fy, cx, cy
-    i.model, i.coeffs = rs.distortion.none, [0.0] * 5
-    return i
 
 
 def plane_depth(w, h, fx, fy, cx, cy, shift_x=0.0):
@@ -42,7 +33,7 @@ def _record(path, n):
                                                      (cs, rs.stream.color, rs.format.rgb8, 3, 1, COLOR)):
         v = rs.video_stream()
         v.type, v.index, v.uid, v.width, v.height, v.fps, v.bpp, v.fmt = kind, 0, uid, w, h, 30, bpp, fmt
-        v.intrinsics = _intr(w, h, *k)
+        v.intrinsics = intrinsics(w, h, *k)
         profiles.append(sensor.add_video_stream(v))
     ex = rs.extrinsics()
     ex.rotation, ex.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [-BASELINE, 0.0, 0.0]  # colour from depth
@@ -51,25 +42,12 @@ def _record(path, n):
     depth = np.round(plane_depth(*DEPTH) * 1000).astype(np.uint16)
     rgb = np.zeros((COLOR[1], COLOR[0], 3), np.uint8)
     rgb[..., 0] = (np.arange(COLOR[0]) % 256).astype(np.uint8)
-    rec = rs.recorder(str(path), sd)
-    rec_sensors = rec.query_sensors()
-    for s in rec_sensors:
-        s.open(s.get_stream_profiles())
-        s.start(lambda f: None)
-    for i in range(n):
-        for sensor, prof, arr, bpp, w in ((ds, profiles[0], depth, 2, DEPTH[0]), (cs, profiles[1], rgb, 3, COLOR[0])):
-            f = rs.software_video_frame()
-            f.pixels, f.stride, f.bpp = arr, w * bpp, bpp
-            f.timestamp, f.domain, f.frame_number = i * 1000 / 30, rs.timestamp_domain.hardware_clock, i
-            f.profile = prof.as_video_stream_profile()
-            sensor.on_video_frame(f)
-        time.sleep(0.02)
-    time.sleep(0.3)
-    for s in rec_sensors:
-        s.stop()
-        s.close()
-    del rec, rec_sensors
-    gc.collect()  # the recorder writes the file when released
+
+    def frame(i):
+        push(ds, profiles[0], depth, 2, i)
+        push(cs, profiles[1], rgb, 3, i)
+
+    record(path, sd, n, frame)
     return rgb
 
 

@@ -2,9 +2,7 @@
 .db3 recorded here with rs.software_device + rs.recorder, the live-frame conversion, bad input."""
 from __future__ import annotations
 
-import gc
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ import pytest
 from semmap_core.errors import RecordingError
 from semmap_core.recording import open_source
 from semmap_core.sources.sevenscenes import SevenScenesSource
+from rs_record import intrinsics, push, record
 
 rs = pytest.importorskip("pyrealsense2")
 W, H = 64, 48
@@ -49,10 +48,7 @@ def test_pose_extrinsic_is_applied(shared):
 
 
 def _intr(fx=50.0):
-    i = rs.intrinsics()
-    i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = W, H, fx, fx + 1, 31.5, 23.5
-    i.model, i.coeffs = rs.distortion.none, [0.0] * 5
-    return i
+    return intrinsics(W, H, fx, fx + 1, 31.5, 23.5)
 
 
 def _software_device(color_fmt=rs.format.rgb8):
@@ -70,12 +66,8 @@ def _software_device(color_fmt=rs.format.rgb8):
 
 
 def _push(sensors, profiles, i, depth, color):
-    for sensor, prof, arr, bpp in ((sensors[0], profiles[0], depth, 2), (sensors[1], profiles[1], color, 3)):
-        f = rs.software_video_frame()
-        f.pixels, f.stride, f.bpp = arr, W * bpp, bpp
-        f.timestamp, f.domain, f.frame_number = i * 1000 / 30, rs.timestamp_domain.hardware_clock, i
-        f.profile = prof.as_video_stream_profile()
-        sensor.on_video_frame(f)
+    push(sensors[0], profiles[0], depth, 2, i)
+    push(sensors[1], profiles[1], color, 3, i)
 
 
 def _images(n):
@@ -87,21 +79,9 @@ def _images(n):
 def _record(path, n, depth_only=False):
     """Record n software-device frames to path with rs.recorder; returns the images pushed."""
     sd, sensors, profiles = _software_device()
-    rec = rs.recorder(str(path), sd)
-    rec_sensors = rec.query_sensors()[:1] if depth_only else rec.query_sensors()
-    for s in rec_sensors:
-        s.open(s.get_stream_profiles())
-        s.start(lambda f: None)
     depths, colors = _images(n)
-    for i in range(n):
-        _push(sensors, profiles, i, depths[i], colors[i])
-        time.sleep(0.01)
-    time.sleep(0.2)
-    for s in rec_sensors:
-        s.stop()
-        s.close()
-    del rec, rec_sensors
-    gc.collect()  # the recorder writes the file when released
+    record(path, sd, n, lambda i: _push(sensors, profiles, i, depths[i], colors[i]),
+           pause=0.01, settle=0.2, sensors=1 if depth_only else None)
     return depths, colors
 
 
