@@ -423,7 +423,7 @@ class RerunLogger:
                 dynamic=np.array([o.dynamic for o in objs], dtype=bool),
                 top_classes=[top_text(o) for o in objs],
                 details=[object_label(o) for o in objs]))
-        self._log_inspector(result)
+        log_inspector(self.rec, self._series, result, self.inspect)
         strips, labels = [], []
         for o in objs:
             if o.dynamic and o.trajectory is not None and len(o.trajectory) >= 2:
@@ -443,10 +443,6 @@ class RerunLogger:
                     colors=[(160, 90, 90)], radii=[0.005], show_labels=False))
             if self.inspect == o.id:
                 self.rec.log(f"{OBJECTS}/{o.id}/log", rr.TextLog(f"deleted at frame {d.frame}", level="WARN"))
-
-    def _log_inspector(self, result: FrameResult) -> None:
-        log_inspector(self.rec, self._series, result, self.inspect)
-
 
     def _log_series(self, result: FrameResult, extra: dict[str, float]) -> None:
         for key, ms in result.timings_ms.items():
