@@ -5,7 +5,6 @@ on the state in ``store.MapStore``; the rules beyond the paper are the named gat
 """
 from __future__ import annotations
 
-import copy
 import logging
 import math
 
@@ -109,9 +108,6 @@ class ObjectMap:
     def merge(self, keep_id: int, drop_id: int) -> None:
         """Fold object ``drop_id`` into ``keep_id`` (over-segmentation merge) and remove it."""
         duplicates.merge_objects(self.store, self.cfg, keep_id, drop_id)
-
-    def deepcopy_state(self) -> "ObjectMap":
-        return copy.deepcopy(self)
 
     # ------------------------------------------------------------------ saved maps (map_io)
     def saved_state(self) -> dict:
