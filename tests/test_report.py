@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import json
 import re
 from pathlib import Path
 
@@ -34,9 +35,9 @@ def _pngs(page: str) -> dict[str, bytes]:
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory, shared) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("reports")
-    _eval("sim://office?seed=3&frames=90", "--report", out / "sim")
+    _eval("sim://office?seed=3&frames=90", "--report", out / "sim", "--json", out / "sim.json")
     _eval(shared / KITCHEN, "--truth", shared / KITCHEN / "truth.json", "--model", shared / MODEL, "--frames", 40,
-          "--report", out / "kitchen", "--report-every", 10)
+          "--report", out / "kitchen", "--report-every", 10, "--json", out / "kitchen.json")
     return {"sim": out / "sim" / "index.html", "kitchen": out / "kitchen" / "index.html"}
 
 
@@ -54,6 +55,9 @@ def test_the_report_is_one_self_contained_page_with_its_plots_and_tables(reports
     # The summary's numbers are the evaluation's.
     f1 = re.search(r"<td>f1</td><td>([0-9.]+)</td>", page)
     assert f1 and 0.0 <= float(f1.group(1)) <= 1.0
+    metrics = json.loads((reports[which].parent.parent / f"{which}.json").read_text())  # eval --json, same run
+    for key in ("precision", "recall", "f1"):
+        assert f"<td>{key}</td><td>{metrics[key]:.3f}</td>" in page, (key, metrics[key])
 
 
 def test_the_kitchen_page_says_how_it_was_scored_and_plotted(reports):
