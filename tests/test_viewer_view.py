@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from semmap_app import rerun_logger as L
 from semmap_app.blueprint import default_blueprint
 from semmap_app.cli import cli
+from semmap_core.classes import CLASS_NAMES
 from test_app_logger import _result, at_frame, latest, read_rrd
 
 KITCHEN = "data/7scenes-redkitchen"
@@ -221,6 +222,8 @@ def test_the_kitchen_draws_one_text_per_map_object(kitchen_rrd):
         objects = at_frame(rows, L.OBJECTS, "Boxes3D:labels", frame) or []
         assert sum(map(len, drawn.values())) <= len(objects)
         assert all(" " not in lbl or lbl.replace(" ", "").isalpha() for lbl in objects)  # class names only
+        assert set(objects) <= set(CLASS_NAMES), objects  # ... and each one a class of the label set
+    assert at_frame(rows, L.OBJECTS, "Boxes3D:labels", 39)  # the map is not empty at the end
 
 
 def test_each_object_has_its_inspector_series_under_its_path(kitchen_rrd):
