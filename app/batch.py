@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from semmap_app.param_store import value_at
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import ConfigError, SemmapError
 
@@ -75,11 +74,6 @@ def apply_params(cfg: PipelineConfig, params: dict[str, Any]) -> PipelineConfig:
         except KeyError:
             raise ConfigError(f"unknown config field {name!r}") from None
     return cfg
-
-
-def current_value(cfg: PipelineConfig, dotted: str) -> Any:
-    """The config's value at a dotted path; ConfigError naming an unknown one."""
-    return value_at(cfg, dotted)
 
 
 def parameter_sets(sweeps: list[tuple[str, list[Any]]]) -> list[dict[str, Any]]:

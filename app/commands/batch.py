@@ -13,6 +13,7 @@ from rich.table import Table
 from semmap_app import source_options as so
 from semmap_app.benchmarks import fmt
 from semmap_app.cli import cli
+from semmap_app.param_store import value_at
 from semmap_core.config import PipelineConfig
 from semmap_core.errors import SemmapError
 
@@ -160,7 +161,7 @@ def sweep(
             raise SemmapError(f"{uri}: a sweep scores F1 against truth: give --truth for it (or use sim://)")
     space = dict(b.parse_space(p) for p in param)
     for name in space:  # an unknown field stops before any trial
-        b.apply_params(base, {name: b.current_value(base, name)})
+        b.apply_params(base, {name: value_at(base, name)})
     started = b.connect(address, cpus)
     try:
         recs = [(u, t, tf) for u, (t, tf) in zip(uris, truths)]
