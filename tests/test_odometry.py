@@ -118,16 +118,10 @@ def test_ate_is_zero_for_a_rigidly_moved_copy():
 
 
 def _doubled(f):
-    import cv2
-    from dataclasses import replace
+    """The frame at 2x its pixels, uncropped (semmap_app.hd's HD copy)."""
+    from semmap_app.hd import upscale_frame
 
-    h, w = f.depth.shape
-    intr = f.intrinsics
-    big = replace(intr, width=2 * w, height=2 * h, fx=2 * intr.fx, fy=2 * intr.fy,
-                  cx=2 * intr.cx + 0.5, cy=2 * intr.cy + 0.5)
-    return replace(f, rgb=cv2.resize(f.rgb, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR),
-                   depth=cv2.resize(f.depth, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST), intrinsics=big,
-                   rgb_jpeg=None, depth_png=None)
+    return upscale_frame(f, (2 * f.intrinsics.width, 2 * f.intrinsics.height))
 
 
 def test_an_hd_camera_is_tracked_at_the_working_width(frames):
