@@ -23,6 +23,7 @@ from semmap_core.mapping import ObjectMap
 from semmap_core.persistence import ExponentialPrior, LogUniformPrior, PersistenceFilter
 from semmap_core.pipeline import Pipeline
 from semmap_core.recording import open_source
+from test_persistence import oracle_filter, oracle_step
 
 URI = "sim://office?seed=1&frames=120&size=320x240"
 SPLIT = 90  # frames mapped before the save
@@ -39,22 +40,15 @@ def test_saved_filter_continues_the_oracle_exactly(shared):
     cases = json.loads((shared / "oracles" / "persistence_filter.json").read_text())["cases"]
     for case in cases:
         pr = case["prior"]
-        prior = (ExponentialPrior(float(pr[1])) if pr[0] == "exp" else LogUniformPrior(float(pr[1]), float(pr[2])))
-        init = float(pr[2 if pr[0] == "exp" else 3]) if len(pr) > (2 if pr[0] == "exp" else 3) else 0.0
-        live = PersistenceFilter(prior, 0.5, 0.5, init_time=init)
+        live = oracle_filter(case)
         half = len(case["stream"]) // 2
         got_live, got_loaded, loaded = [], [], None
         for k, line in enumerate(case["stream"]):
             if k == half:
                 loaded = PersistenceFilter.from_state(_json(live.state()))
-            p = line.split()
             for f, out in ((live, got_live), (loaded, got_loaded)):
-                if f is None:
-                    continue
-                if p[0] == "u":
-                    f.update(p[1] == "1", float(p[2]), p_miss=float(p[3]), p_false_alarm=float(p[4]))
-                else:
-                    out.append(f.predict(float(p[1])))
+                if f is not None and (p := oracle_step(f, line)) is not None:
+                    out.append(p)
         n = len(got_loaded)
         assert n > 0 and got_loaded == got_live[-n:], pr  # exactly, not approximately
         for a, b in zip(got_loaded, case["predict_cpp"][-n:]):

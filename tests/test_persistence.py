@@ -11,7 +11,8 @@ from semmap_core.config import PipelineConfig
 from semmap_core.persistence import ExponentialPrior, LogUniformPrior, PersistenceFilter, make_filter
 
 
-def _run_case(case, wrap=lambda f: f):
+def oracle_filter(case) -> PersistenceFilter:
+    """The filter of a reference-oracle case: its prior and start time, P_M = P_F = 0.5."""
     pr = case["prior"]
     if pr[0] == "exp":
         prior = ExponentialPrior(float(pr[1]))
@@ -19,15 +20,21 @@ def _run_case(case, wrap=lambda f: f):
     else:
         prior = LogUniformPrior(float(pr[1]), float(pr[2]))
         init = float(pr[3]) if len(pr) > 3 else 0.0
-    f = wrap(PersistenceFilter(prior, 0.5, 0.5, init_time=init))
-    out = []
-    for line in case["stream"]:
-        p = line.split()
-        if p[0] == "u":
-            f.update(p[1] == "1", float(p[2]), p_miss=float(p[3]), p_false_alarm=float(p[4]))
-        else:
-            out.append(f.predict(float(p[1])))
-    return out
+    return PersistenceFilter(prior, 0.5, 0.5, init_time=init)
+
+
+def oracle_step(f, line: str):
+    """One line of an oracle case's stream on ``f``: "u HIT T P_M P_F" updates (None), "p T" predicts."""
+    p = line.split()
+    if p[0] == "u":
+        f.update(p[1] == "1", float(p[2]), p_miss=float(p[3]), p_false_alarm=float(p[4]))
+        return None
+    return f.predict(float(p[1]))
+
+
+def _run_case(case, wrap=lambda f: f):
+    f = wrap(oracle_filter(case))
+    return [x for x in (oracle_step(f, line) for line in case["stream"]) if x is not None]
 
 
 def test_reproduces_reference_oracle(shared):
