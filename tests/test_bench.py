@@ -30,6 +30,9 @@ def test_paper_steps_only_switches_off_real_additions():
     assert {key for key, _, _ in STEPS.values()} <= set(PAPER_STEPS_ONLY)
     for key, off, on in STEPS.values():
         assert off != on and PipelineConfig().with_value(key, on)  # both ends validate
+        section, leaf = key.split(".")
+        # every audited step is on by default (those found off were removed): "paper" differs
+        assert getattr(getattr(base, section), leaf) == on, key
     for key, value in PAPER_STEPS_ONLY.items():
         section, leaf = key.split(".")
         field = type(getattr(base, section)).model_fields[leaf]
